@@ -1,0 +1,836 @@
+"""Tangent frames per face corner: MikkTSpace-compatible, and two cheaper methods.
+
+Arrays in, arrays out: nothing here opens files, prints or knows about the command line.
+
+The default method follows the published description of MikkTSpace (Morten Mikkelsen's
+``mikktspace.c``), written again in vectorised numpy:
+
+1. *Weld* the vertex table by exact equality of (position, normal, uv) (``-0 == +0``); corners
+   refer to welded vertices through the index buffer, so only V rows are compared, not 3F.
+2. Per triangle, in float32 as the reference does: the signed UV area ``A``, the UV derivative
+   directions ``vOs`` (along +u) and ``vOt`` (along +v), normalised and multiplied by
+   ``sign(A)``, and their magnitudes. A triangle whose magnitudes are zero is *group with any*:
+   it contributes nothing and takes the orientation of a group that reaches it. Triangles with
+   two equal positions are *degenerate*: they are left out and copy a frame at the end.
+3. *Neighbours*: two triangles are paired across an edge when they traverse its welded
+   end points in opposite directions.
+4. *Groups*: the corners around one welded vertex that are connected through paired edges of
+   triangles with the same UV orientation (connected components, scipy). A mirror seam
+   separates groups, so mirrored halves keep their own frames.
+5. Each group's tangent is the sum over its member corners of ``angle * proj_n(vOs)``, where
+   ``angle`` is the corner angle in the plane of the normal and ``proj_n`` projects onto the
+   plane orthogonal to the corner normal and normalises; the sum is normalised. The sign
+   ``w`` is +1 for orientation-preserving groups (``A > 0``), else -1.
+
+Where this gives no valid frame (a zero sum at slivers, a normal parallel to ``vOs``,
+corners of degenerate triangles with nothing to copy, isolated zero-UV triangles) a documented
+fallback is used instead (see :func:`compute_corner_frames`) and counted, so the result is
+always a unit tangent orthogonal to the normal with ``w = +-1``.
+
+Not reproduced from the reference: the sub-group split (which with MikkTSpace's default
+180 degree threshold only separates exactly opposite tangents within one group), its float32
+summation order and its edge-sorting bug; the order in which *group with any* triangles adopt an
+orientation is reproduced approximately (by group creation order, round by round).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from nmbake.mesh import Mesh
+
+METHODS = ("mikktspace", "lengyel", "face")
+"""The tangent methods, the first being the default."""
+
+DEFAULT_METHOD = "mikktspace"
+# MikkTSpace is the default because it is what glTF viewers, Blender and Unity compute when a
+# file has no tangents: a map baked in other frames shows seams in those renderers.
+
+_FLT_MIN = np.float32(np.finfo(np.float32).tiny)
+# MikkTSpace's NotZero(x) is |x| > FLT_MIN; the same test keeps our classification of
+# zero-UV-area and zero-length cases the same as the reference's.
+
+_EPS_DIR = 1e-12
+# A projected unit vector shorter than this (float64) is treated as zero: it carries no
+# direction, and normalising it would amplify rounding noise into an arbitrary direction.
+
+_FloatArray = npt.NDArray[np.floating[Any]]
+_IntArray = npt.NDArray[np.integer[Any]]
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+
+
+def _normalize64(v: npt.NDArray[np.float64], eps: float = _EPS_DIR) -> tuple[
+        npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """Normalise rows of ``v`` (N, 3) where their length exceeds ``eps``; return (v, ok)."""
+    length = np.sqrt(np.einsum("ij,ij->i", v, v))
+    ok = length > eps
+    out = np.where(ok[:, None], v / np.where(ok, length, 1.0)[:, None], v)
+    return out, ok
+
+
+def _project(v: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """``v - (n . v) n`` for rows of ``v`` and unit ``n`` (N, 3)."""
+    return v - np.einsum("ij,ij->i", v, n)[:, None] * n
+
+
+def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
+    """Ids of rows that are exactly equal across ``columns`` (float32 compare, ``-0 == +0``).
+
+    Parameters
+    ----------
+    *columns : (V, k) array_like
+        Per-vertex attributes; compared after conversion to float32.
+
+    Returns
+    -------
+    ids : (V,) intp
+        Equal rows get equal ids, in 0..count-1.
+    count : int
+        Number of distinct rows.
+
+    Examples
+    --------
+    >>> ids, n = weld_vertices([[0.0, 1.0], [-0.0, 1.0], [0.0, 2.0]])
+    >>> ids.tolist(), n
+    ([0, 0, 1], 2)
+    """
+    rows = np.concatenate([np.asarray(c, dtype=np.float32).reshape(len(c), -1)
+                           for c in columns], axis=1)
+    rows = np.ascontiguousarray(rows + np.float32(0.0))  # -0 + 0 == +0: weld signed zeros
+    if len(rows) == 0:
+        return np.zeros(0, dtype=np.intp), 0
+    void = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, ids = np.unique(void, return_inverse=True)
+    ids = ids.reshape(-1).astype(np.intp)
+    return ids, int(ids.max()) + 1
+
+
+def _fallback_axis(n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """A unit vector orthogonal to each unit ``n`` (N, 3): the world axis least aligned with
+    ``n``, projected onto its plane (for ``n = +Z`` this is +X, the identity-UV tangent)."""
+    out = np.zeros_like(n)
+    if len(n) == 0:
+        return out
+    k = np.argmin(np.abs(n) + np.array([0.0, 1e-9, 2e-9]), axis=1)  # prefer x, then y, on ties
+    out[np.arange(len(n)), k] = 1.0
+    out, _ = _normalize64(_project(out, n), eps=0.0)
+    return out
+
+
+def _unit_normals(normals: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], int]:
+    """Unit float64 copies of ``normals``; zero-length ones become +Z. Returns (n, count_zero)."""
+    n, ok = _normalize64(np.asarray(normals, dtype=np.float64), eps=1e-30)
+    bad = ~ok
+    if bad.any():
+        n[bad] = (0.0, 0.0, 1.0)
+    return n, int(bad.sum())
+
+
+# --------------------------------------------------------------------------------------------
+# per-triangle quantities (float32, in the reference's order of operations)
+
+
+def _triangle_terms(p: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> dict[str, Any]:
+    """MikkTSpace's per-triangle terms for corner positions ``p`` (F, 3, 3), uvs ``t`` (F, 3, 2).
+
+    Returns a dict with ``area`` (F,) twice the signed UV area, ``vos``/``vot`` (F, 3) the
+    normalised, orientation-signed UV derivative directions, ``orient`` (F,) bool (A > 0) and
+    ``good`` (F,) bool (both magnitudes non-zero).
+    """
+    f32 = np.float32
+    d1 = p[:, 1] - p[:, 0]
+    d2 = p[:, 2] - p[:, 0]
+    t21x = t[:, 1, 0] - t[:, 0, 0]
+    t21y = t[:, 1, 1] - t[:, 0, 1]
+    t31x = t[:, 2, 0] - t[:, 0, 0]
+    t31y = t[:, 2, 1] - t[:, 0, 1]
+    area = t21x * t31y - t21y * t31x
+    vos = t31y[:, None] * d1 - t21y[:, None] * d2
+    vot = (-t31x)[:, None] * d1 + t21x[:, None] * d2
+    orient = area > 0
+    nz_area = np.abs(area) > _FLT_MIN
+    sign = np.where(orient, f32(1), f32(-1))
+    abs_area = np.abs(area)
+
+    def length(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        return np.sqrt((v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]) + v[:, 2] * v[:, 2])
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        len_s = length(vos)
+        len_t = length(vot)
+        ok_s = nz_area & (len_s > _FLT_MIN)
+        ok_t = nz_area & (len_t > _FLT_MIN)
+        vos = np.where(ok_s[:, None], (sign / np.where(ok_s, len_s, f32(1)))[:, None] * vos, vos)
+        vot = np.where(ok_t[:, None], (sign / np.where(ok_t, len_t, f32(1)))[:, None] * vot, vot)
+        safe_area = np.where(nz_area, abs_area, f32(1))
+        mag_s = np.where(nz_area, len_s / safe_area, f32(0))
+        mag_t = np.where(nz_area, len_t / safe_area, f32(0))
+    good = nz_area & (np.abs(mag_s) > _FLT_MIN) & (np.abs(mag_t) > _FLT_MIN)
+    good &= np.isfinite(mag_s) & np.isfinite(mag_t)
+    return {"area": area, "vos": vos, "vot": vot, "orient": orient, "good": good}
+
+
+def _corner_angles(p: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[
+        np.float64]:
+    """Corner angles (F*3,) measured in the plane orthogonal to each corner's normal.
+
+    ``p`` is (F, 3, 3) corner positions, ``n`` is (F*3, 3) unit corner normals.
+    """
+    prev = np.roll(p, 1, axis=1).reshape(-1, 3)
+    nxt = np.roll(p, -1, axis=1).reshape(-1, 3)
+    cur = p.reshape(-1, 3)
+    v1, _ = _normalize64(_project(prev - cur, n))
+    v2, _ = _normalize64(_project(nxt - cur, n))
+    c = np.clip(np.einsum("ij,ij->i", v1, v2), -1.0, 1.0)
+    return np.arccos(c)
+
+
+def _dot32(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Row dot products in float32, summed as the reference does: (x*x' + y*y') + z*z'."""
+    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
+
+
+def _project32(v: npt.NDArray[np.float32], n: npt.NDArray[np.float32]) -> npt.NDArray[
+        np.float32]:
+    """``v - (n . v) n`` in float32 with the normal as given (the reference's projection)."""
+    return v - _dot32(n, v)[:, None] * n
+
+
+def _normalize32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """``v * (1 / |v|)`` in float32 where any component is non-zero (|x| > FLT_MIN), else v."""
+    nz = np.any(np.abs(v) > _FLT_MIN, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = np.float32(1) / np.sqrt(_dot32(v, v))
+        return np.where(nz[:, None], v * inv[:, None], v)
+
+
+def _corner_angles32(p: npt.NDArray[np.float32], n: npt.NDArray[np.float32]) -> npt.NDArray[
+        np.float32]:
+    """Corner angles (F*3,) float32 in the plane of each corner normal, as the reference
+    computes them: projected, normalised edge vectors, acos in double.
+
+    ``p`` is (F, 3, 3) corner positions, ``n`` is (F*3, 3) corner normals as given.
+    """
+    prev = np.roll(p, 1, axis=1).reshape(-1, 3)
+    nxt = np.roll(p, -1, axis=1).reshape(-1, 3)
+    cur = p.reshape(-1, 3)
+    v1 = _normalize32(_project32(prev - cur, n))
+    v2 = _normalize32(_project32(nxt - cur, n))
+    c = np.clip(_dot32(v1, v2), np.float32(-1), np.float32(1))
+    return np.arccos(c.astype(np.float64)).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# neighbours and groups
+
+
+def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.NDArray[np.intp]:
+    """Pairs of directed edges (edge id = 3*f + e, from corner e to e+1) that traverse the same
+    welded edge in opposite directions, among triangles where ``live``.
+
+    Returns (P, 2) edge ids. On an edge used by more than two triangles, each edge is paired
+    with the first later unpaired edge (in triangle order) that runs the other way, as the
+    reference does.
+    """
+    f_live = np.flatnonzero(live)
+    a = wtri[f_live]
+    b = np.roll(a, -1, axis=1)
+    eid = (3 * f_live[:, None] + np.arange(3)[None, :]).ravel()
+    a = a.ravel().astype(np.int64)
+    b = b.ravel().astype(np.int64)
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    nw = int(max(hi.max(initial=0), 0)) + 1
+    key = lo * nw + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    if len(ks) == 0:
+        return np.zeros((0, 2), dtype=np.intp)
+    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    runlen = np.diff(np.r_[start, len(ks)])
+    pairs = []
+    two = start[runlen == 2]
+    e0 = order[two]
+    e1 = order[two + 1]
+    opposite = a[e0] == b[e1]
+    pairs.append(np.stack([eid[e0[opposite]], eid[e1[opposite]]], axis=1))
+    # Edges shared by three or more triangles (rare: non-manifold): greedy, like the reference.
+    for s, m in zip(start[runlen > 2], runlen[runlen > 2], strict=True):
+        idx = order[s:s + m]
+        used = np.zeros(m, dtype=bool)
+        for i in range(m):
+            if used[i]:
+                continue
+            for j in range(i + 1, m):
+                if not used[j] and a[idx[i]] == b[idx[j]] and b[idx[i]] == a[idx[j]]:
+                    used[i] = used[j] = True
+                    pairs.append(np.array([[eid[idx[i]], eid[idx[j]]]]))
+                    break
+    return np.concatenate(pairs, axis=0).astype(np.intp)
+
+
+def _corner_links(pairs: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
+    """Corner pairs (L, 2) at the same welded vertex across paired edges."""
+    e = pairs[:, 0]
+    g = pairs[:, 1]
+    f0, i0 = np.divmod(e, 3)
+    f1, i1 = np.divmod(g, 3)
+    # edge e of f runs corner i0 -> i0+1 (a -> b); edge of g runs j -> j+1 (b -> a)
+    a_f = 3 * f0 + i0
+    b_f = 3 * f0 + (i0 + 1) % 3
+    b_g = 3 * f1 + i1
+    a_g = 3 * f1 + (i1 + 1) % 3
+    return np.concatenate([np.stack([a_f, a_g], 1), np.stack([b_f, b_g], 1)], axis=0)
+
+
+def _components(n: int, links: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = coo_matrix((np.ones(len(links), dtype=np.int8), (links[:, 0], links[:, 1])),
+                   shape=(n, n))
+    _, labels = connected_components(m, directed=False)
+    return labels.astype(np.intp)
+
+
+def _groups(links: npt.NDArray[np.intp], tri_orient: npt.NDArray[np.int8],
+            good: npt.NDArray[np.bool_], n_corners: int) -> tuple[
+                npt.NDArray[np.intp], npt.NDArray[np.bool_], npt.NDArray[np.int8]]:
+    """Orientation groups of corners.
+
+    ``links`` (L, 2) are corner pairs at one welded vertex across paired edges;
+    ``tri_orient`` (F,) is 1 / 0 for orientation preserving / mirrored good triangles and -1
+    for the others; ``good`` (F,) marks triangles with a usable UV derivative.
+
+    Good corners linked to good corners of the same orientation form the groups (connected
+    components). A *group with any* triangle (non-degenerate, not good) joins the first group,
+    in the reference's order of creation (its first good corner), whose flood around a vertex
+    reaches it, and takes that group's orientation; through it a group can reach and absorb
+    more good corners. That part is order dependent, so it runs sequentially, but only over the
+    groups that touch such triangles.
+
+    Returns labels (3F,), ``in_group`` (3F,) bool (the corner belongs to a group) and the final
+    ``tri_orient``.
+    """
+    orient = tri_orient.copy()
+    corner_good = np.repeat(good, 3)
+    l0, l1 = links[:, 0], links[:, 1]
+    live = corner_good[l0] & corner_good[l1] & (orient[l0 // 3] == orient[l1 // 3])
+    labels = _components(n_corners, links[live])
+    in_group = corner_good.copy()
+    corner_any = np.repeat((orient < 0) & ~good, 3)
+    touch = corner_any[l0] | corner_any[l1]
+    if not touch.any():
+        return labels, in_group, orient
+    lk = links[touch]
+    lk = np.concatenate([lk, lk[:, ::-1]], axis=0)
+    lk = lk[np.argsort(lk[:, 0], kind="stable")]
+    adj: dict[int, list[int]] = {}
+    for c, d in lk.tolist():
+        adj.setdefault(c, []).append(d)
+    nl = int(labels.max(initial=-1)) + 1
+    big = np.iinfo(np.int64).max
+    key = np.full(nl, big, dtype=np.int64)
+    gc = np.flatnonzero(corner_good)
+    np.minimum.at(key, labels[gc], gc)
+    seeds: dict[int, list[int]] = {}
+    for c in np.unique(lk[:, 0]).tolist():
+        if corner_good[c]:
+            seeds.setdefault(int(labels[c]), []).append(c)
+    order = sorted(seeds, key=lambda lab: key[lab])
+    root: dict[int, int] = {}
+    any_group: dict[int, int] = {}
+    lab_list = labels
+    orient_l = orient.tolist()
+    good_l = good.tolist()
+    for lab in order:
+        if lab in root:
+            continue
+        root[lab] = lab
+        g_or = orient_l[seeds[lab][0] // 3]
+        stack = list(seeds[lab])
+        while stack:
+            c = stack.pop()
+            for d in adj.get(c, ()):
+                t = d // 3
+                if good_l[t]:
+                    l2 = int(lab_list[d])
+                    if l2 in root or orient_l[t] != g_or:
+                        continue
+                    root[l2] = lab
+                    stack.extend(seeds.get(l2, ()))
+                else:
+                    if d in any_group:
+                        continue
+                    if orient_l[t] < 0:
+                        orient_l[t] = g_or
+                    if orient_l[t] != g_or:
+                        continue
+                    any_group[d] = lab
+                    stack.append(d)
+    remap = np.arange(nl, dtype=np.intp)
+    if root:
+        remap[np.fromiter(root.keys(), dtype=np.intp)] = np.fromiter(root.values(), dtype=np.intp)
+    labels = remap[labels]
+    if any_group:
+        ac = np.fromiter(any_group.keys(), dtype=np.intp)
+        labels[ac] = np.fromiter(any_group.values(), dtype=np.intp)
+        in_group[ac] = True
+    orient = np.asarray(orient_l, dtype=np.int8)
+    return labels, in_group, orient
+
+
+def _subgroups(labels: npt.NDArray[np.intp], in_group: npt.NDArray[np.bool_],
+               corner_good: npt.NDArray[np.bool_], proj_s: npt.NDArray[np.float32],
+               weight: npt.NDArray[np.float32], proj_t: npt.NDArray[np.float32],
+               t: npt.NDArray[np.float64], valid: npt.NDArray[np.bool_],
+               keys: npt.NDArray[np.intp]) -> None:
+    """MikkTSpace's sub-groups, in place on ``t``, ``valid`` and ``keys``.
+
+    With the reference's default 180 degree threshold, two members of a group are kept apart
+    only when their projected u (or v) directions have a float32 cosine <= -1 (exactly
+    opposite to float precision). Such a pair needs ``|sum of the unit directions|`` <=
+    (members - 2) + a little, so only groups passing that test are examined, pairwise.
+    """
+    nl = int(labels.max(initial=-1)) + 1
+    g = corner_good & in_group
+    lab = labels[g]
+    m = np.bincount(lab, minlength=nl).astype(np.float64)
+    cand = np.zeros(nl, dtype=bool)
+    for vec in (proj_s, proj_t):
+        v = vec[g].astype(np.float64)
+        s = np.stack([np.bincount(lab, weights=v[:, k], minlength=nl) for k in range(3)], 1)
+        cand |= (np.sqrt(np.einsum("ij,ij->i", s, s)) <= m - 2 + 1e-3) & (m >= 2)
+    if not cand.any():
+        return
+    cand_lab = np.flatnonzero(cand)
+    corners = np.flatnonzero(in_group & cand[labels])
+    corners = corners[np.argsort(labels[corners], kind="stable")]
+    bounds = np.searchsorted(labels[corners], cand_lab)
+    ends = np.searchsorted(labels[corners], cand_lab, side="right")
+    next_key = int(keys.max(initial=0)) + 1
+    for b, e in zip(bounds.tolist(), ends.tolist(), strict=True):
+        mem = corners[b:e]
+        gd = corner_good[mem]
+        ps, pt = proj_s[mem], proj_t[mem]
+        cos_s = (ps[:, None, 0] * ps[None, :, 0] + ps[:, None, 1] * ps[None, :, 1]) \
+            + ps[:, None, 2] * ps[None, :, 2]
+        cos_t = (pt[:, None, 0] * pt[None, :, 0] + pt[:, None, 1] * pt[None, :, 1]) \
+            + pt[:, None, 2] * pt[None, :, 2]
+        anyw = ~gd[:, None] | ~gd[None, :]
+        compat = anyw | ((cos_s > -1) & (cos_t > -1))
+        if compat.all():
+            continue
+        rows, inv = np.unique(compat, axis=0, return_inverse=True)
+        contrib = (weight[mem, None] * ps).astype(np.float64) * gd[:, None]
+        acc = (rows.astype(np.float64) @ contrib).astype(np.float32)
+        ok = np.any(np.abs(acc) > _FLT_MIN, axis=1)
+        tt = _normalize32(acc).astype(np.float64)
+        inv = inv.reshape(-1)
+        t[mem] = tt[inv]
+        valid[mem] = ok[inv]
+        keys[mem] = next_key + inv
+        next_key += len(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# the methods
+
+
+def compute_corner_frames(
+    positions: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    uvs: npt.ArrayLike,
+    triangles: npt.ArrayLike,
+    *,
+    method: str = DEFAULT_METHOD,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.intp], dict[str, Any]]:
+    """Tangent frames at every face corner.
+
+    Parameters
+    ----------
+    positions : (V, 3) float
+    normals : (V, 3) float
+        Need not be unit length (a unit copy is used); zero-length ones are treated as +Z.
+    uvs : (V, 2) float
+        v up (OBJ / Blender convention).
+    triangles : (F, 3) int
+        Vertex indices, counter-clockwise seen from the front.
+    method : {"mikktspace", "lengyel", "face"}
+        ``mikktspace``: per-corner MikkTSpace frames. ``lengyel``: per-vertex sum of the
+        unnormalised UV derivatives of the faces around each vertex (no orientation split).
+        ``face``: each triangle's own UV derivative direction at its corners (flat).
+
+    Returns
+    -------
+    frames : (F, 3, 4) float32
+        Per corner ``(Tx, Ty, Tz, w)``: unit ``T`` orthogonal to the unit corner normal, and
+        ``w = +-1`` (bitangent ``B = w * cross(N, T)``).
+    keys : (F, 3) intp
+        Corners with equal keys at one vertex share a frame (exactly equal values); used to
+        split vertices only where needed.
+    report : dict
+        Counts: ``triangles``, ``mirrored_triangles``, ``degenerate_triangles`` (zero area in
+        3D or in UV), ``fallback_frames`` (corners whose frame came from the fallback),
+        ``fallback_from_neighbours``, ``fallback_from_axes``, ``zero_normals``.
+
+    Notes
+    -----
+    Fallback, for corners where the method gives no valid frame: first the frame of the
+    earliest corner with a valid frame at the same welded vertex (same position, normal and
+    uv); else the mean of the valid frames at the other corners of the same triangle, projected
+    onto this corner's plane, with their sign; else the triangle's own +u direction projected
+    onto the plane, sign from its UV orientation; else the world axis least aligned with the
+    normal, projected onto the plane, with ``w = +1``.
+
+    Examples
+    --------
+    A quad in the xy plane with identity UVs has tangent +x and w = +1 everywhere:
+
+    >>> p = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    >>> n = [[0, 0, 1]] * 4
+    >>> uv = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    >>> frames, _, rep = compute_corner_frames(p, n, uv, [[0, 1, 2], [0, 2, 3]])
+    >>> frames.reshape(-1, 4).round(6).tolist()[0], rep["fallback_frames"]
+    ([1.0, 0.0, 0.0, 1.0], 0)
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown tangent method {method!r}; choose one of {', '.join(METHODS)}")
+    pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=np.float32).reshape(-1, 3)
+    uv = np.asarray(uvs, dtype=np.float32).reshape(-1, 2)
+    tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
+    nf = len(tri)
+    nc = 3 * nf
+    corner_v = tri.ravel()
+
+    n_unit_v, zero_normals = _unit_normals(nrm)
+    n_c = n_unit_v[corner_v]  # (3F, 3) unit corner normals, float64
+
+    p_c32 = pos[tri]  # (F, 3, 3)
+    terms = _triangle_terms(p_c32, uv[tri])
+    area, vos, orient_tri = terms["area"], terms["vos"], terms["orient"]
+    degenerate_pos = (
+        np.all(p_c32[:, 0] == p_c32[:, 1], axis=1)
+        | np.all(p_c32[:, 0] == p_c32[:, 2], axis=1)
+        | np.all(p_c32[:, 1] == p_c32[:, 2], axis=1)
+    )
+    good = terms["good"] & ~degenerate_pos
+    p64 = p_c32.astype(np.float64)
+    cross = np.cross(p64[:, 1] - p64[:, 0], p64[:, 2] - p64[:, 0])
+    zero_area_3d = np.einsum("ij,ij->i", cross, cross) == 0.0
+    zero_area_uv = ~(np.abs(area) > _FLT_MIN)
+
+    t = np.zeros((nc, 3), dtype=np.float64)
+    w = np.ones(nc, dtype=np.float64)
+    valid = np.zeros(nc, dtype=bool)
+    keys = np.arange(nc, dtype=np.intp)
+    wid, n_weld = weld_vertices(pos, nrm, uv)
+    wcorner = wid[corner_v]
+    vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
+
+    if method == "mikktspace":
+        live = ~degenerate_pos
+        pairs = _pair_edges(wid[tri], live)
+        links = _corner_links(pairs)
+        tri_orient = np.where(good, orient_tri.astype(np.int8), np.int8(-1))
+        labels, in_group, tri_orient = _groups(links, tri_orient, good, nc)
+        nrm_c = nrm[corner_v]
+        angle = _corner_angles32(p_c32, nrm_c)
+        proj = _normalize32(_project32(np.repeat(vos, 3, axis=0), nrm_c))
+        weight = np.where(np.repeat(good, 3), angle, np.float32(0))
+        nl = labels.max(initial=-1) + 1
+        # float32 terms as the reference forms them, summed exactly (float64) then rounded
+        acc = np.stack([np.bincount(labels, weights=(weight * proj[:, k]).astype(np.float64),
+                                    minlength=nl) for k in range(3)], axis=1)
+        acc32 = acc.astype(np.float32)
+        gok = np.any(np.abs(acc32) > _FLT_MIN, axis=1)
+        gt = _normalize32(acc32).astype(np.float64)
+        corner_orient = np.repeat(tri_orient, 3)
+        t = gt[labels]
+        valid_c = np.ones(nc, dtype=bool)
+        keys = labels.copy()
+        _subgroups(labels, in_group, np.repeat(good, 3), proj, weight,
+                   _normalize32(_project32(np.repeat(terms["vot"], 3, axis=0), nrm_c)),
+                   t, valid_c, keys)
+        w = np.where(corner_orient == 1, 1.0, -1.0)
+        valid = in_group & gok[labels] & np.repeat(live, 3) & valid_c
+        # Degenerate triangles copy the frame of the earliest corner of a non-degenerate
+        # triangle at the same welded vertex (the reference's rule).
+        deg_c = np.repeat(degenerate_pos, 3)
+        if deg_c.any():
+            first = np.full(n_weld, nc, dtype=np.intp)
+            live_c = np.flatnonzero(~deg_c)
+            np.minimum.at(first, wcorner[live_c], live_c)
+            dc = np.flatnonzero(deg_c)
+            src = first[wcorner[dc]]
+            has = src < nc
+            dc, src = dc[has], src[has]
+            t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
+    elif method == "face":
+        t, ok = _normalize64(_project(vos_c, n_c))
+        w = np.where(np.repeat(orient_tri, 3), 1.0, -1.0)
+        valid = ok & np.repeat(good, 3)
+        keys = np.arange(nc, dtype=np.intp)
+    else:  # lengyel
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            r = 1.0 / area.astype(np.float64)
+            d1 = p64[:, 1] - p64[:, 0]
+            d2 = p64[:, 2] - p64[:, 0]
+            t_uv = uv[tri].astype(np.float64)
+            s1 = t_uv[:, 1, 0] - t_uv[:, 0, 0]
+            t1 = t_uv[:, 1, 1] - t_uv[:, 0, 1]
+            s2 = t_uv[:, 2, 0] - t_uv[:, 0, 0]
+            t2 = t_uv[:, 2, 1] - t_uv[:, 0, 1]
+            sdir = (t2[:, None] * d1 - t1[:, None] * d2) * r[:, None]
+            tdir = (s1[:, None] * d2 - s2[:, None] * d1) * r[:, None]
+        fin = np.isfinite(sdir).all(1) & np.isfinite(tdir).all(1) & ~zero_area_uv
+        sdir[~fin] = 0.0
+        tdir[~fin] = 0.0
+        nv = len(pos)
+        tan1 = np.stack([np.bincount(corner_v, weights=np.repeat(sdir[:, k], 3), minlength=nv)
+                         for k in range(3)], axis=1)
+        tan2 = np.stack([np.bincount(corner_v, weights=np.repeat(tdir[:, k], 3), minlength=nv)
+                         for k in range(3)], axis=1)
+        tv, okv = _normalize64(_project(tan1, n_unit_v))
+        wv = np.where(np.einsum("ij,ij->i", np.cross(n_unit_v, tan1), tan2) < 0, -1.0, 1.0)
+        t, w, valid = tv[corner_v], wv[corner_v], okv[corner_v]
+        keys = corner_v.copy()
+
+    # A frame must be unit, orthogonal to the corner normal and finite.
+    valid &= np.isfinite(t).all(axis=1)
+    n_fallback = int(nc - valid.sum())
+    from_neigh = 0
+    from_axes = 0
+    if n_fallback:
+        t, w, keys, from_neigh, from_axes = _fallback(
+            t, w, keys, valid, n_c, wcorner, n_weld, vos_c, area, nf)
+
+    # Final projection onto the corner normal in float64, then float32.
+    t, _ = _normalize64(_project(t, n_c), eps=0.0)
+    frames = np.empty((nc, 4), dtype=np.float32)
+    frames[:, :3] = t
+    frames[:, 3] = w
+    report = {
+        "method": method,
+        "triangles": nf,
+        "mirrored_triangles": int(np.sum((area < 0) & ~degenerate_pos & ~zero_area_uv)),
+        "degenerate_triangles": int(np.sum(zero_area_3d | zero_area_uv | degenerate_pos)),
+        "fallback_frames": n_fallback,
+        "fallback_from_neighbours": from_neigh,
+        "fallback_from_axes": from_axes,
+        "zero_normals": zero_normals,
+    }
+    return frames.reshape(nf, 3, 4), keys.reshape(nf, 3), report
+
+
+def _fallback(t: npt.NDArray[np.float64], w: npt.NDArray[np.float64], keys: npt.NDArray[np.intp],
+              valid: npt.NDArray[np.bool_], n_c: npt.NDArray[np.float64],
+              wcorner: npt.NDArray[np.intp], n_weld: int, vos_c: npt.NDArray[np.float64],
+              area: npt.NDArray[np.float32], nf: int) -> tuple[Any, Any, Any, int, int]:
+    """Replace the frames of corners where ``valid`` is False (see compute_corner_frames)."""
+    nc = len(t)
+    t = t.copy()
+    w = w.copy()
+    keys = keys.copy()
+    bad = np.flatnonzero(~valid)
+    unique_key = keys.max(initial=0) + 1 + np.arange(nc)  # keys no valid corner uses
+    # 1. the earliest valid corner at the same welded vertex
+    first = np.full(n_weld, nc, dtype=np.intp)
+    vc = np.flatnonzero(valid)
+    np.minimum.at(first, wcorner[vc], vc)
+    src = first[wcorner[bad]]
+    has = src < nc
+    b1, s1 = bad[has], src[has]
+    t[b1], w[b1], keys[b1] = t[s1], w[s1], keys[s1]
+    done = np.zeros(nc, dtype=bool)
+    done[b1] = True
+    # 2. the other corners of the same triangle
+    rest = bad[~has]
+    n_neigh = len(b1)
+    if len(rest):
+        tri_i = rest // 3
+        vt = valid.reshape(nf, 3)[tri_i]  # (R, 3)
+        tt = t.reshape(nf, 3, 3)[tri_i] * vt[..., None]
+        acc, ok = _normalize64(_project(tt.sum(axis=1), n_c[rest]))
+        ww = (w.reshape(nf, 3)[tri_i] * vt).sum(axis=1)
+        ok &= vt.any(axis=1)
+        b2 = rest[ok]
+        t[b2] = acc[ok]
+        w[b2] = np.where(ww[ok] < 0, -1.0, 1.0)
+        keys[b2] = unique_key[b2]
+        n_neigh += len(b2)
+        rest = rest[~ok]
+    # 3. the triangle's own +u direction; 4. the world axis least aligned with the normal
+    n_axes = len(rest)
+    if len(rest):
+        tu, ok = _normalize64(_project(vos_c[rest], n_c[rest]), eps=1e-6)
+        ok &= np.abs(area[rest // 3]) > _FLT_MIN
+        ax = _fallback_axis(n_c[rest])
+        t[rest] = np.where(ok[:, None], tu, ax)
+        w[rest] = np.where(ok & (area[rest // 3] < 0), -1.0, 1.0)
+        keys[rest] = unique_key[rest]
+    return t, w, keys, n_neigh, n_axes
+
+
+def compute_tangents(
+    positions: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    uvs: npt.ArrayLike,
+    triangles: npt.ArrayLike,
+    *,
+    method: str = DEFAULT_METHOD,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.intp], npt.NDArray[np.intp], dict[str, Any]]:
+    """Per-vertex tangents, splitting vertices only where their corners need different frames.
+
+    Parameters
+    ----------
+    positions, normals, uvs, triangles
+        As in :func:`compute_corner_frames`.
+    method : {"mikktspace", "lengyel", "face"}
+
+    Returns
+    -------
+    tangents : (V2, 4) float32
+        Per output vertex ``(Tx, Ty, Tz, w)``.
+    source : (V2,) intp
+        The input vertex each output vertex copies (``source[:V] == arange(V)``; split copies
+        follow).
+    triangles : (F, 3) intp
+        The triangles, indexing output vertices.
+    report : dict
+        :func:`compute_corner_frames`'s report plus ``vertices_in``, ``vertices_out`` and
+        ``seams_split`` (vertices added).
+
+    Examples
+    --------
+    >>> p = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    >>> tang, src, tri, rep = compute_tangents(p, [[0, 0, 1]] * 4,
+    ...                                        [[0, 0], [1, 0], [1, 1], [0, 1]],
+    ...                                        [[0, 1, 2], [0, 2, 3]])
+    >>> tang.tolist()[2], rep["seams_split"]
+    ([1.0, 0.0, 0.0, 1.0], 0)
+    """
+    pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+    frames, keys, report = compute_corner_frames(positions, normals, uvs, triangles,
+                                                 method=method)
+    tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
+    nv = len(pos)
+    cv = tri.ravel()
+    k = keys.ravel().astype(np.int64)
+    fr = frames.reshape(-1, 4)
+    first = np.full(nv, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(first, cv, k)
+    split = k != first[cv]
+    new_tri = cv.copy()
+    src_extra = np.zeros(0, dtype=np.intp)
+    tangents = np.zeros((nv, 4), dtype=np.float32)
+    tangents[:, 0] = 1.0  # unreferenced vertices: replaced below
+    tangents[:, 3] = 1.0
+    keep = np.flatnonzero(~split)
+    tangents[cv[keep]] = fr[keep]
+    if split.any():
+        sc = np.flatnonzero(split)
+        pair = cv[sc].astype(np.int64) * (k.max() + 1) + k[sc]
+        upair, first_idx, inv = np.unique(pair, return_index=True, return_inverse=True)
+        new_tri[sc] = nv + inv.reshape(-1)
+        src_extra = cv[sc[first_idx]]
+        tangents = np.concatenate([tangents, fr[sc[first_idx]]], axis=0)
+    unused = np.ones(nv, dtype=bool)
+    unused[cv] = False
+    if unused.any():
+        n_u, _ = _unit_normals(np.asarray(normals, dtype=np.float32).reshape(-1, 3)[unused])
+        tangents[np.flatnonzero(unused), :3] = _fallback_axis(n_u)
+    source = np.concatenate([np.arange(nv, dtype=np.intp), src_extra])
+    report = {**report, "vertices_in": nv, "vertices_out": len(source),
+              "seams_split": len(src_extra)}
+    return tangents, source, new_tri.reshape(-1, 3), report
+
+
+def mesh_with_tangents(mesh: Mesh, *, method: str = DEFAULT_METHOD) -> tuple[Mesh, dict[str, Any]]:
+    """The mesh with per-vertex tangents, split where corners of one vertex need other frames.
+
+    Each part of the mesh (a glTF primitive) is computed on its own, as a renderer would.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Must have ``uvs``; normals are computed (smooth) by :class:`~nmbake.mesh.Mesh` when the
+        file has none.
+    method : {"mikktspace", "lengyel", "face"}
+
+    Returns
+    -------
+    mesh : Mesh
+        With ``tangents`` (V2, 4) float32 and vertices split; ``source_vertex`` maps each
+        vertex to the input file's vertex.
+    report : dict
+        Counts (see :func:`compute_tangents`), ``uv_charts`` and ``seconds``.
+    """
+    from nmbake.mesh import split_parts
+
+    if mesh.uvs is None:
+        raise ValueError("mesh has no UVs")
+    if mesh.normals is None:
+        raise ValueError("mesh has no normals")
+    start = time.perf_counter()
+    results = []
+    for part in split_parts(mesh):
+        tang, src, tri, rep = compute_tangents(part.positions, part.normals, part.uvs,
+                                               part.triangles, method=method)
+        rep["uv_charts"] = count_uv_charts(part.positions, part.uvs, part.triangles)
+        results.append((part, tang, src, tri, rep))
+    from nmbake.mesh import join_parts
+
+    parts = [p.take_vertices(src, tri, tangents=tang) for p, tang, src, tri, _ in results]
+    out = join_parts(parts, like=mesh)
+    summed: dict[str, Any] = {}
+    for *_, rep in results:
+        for key, value in rep.items():
+            if isinstance(value, int | np.integer):
+                summed[key] = summed.get(key, 0) + int(value)
+    summed = {"method": method, **summed, "parts": len(results),
+              "seconds": round(time.perf_counter() - start, 4)}
+    return replace(out), summed
+
+
+def count_uv_charts(positions: npt.ArrayLike, uvs: npt.ArrayLike,
+                    triangles: npt.ArrayLike) -> int:
+    """Number of UV charts: triangles connected through edges whose end points have the same
+    position and uv on both sides.
+
+    Examples
+    --------
+    >>> count_uv_charts([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+    ...                 [[0, 0], [1, 0], [0, 1], [1, 1]], [[0, 1, 2], [1, 3, 2]])
+    1
+    """
+    tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
+    if len(tri) == 0:
+        return 0
+    wid, _ = weld_vertices(positions, uvs)
+    wt = wid[tri]
+    a = wt.ravel().astype(np.int64)
+    b = np.roll(wt, -1, axis=1).ravel().astype(np.int64)
+    nw = int(wid.max()) + 1
+    key = np.minimum(a, b) * nw + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = np.flatnonzero(ks[1:] == ks[:-1])
+    fa = order[same] // 3
+    fb = order[same + 1] // 3
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = coo_matrix((np.ones(len(fa), dtype=np.int8), (fa, fb)), shape=(len(tri), len(tri)))
+    n, _ = connected_components(m, directed=False)
+    return int(n)
