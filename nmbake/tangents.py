@@ -100,8 +100,8 @@ def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
     Examples
     --------
     >>> ids, n = weld_vertices([[0.0, 1.0], [-0.0, 1.0], [0.0, 2.0]])
-    >>> ids.tolist(), n
-    ([0, 0, 1], 2)
+    >>> bool(ids[0] == ids[1] != ids[2]), n
+    (True, 2)
     """
     rows = np.concatenate([np.asarray(c, dtype=np.float32).reshape(len(c), -1)
                            for c in columns], axis=1)

@@ -1,0 +1,335 @@
+"""The mesh nmbake works on: flat per-vertex arrays and a triangle index buffer.
+
+A vertex here is what a renderer calls one: a position together with its normal and uv. Two
+vertices that share a position but differ in normal or uv are separate rows and stay separate;
+nothing is merged. Polygons with more than three corners are triangulated once, by one rule
+(:func:`fan_triangulate`): a face with corners ``c0 .. c(k-1)`` becomes the triangles
+``(c0, ci, c(i+1))`` for ``i = 1 .. k-2``, in the file's order. That triangulation is what is
+written out with the tangents (and it is the one the MikkTSpace reference data used).
+
+No file access here: :mod:`nmbake.io.meshes` reads and writes files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from nmbake.errors import InputError
+
+_SHOW = 5
+# How many offending indices an error message lists: enough to find them, short enough for
+# one line.
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh as flat arrays.
+
+    Attributes
+    ----------
+    positions : (V, 3) float32
+    triangles : (F, 3) int64
+        Counter-clockwise vertex indices.
+    normals : (V, 3) float32 or None
+    uvs : (V, 2) float32 or None
+        ``v`` points up (OBJ and Blender convention); glTF's ``1 - v`` is converted at the
+        glTF boundary only.
+    tangents : (V, 4) float32 or None
+        ``(Tx, Ty, Tz, w)``, unit ``T``, ``w = +-1``.
+    source_vertex : (V,) int64 or None
+        For each vertex, the row of the file's vertex table it copies (vertices split at seams
+        repeat a row); lets a writer carry over attributes nmbake does not model.
+    parts : tuple of (int, int)
+        ``(vertices, triangles)`` per part (one per glTF primitive) in order; empty for a
+        single part.
+    normals_generated : bool
+        True when the file had no normals and smooth ones were computed.
+    normals_repaired : int
+        How many zero-length normals of the file were replaced by smooth normals (a normal
+        must have a direction: glTF requires unit normals).
+    source : object
+        Opaque handle of the file it came from (the glTF document), used by the writer to keep
+        nodes, materials and textures.
+    """
+
+    positions: npt.NDArray[np.float32]
+    triangles: npt.NDArray[np.int64]
+    normals: npt.NDArray[np.float32] | None = None
+    uvs: npt.NDArray[np.float32] | None = None
+    tangents: npt.NDArray[np.float32] | None = None
+    source_vertex: npt.NDArray[np.int64] | None = None
+    parts: tuple[tuple[int, int], ...] = ()
+    normals_generated: bool = False
+    normals_repaired: int = 0
+    source: Any = dataclasses.field(default=None, repr=False)
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertices V."""
+        return int(len(self.positions))
+
+    @property
+    def n_triangles(self) -> int:
+        """Number of triangles F."""
+        return int(len(self.triangles))
+
+    def replace(self, **changes: Any) -> Mesh:
+        """A copy with ``changes`` applied (not re-checked)."""
+        return dataclasses.replace(self, **changes)
+
+    def take_vertices(self, index: npt.ArrayLike, triangles: npt.ArrayLike, *,
+                      tangents: npt.ArrayLike | None = None) -> Mesh:
+        """A mesh whose vertex ``i`` copies vertex ``index[i]`` of this one.
+
+        Parameters
+        ----------
+        index : (V2,) int
+        triangles : (F2, 3) int
+            Indices into the new vertex table.
+        tangents : (V2, 4) float, optional
+
+        Examples
+        --------
+        >>> m = make_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+        >>> m.take_vertices([0, 1, 2, 2], [[0, 1, 3]]).n_vertices
+        4
+        """
+        idx = np.asarray(index, dtype=np.int64)
+        src = idx if self.source_vertex is None else self.source_vertex[idx]
+        return dataclasses.replace(
+            self,
+            positions=self.positions[idx],
+            triangles=np.asarray(triangles, dtype=np.int64).reshape(-1, 3),
+            normals=None if self.normals is None else self.normals[idx],
+            uvs=None if self.uvs is None else self.uvs[idx],
+            tangents=(None if tangents is None
+                      else np.asarray(tangents, dtype=np.float32).reshape(-1, 4)),
+            source_vertex=src,
+            parts=(),
+        )
+
+
+def _where(mask: npt.NDArray[np.bool_]) -> str:
+    idx = np.flatnonzero(mask)
+    shown = ", ".join(str(i) for i in idx[:_SHOW])
+    return shown + (", ..." if len(idx) > _SHOW else "")
+
+
+def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, count: int | None,
+              ) -> npt.NDArray[np.float32] | None:
+    if value is None:
+        return None
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 0 and count == 0:
+        return np.zeros((0, width), dtype=np.float32)
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise InputError(f"{name}: {what} must have {width} components per vertex, got shape "
+                         f"{arr.shape}; fix or re-export the file")
+    if count is not None and len(arr) != count:
+        raise InputError(f"{name}: {len(arr)} {what} for {count} vertices; each vertex needs "
+                         f"one, re-export the file with matching {what}")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise InputError(f"{name}: {int(bad.sum())} {what} are NaN or infinite (vertices "
+                         f"{_where(bad)}); fix them in the source file")
+    with np.errstate(over="ignore"):
+        out = arr.astype(np.float32)
+    bad = ~np.isfinite(out).all(axis=1)
+    if bad.any():
+        raise InputError(f"{name}: {int(bad.sum())} {what} overflow float32 (vertices "
+                         f"{_where(bad)}); rescale the mesh")
+    return out
+
+
+def make_mesh(
+    positions: npt.ArrayLike,
+    triangles: npt.ArrayLike,
+    *,
+    normals: npt.ArrayLike | None = None,
+    uvs: npt.ArrayLike | None = None,
+    tangents: npt.ArrayLike | None = None,
+    name: str = "mesh",
+    compute_normals: bool = True,
+    **extra: Any,
+) -> Mesh:
+    """A checked :class:`Mesh` from arrays.
+
+    Parameters
+    ----------
+    positions : (V, 3) float
+    triangles : (F, 3) int
+    normals : (V, 3) float, optional
+        When absent and ``compute_normals``, smooth area- and angle-weighted normals are
+        computed and ``normals_generated`` is set.
+    uvs : (V, 2) float, optional
+    tangents : (V, 4) float, optional
+    name : str
+        Names the input in error messages (the file name).
+    compute_normals : bool
+    **extra
+        Other :class:`Mesh` fields (``source``, ``parts``, ``source_vertex``).
+
+    Raises
+    ------
+    InputError
+        No vertices or faces, non-finite values (with count and where), wrong lengths or
+        indices out of range.
+
+    Examples
+    --------
+    >>> m = make_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> m.normals.tolist(), m.normals_generated
+    ([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]], True)
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.size == 0:
+        raise InputError(f"{name}: the mesh has no vertices; export a mesh with faces")
+    pos32 = _as_float(name, "positions", pos.reshape(len(pos), -1) if pos.ndim == 2 else pos,
+                      3, None)
+    assert pos32 is not None
+    nv = len(pos32)
+    tri = np.asarray(triangles)
+    if tri.size == 0:
+        raise InputError(f"{name}: the mesh has no faces (only points or lines); nmbake needs "
+                         "triangles or polygons, export the surface")
+    if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
+        raise InputError(f"{name}: triangles must be (F, 3) integers, got shape {tri.shape}")
+    tri = tri.astype(np.int64)
+    out = (tri < 0) | (tri >= nv)
+    if out.any():
+        rows = out.any(axis=1)
+        raise InputError(f"{name}: {int(rows.sum())} faces use vertex indices outside 0..{nv - 1}"
+                         f" (faces {_where(rows)}); the file is corrupt, re-export it")
+    nrm = _as_float(name, "normals", normals, 3, nv)
+    uv = _as_float(name, "uvs", uvs, 2, nv)
+    tan = _as_float(name, "tangents", tangents, 4, nv)
+    generated = False
+    repaired = 0
+    if nrm is None and compute_normals:
+        nrm = smooth_normals(pos32, tri)
+        generated = True
+    elif nrm is not None:
+        zero = ~(np.einsum("ij,ij->i", nrm, nrm) > 0)
+        if zero.any():
+            nrm = nrm.copy()
+            nrm[zero] = smooth_normals(pos32, tri)[zero]
+            repaired = int(zero.sum())
+    return Mesh(positions=pos32, triangles=tri, normals=nrm, uvs=uv, tangents=tan,
+                normals_generated=generated, normals_repaired=repaired, **extra)
+
+
+def smooth_normals(positions: npt.ArrayLike, triangles: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Smooth vertex normals, each face weighted by its area times the corner angle.
+
+    Parameters
+    ----------
+    positions : (V, 3) float
+    triangles : (F, 3) int
+
+    Returns
+    -------
+    normals : (V, 3) float32
+        Unit; +Z for vertices no face with non-zero area touches.
+
+    Examples
+    --------
+    >>> smooth_normals([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])[0].tolist()
+    [0.0, 0.0, 1.0]
+    """
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    c = p[tri]
+    face = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])  # length = 2 * area
+    e1 = np.roll(c, -1, axis=1) - c
+    e2 = np.roll(c, 1, axis=1) - c
+    l1 = np.linalg.norm(e1, axis=2)
+    l2 = np.linalg.norm(e2, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cosang = np.einsum("fck,fck->fc", e1, e2) / (l1 * l2)
+    angle = np.arccos(np.clip(np.nan_to_num(cosang, nan=1.0), -1.0, 1.0))
+    w = (angle[:, :, None] * face[:, None, :]).reshape(-1, 3)
+    v = tri.ravel()
+    acc = np.stack([np.bincount(v, weights=w[:, k], minlength=len(p)) for k in range(3)], 1)
+    length = np.linalg.norm(acc, axis=1)
+    ok = length > 0
+    out = np.zeros_like(acc)
+    out[:, 2] = 1.0
+    out[ok] = acc[ok] / length[ok, None]
+    return out.astype(np.float32)
+
+
+def fan_triangulate(sizes: npt.ArrayLike, corners: npt.ArrayLike) -> npt.NDArray[np.int64]:
+    """Triangulate polygons by fans: corners ``c0..c(k-1)`` give ``(c0, ci, ci+1)``.
+
+    Parameters
+    ----------
+    sizes : (P,) int
+        Corners per polygon (>= 3).
+    corners : (sum(sizes),) int
+        The polygons' corner values (vertex indices), polygon after polygon.
+
+    Returns
+    -------
+    triangles : (sum(sizes - 2), 3) int64
+        In polygon order, and within a polygon in order of ``i``.
+
+    Examples
+    --------
+    >>> fan_triangulate([4, 3], [0, 1, 2, 3, 4, 5, 6]).tolist()
+    [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
+    """
+    k = np.asarray(sizes, dtype=np.int64)
+    c = np.asarray(corners, dtype=np.int64)
+    start = np.concatenate([[0], np.cumsum(k)[:-1]])
+    ntri = k - 2
+    owner = np.repeat(np.arange(len(k)), ntri)
+    first = np.concatenate([[0], np.cumsum(ntri)[:-1]])
+    i = np.arange(int(ntri.sum())) - first[owner] + 1
+    base = start[owner]
+    return np.stack([c[base], c[base + i], c[base + i + 1]], axis=1)
+
+
+def split_parts(mesh: Mesh) -> list[Mesh]:
+    """The mesh's parts (glTF primitives) as separate meshes, each indexed from 0."""
+    if len(mesh.parts) <= 1:
+        return [mesh.replace(parts=())]
+    out = []
+    v0 = t0 = 0
+    for nv, nt in mesh.parts:
+        tri = mesh.triangles[t0:t0 + nt] - v0
+        sl = slice(v0, v0 + nv)
+        out.append(mesh.replace(
+            positions=mesh.positions[sl], triangles=tri,
+            normals=None if mesh.normals is None else mesh.normals[sl],
+            uvs=None if mesh.uvs is None else mesh.uvs[sl],
+            tangents=None if mesh.tangents is None else mesh.tangents[sl],
+            source_vertex=(np.arange(v0, v0 + nv, dtype=np.int64) if mesh.source_vertex is None
+                           else mesh.source_vertex[sl]),
+            parts=()))
+        v0 += nv
+        t0 += nt
+    return out
+
+
+def join_parts(parts: list[Mesh], *, like: Mesh) -> Mesh:
+    """Concatenate ``parts`` into one mesh with ``parts`` set; other fields from ``like``."""
+    if len(parts) == 1:
+        return parts[0].replace(parts=like.parts and ((parts[0].n_vertices,
+                                                       parts[0].n_triangles),),
+                                source=like.source, normals_generated=like.normals_generated)
+    offs = np.cumsum([0] + [p.n_vertices for p in parts])[:-1]
+
+    def cat(attr: str) -> Any:
+        vals = [getattr(p, attr) for p in parts]
+        return None if any(v is None for v in vals) else np.concatenate(vals)
+
+    return like.replace(
+        positions=cat("positions"),
+        triangles=np.concatenate([p.triangles + o for p, o in zip(parts, offs, strict=True)]),
+        normals=cat("normals"), uvs=cat("uvs"), tangents=cat("tangents"),
+        source_vertex=cat("source_vertex"),
+        parts=tuple((p.n_vertices, p.n_triangles) for p in parts))
