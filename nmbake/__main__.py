@@ -1,0 +1,5 @@
+"""``python -m nmbake`` runs the command line."""
+
+from nmbake.cli import main
+
+main()

@@ -1,0 +1,168 @@
+"""The ``nmbake`` command line: a click group whose commands chain.
+
+Each command turns its flags into keyword options, and returns a :data:`~nmbake.pipeline.Step`;
+the group runs the steps in order on one :class:`~nmbake.pipeline.Asset`. Core errors are
+translated here, once: one line on stderr and the exit code the error carries.
+
+Commands import the heavy modules (numpy work, OpenImageIO, trimesh) inside their steps, so
+``nmbake --help`` and start-up stay fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import click
+
+from nmbake import __version__
+from nmbake.errors import NmbakeError
+
+EXIT_OK, EXIT_VALIDATION, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+
+
+@dataclasses.dataclass
+class Settings:
+    """Global flags, kept on the click context for every command of a chain."""
+
+    json: bool = False
+    quiet: bool = False
+    debug: bool = False
+
+    @property
+    def show_progress(self) -> bool:
+        # Progress bars only for a person watching: never with --json/--quiet or into a pipe.
+        return not (self.json or self.quiet) and sys.stdout.isatty()
+
+
+def settings() -> Settings:
+    """The global :class:`Settings` of the running command."""
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return Settings()
+    root = ctx.find_root()
+    obj = root.obj
+    return obj if isinstance(obj, Settings) else Settings()
+
+
+@contextmanager
+def progress(label: str, total: int) -> Iterator[Callable[[int], None] | None]:
+    """A callback advancing a progress bar by n units, or None when no bar is shown."""
+    if not settings().show_progress or total <= 1:
+        yield None
+        return
+    with click.progressbar(length=total, label=label, file=sys.stderr) as bar:
+        yield bar.update
+
+
+def say(message: str) -> None:
+    """Print a human-readable line (to stdout), unless --quiet or --json."""
+    s = settings()
+    if not (s.quiet or s.json):
+        click.echo(message)
+
+
+class ChainCommand(click.Command):
+    """A chained subcommand whose options may follow its arguments.
+
+    click parses chained subcommands without interspersed options, so ``height2normal h.png
+    -o n.png`` would fail. Here each subcommand takes the arguments up to the next word that
+    names a command (and is not the value of an option), and parses those freely.
+    """
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        group = ctx.parent.command if ctx.parent is not None else None
+        names = set(group.commands) if isinstance(group, click.Group) else set()
+        valued = {
+            opt
+            for p in self.params
+            if isinstance(p, click.Option) and not p.is_flag and not p.count
+            for opt in (*p.opts, *p.secondary_opts)
+        }
+        cut = len(args)
+        for i, token in enumerate(args):
+            if token in names and not (i > 0 and args[i - 1] in valued):
+                cut = i
+                break
+        ctx.allow_interspersed_args = True
+        super().parse_args(ctx, args[:cut])
+        ctx.args = [*ctx.args, *args[cut:]]
+        return ctx.args
+
+
+class ChainGroup(click.Group):
+    command_class = ChainCommand
+
+
+EPILOG = """\b
+Examples:
+  nmbake height2normal rock_h.png -o rock_n.png
+  nmbake --json height2normal h.exr -o n.png --bits 16
+  nmbake unwrap crate.obj tangents -o crate.glb
+"""
+
+
+@click.group(
+    cls=ChainGroup,
+    chain=True,
+    epilog=EPILOG,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON report of every step.")
+@click.option("--quiet", "-q", is_flag=True, help="Print nothing but errors.")
+@click.option("--debug", is_flag=True, help="Show tracebacks for errors.")
+@click.version_option(__version__, prog_name="nmbake")
+@click.pass_context
+def cli(ctx: click.Context, as_json: bool, quiet: bool, debug: bool) -> None:
+    """Bake tangent-space normal maps: height maps, MikkTSpace tangents, validation.
+
+    Commands chain: a command given no input takes what the one before produced.
+    """
+    ctx.obj = Settings(json=as_json, quiet=quiet, debug=debug)
+
+
+@cli.result_callback()
+@click.pass_context
+def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
+    from nmbake.pipeline import jsonable, run_chain
+
+    s = settings()
+    asset = None
+    try:
+        asset = run_chain(list(steps))
+    except NmbakeError as exc:
+        if s.debug:
+            traceback.print_exc()
+        click.echo(f"nmbake: error: {exc}", err=True)
+        ctx.exit(exc.exit_code)
+    except MemoryError:
+        click.echo("nmbake: error: out of memory; try a smaller input", err=True)
+        ctx.exit(EXIT_FAILED)
+    if s.json:
+        click.echo(json.dumps({"version": __version__, "steps": jsonable(list(asset.reports))},
+                              indent=2))
+    if asset.failed_validation:
+        ctx.exit(EXIT_VALIDATION)
+
+
+def main() -> None:
+    """Entry point of the ``nmbake`` script."""
+    cli(prog_name="nmbake")
+
+
+def _register() -> None:
+    # Each command lives in its own module; importing it adds it to the group.
+    from nmbake.cli import height2normal  # noqa: F401
+
+    try:
+        from nmbake.cli import tangents  # noqa: F401
+    except ImportError:  # pragma: no cover - while the module is being written
+        pass
+
+
+_register()

@@ -1,0 +1,159 @@
+"""``nmbake height2normal``: a height map in, a tangent-space normal map out."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from nmbake.cli import cli, progress, say
+from nmbake.pipeline import Asset, Step
+
+# Imported for their defaults and choices only (light modules: no numpy work at import).
+from nmbake.heightmap import CHANNELS, EDGES, NormalOptions  # noqa: E402  isort: skip
+from nmbake.kernels import FILTERS  # noqa: E402  isort: skip
+
+DEFAULTS = NormalOptions()
+ALPHA = ("keep", "height", "none")
+
+
+def parse_scales(text: str | None) -> tuple[tuple[float, float], ...]:
+    """``"1:1,2:0.5,4"`` -> ((1, 1), (2, 0.5), (4, 1)): sigma in texels, weight (default 1)."""
+    if not text:
+        return ()
+    bands = []
+    for item in text.split(","):
+        sigma, _, weight = item.strip().partition(":")
+        try:
+            bands.append((float(sigma), float(weight) if weight else 1.0))
+        except ValueError:
+            raise click.BadParameter(
+                f"{item!r} is not SIGMA[:WEIGHT]; e.g. --scales 1:1,2:0.5,4:0.25",
+                param_hint="--scales",
+            ) from None
+    return tuple(bands)
+
+
+@cli.command(
+    "height2normal",
+    short_help="Turn a height map into a tangent-space normal map.",
+    epilog="""\b
+Examples:
+  nmbake height2normal rock_h.png -o rock_n.png
+  nmbake height2normal terrain.exr -o n.png --height-range 2 --texture-size 64 --edges wrap
+  nmbake height2normal h.png -o n.png --compat nvtt
+""",
+)
+@click.argument("height", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Normal map to write (.png, .tif, .exr, .tga).")
+@click.option("--channel", type=click.Choice(CHANNELS), default="auto", show_default=True,
+              help="Height source: auto = the single channel, or luma of RGB.")
+@click.option("--invert", is_flag=True, help="Dark is high.")
+@click.option("--filter", "filter_", type=click.Choice(FILTERS), default=DEFAULTS.filter,
+              show_default=True, help="Derivative kernel (all unit gain); auto picks by depth.")
+@click.option("--compat", type=click.Choice(["gimp", "nvtt"]), default=None,
+              help="Reproduce GIMP's normalmap plugin or NVIDIA Texture Tools exactly.")
+@click.option("--scales", default=None, metavar="SIGMA[:W],...",
+              help="Multi-scale detail: derivative-of-Gaussian bands, e.g. 1:1,2:0.5,4:0.25.")
+@click.option("--strength", type=float, default=DEFAULTS.strength, show_default=True,
+              help="Slope per unit height per texel (S).")
+@click.option("--height-range", type=float, default=None,
+              help="Height of the full 0..1 range in world units (with --texture-size).")
+@click.option("--texture-size", type=float, default=None,
+              help="Width of the texture in world units (with --height-range).")
+@click.option("--edges", type=click.Choice(EDGES), default=None,
+              help="Border rule: clamp (default), wrap (tileable), mirror.")
+@click.option("--convention", type=click.Choice(["opengl", "directx"]), default=None,
+              help="Green channel: opengl (default; glTF, Blender, Unity) or directx (Unreal).")
+@click.option("--flip-x", is_flag=True, help="Negate red.")
+@click.option("--min-z", type=float, default=DEFAULTS.min_z, show_default=True,
+              help="Clamp tilt so that n.z >= this.")
+@click.option("--bits", type=click.Choice(["8", "16", "32"]), default=None,
+              help="Output depth (default: 8 for 8-bit input, else 16; EXR: half/float).")
+@click.option("--signed", is_flag=True, help="Float output: raw -1..1 instead of 0..1.")
+@click.option("--dither", is_flag=True, help="Dither integer output (trades banding for noise).")
+@click.option("--alpha", type=click.Choice(ALPHA), default="keep", show_default=True,
+              help="Alpha: keep the input's, store the height, or none.")
+@click.option("--compression", type=click.IntRange(0, 9), default=None,
+              help="PNG zlib level (default 1: fast; 9: smallest). 0 also turns off TIFF/EXR zip.")
+@click.option("--threads", type=click.IntRange(1, 256), default=None, help="Worker threads.")
+def height2normal_command(height: Path, output: Path, **kw: Any) -> Step:
+    """Turn a height map into a tangent-space normal map (n = (-S dh/dx, S dh/dy, 1))."""
+    scales = parse_scales(kw.pop("scales"))
+    bits = None if kw["bits"] is None else int(kw["bits"])
+    options = dict(
+        filter=kw["filter_"], strength=kw["strength"], height_range=kw["height_range"],
+        texture_size=kw["texture_size"], edges=kw["edges"], convention=kw["convention"],
+        flip_x=kw["flip_x"], invert=kw["invert"], min_z=kw["min_z"], scales=scales,
+        signed=kw["signed"], dither=kw["dither"], compat=kw["compat"], threads=kw["threads"],
+    )
+
+    def step(asset: Asset) -> Asset:
+        return run_height2normal(
+            asset, height, output, options=options, bits=bits, channel=kw["channel"],
+            alpha=kw["alpha"], compression=kw["compression"],
+        )
+
+    return step
+
+
+def run_height2normal(
+    asset: Asset,
+    height_path: Path,
+    output: Path,
+    *,
+    options: dict[str, Any],
+    bits: int | None,
+    channel: str,
+    alpha: str,
+    compression: int | None,
+) -> Asset:
+    """Read, convert, write; errors from the core are prefixed with the file they concern."""
+    import numpy as np
+
+    from nmbake.compat import PROFILES
+    from nmbake.encoding import dtype_for_bits, to_depth
+    from nmbake.errors import InputError
+    from nmbake.heightmap import LUMA_709, height_to_normal, select_height
+    from nmbake.io.images import check_image_output, output_bits, read_image, write_image
+    from nmbake.pipeline import NormalMap
+
+    t0 = time.perf_counter()
+    pixels, info = read_image(height_path)
+    source_bits = 32 if info.is_float else info.bits
+    out_bits = output_bits(output, bits, source_bits)
+    ext = output.suffix.lower()
+    check_image_output(output, out_bits)  # before any work: a bad -o leaves nothing behind
+    core_bits = 32 if ext == ".exr" else out_bits  # EXR half: computed as float, cast at the end
+    compat = options.get("compat")
+    weights = PROFILES[compat].height_weights if compat in PROFILES else LUMA_709
+    try:
+        h = select_height(pixels, channel=channel, weights=weights)
+        keep_alpha = alpha == "keep" and pixels.shape[2] in (2, 4) and channel != "a"
+        nch = 4 if alpha == "height" or keep_alpha else 3
+        out = np.empty((*h.shape, nch), dtype=dtype_for_bits(core_bits))
+        opts = NormalOptions(**options, bits=core_bits)
+        with progress("height2normal", h.size) as bar:
+            _, report = height_to_normal(
+                h, options=opts, out=out, progress=bar, input_bits=source_bits
+            )
+    except InputError as exc:
+        raise InputError(f"{height_path}: {exc}") from None
+    if nch == 4:
+        out[..., 3] = to_depth(pixels[..., -1] if keep_alpha else h, core_bits)
+    if ext == ".exr" and out_bits == 16:
+        out = out.astype(np.float16)
+    write_image(output, out, inputs=[height_path], compression=compression,
+                attributes={"nmbake:convention": report["convention"]})
+    nm = NormalMap(pixels=out, bits=out_bits, convention=report["convention"],
+                   signed=options.get("signed", False), path=output)
+    report = {"step": "height2normal", "input": height_path, "output": output,
+              **report, "bits": out_bits, "alpha": alpha if nch == 4 else "none",
+              "seconds": round(time.perf_counter() - t0, 4)}
+    say(f"height2normal: {height_path} -> {output} ({report['size'][0]} x {report['size'][1]}, "
+        f"filter {report['filter']}, {out_bits} bit, {report['convention']}, "
+        f"max tilt {report['max_tilt_deg']:.1f} deg, {report['seconds']:.2f} s)")
+    return asset.with_report(report, normal_map=nm)

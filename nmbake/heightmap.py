@@ -1,0 +1,751 @@
+"""Height map -> gradients -> tangent-space normals, in one fused pass over row strips.
+
+The normal of the height field ``z = S h`` in the opengl convention is
+``n ~ (-S dh/dcol, +S dh/drow, 1)`` (DESIGN.md; rows run down, green points up). The work is
+done strip by strip (a few dozen rows at a time) in float32 with in-place operations, so the
+temporaries stay in cache and memory stays near the size of the input plus the output; strips
+run on a thread pool, since numpy releases the GIL inside its loops.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from nmbake.compat import PROFILES
+from nmbake.encoding import CONVENTIONS, dtype_for_bits
+from nmbake.errors import InputError, OptionError
+from nmbake.kernels import FILTERS, KERNELS, Kernel, gaussian_derivative
+
+EDGES = ("clamp", "wrap", "mirror")
+CHANNELS = ("auto", "r", "g", "b", "a", "luma")
+# Rec. 709 luma: heights are data, not colour, but an RGB height map is most often a grey image
+# saved as RGB, for which any weights summing to 1 agree; 709 is the common modern choice.
+LUMA_709 = (0.2126, 0.7152, 0.0722, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class NormalOptions:
+    """Options of :func:`height_to_normal`; each default is defined here, once.
+
+    Attributes
+    ----------
+    filter : str
+        One of :data:`nmbake.kernels.FILTERS`. ``auto`` (default) picks by input depth and
+        edges, see :func:`choose_filter`.
+    strength : float
+        ``S`` of DESIGN.md: slope per unit of normalised height per texel. 1 by default, the
+        neutral value: the map shows the height field's own slopes.
+    height_range, texture_size : float or None
+        Physical units: a height range ``H`` and texture width ``L`` in world units give
+        ``S = H * W / L``, the same slopes at any resolution. Both or neither.
+    edges : str or None
+        ``clamp`` (assumes nothing about what lies beyond the border), ``wrap`` (tileable
+        maps; their normal maps tile exactly) or ``mirror`` (reflect about the border texel).
+        None (default): ``clamp``, or the ``compat`` tool's own rule.
+    convention : str or None
+        ``opengl`` (glTF, Blender, Unity, Godot) or ``directx`` (green flipped). None
+        (default): ``opengl``, or the ``compat`` tool's own convention.
+    flip_x : bool
+        Negate red (for tangent frames whose ``T`` points to decreasing u).
+    invert : bool
+        Use ``1 - h`` (dark is high).
+    min_z : float
+        Clamp tilt so that ``n.z >= min_z`` (0: no clamp, every tilt kept).
+    scales : tuple of (sigma, weight)
+        Multi-scale detail: derivative-of-Gaussian bands, each unit gain, combined with weights
+        normalised to sum 1 (so strength is unchanged). Empty (default): one filter.
+    bits : int or None
+        Output depth 8, 16 or 32 (float). None: 8 for 8-bit input, else 16, so the output holds
+        what the input can.
+    signed : bool
+        Float output only: raw -1..1 instead of the 0..1 encoding.
+    dither : bool
+        Integer output: random rounding offsets (deterministic, seeded by ``seed``), which trade
+        8-bit banding for fine noise.
+    seed : int
+        Seed of the dither noise.
+    compat : str or None
+        ``gimp`` or ``nvtt``: reproduce that tool's kernels, gains, signs and rounding.
+    threads : int or None
+        Worker threads (None: all cores).
+    strip_rows, tile_cols : int
+        Tile size. Strips of 32 full rows (tile_cols 0) measured fastest on 8K maps: narrower
+        tiles fit L2 better but lose more to GIL hand-offs between the shorter numpy calls.
+    """
+
+    filter: str = "auto"
+    strength: float = 1.0
+    height_range: float | None = None
+    texture_size: float | None = None
+    edges: str | None = None
+    convention: str | None = None
+    flip_x: bool = False
+    invert: bool = False
+    min_z: float = 0.0
+    scales: tuple[tuple[float, float], ...] = ()
+    bits: int | None = None
+    signed: bool = False
+    dither: bool = False
+    seed: int = 0
+    compat: str | None = None
+    threads: int | None = None
+    strip_rows: int = 32
+    tile_cols: int = 0
+
+
+def input_bits_of(dtype: np.dtype[Any]) -> int:
+    """8 for uint8, 16 for uint16, 32 for float (the depth a height map holds)."""
+    if dtype == np.uint8:
+        return 8
+    if dtype == np.uint16:
+        return 16
+    return 32
+
+
+def choose_filter(*, input_bits: int, output_bits: int, edges: str) -> str:
+    """The ``auto`` rule: the cheapest filter whose error the input and output can hold.
+
+    - 8-bit heights: ``sobel``. Banding (steps of 1/255) dominates every derivative's own
+      error; Sobel's [1 2 1] smoothing across roughly halves the noise of a 2-tap difference,
+      while a higher-order difference amplifies it.
+    - 16-bit or float heights, 16/32-bit output and ``wrap`` edges: ``fft``, exact for
+      periodic input, the only filter under 16-bit output quantisation (~0.001 degrees).
+    - otherwise ``central4``: about 0.1 degrees RMS at wavelengths of 8 texels and up, under
+      what 8-bit output rounding already costs (~0.17 degrees mean), at 5 taps.
+
+    >>> choose_filter(input_bits=8, output_bits=8, edges="clamp")
+    'sobel'
+    >>> choose_filter(input_bits=16, output_bits=16, edges="wrap")
+    'fft'
+    """
+    if input_bits <= 8:
+        return "sobel"
+    if output_bits >= 16 and edges == "wrap":
+        return "fft"
+    return "central4"
+
+
+def select_height(
+    pixels: npt.NDArray[Any],
+    *,
+    channel: str = "auto",
+    weights: Sequence[float] = LUMA_709,
+) -> npt.NDArray[Any]:
+    """The height channel of an image, as a view where possible.
+
+    Parameters
+    ----------
+    pixels : (H, W) or (H, W, C) uint8, uint16 or float
+    channel : {"auto", "r", "g", "b", "a", "luma"}
+        ``auto``: the single channel of a grey image (grey+alpha: the grey), luma of RGB(A).
+    weights : 4 floats
+        R, G, B, A weights for ``luma``.
+
+    Returns
+    -------
+    (H, W) array of the input dtype, or float32 in 0..1 for ``luma`` of integer images.
+    """
+    if pixels.ndim == 2:
+        if channel not in ("auto", "r", "luma"):
+            raise InputError(f"has one channel; --channel {channel} needs RGB(A), use auto")
+        return pixels
+    nch = pixels.shape[2]
+    if channel == "auto":
+        channel = "r" if nch <= 2 else "luma"
+    index = {"r": 0, "g": 1, "b": 2, "a": 3}
+    if channel in index:
+        i = index[channel]
+        if nch <= 2 and channel == "a":
+            i = 1
+        elif i >= nch:
+            raise InputError(f"has {nch} channel(s), no {channel!r}; choose another --channel")
+        return pixels[..., i]
+    w = np.asarray(weights[:nch], dtype=np.float32)
+    w = w / w.sum()
+    if np.issubdtype(pixels.dtype, np.integer):
+        w = w / np.float32(np.iinfo(pixels.dtype).max)
+    out = pixels[..., 0].astype(np.float32) * w[0]
+    for i in range(1, len(w)):
+        if w[i]:
+            out += pixels[..., i].astype(np.float32) * w[i]
+    return out
+
+
+def _edge_index(idx: npt.NDArray[np.intp], n: int, edges: str) -> npt.NDArray[np.intp]:
+    if edges == "wrap":
+        return idx % n
+    if edges == "mirror" and n > 1:
+        period = 2 * n - 2
+        m = idx % period
+        return np.where(m >= n, period - m, m)
+    return np.clip(idx, 0, n - 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """Everything a strip worker needs, resolved once."""
+
+    kernels: tuple[tuple[Kernel, float], ...]  # (kernel, weight * its own gain folding)
+    radius: int
+    a: float  # S * unit-conversion: multiplies raw gradients
+    x_sign: float
+    y_sign: float
+    z: float
+    scale: float  # code = n * scale + offset
+    offset: float
+    min_z: float
+    edges: str
+    dither: bool
+    seed: int
+
+
+@functools.lru_cache(maxsize=64)
+def _fold(kernel: Kernel) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
+    """Split a separable kernel into relative taps and one overall factor.
+
+    Returns the derivative taps d_k / d_1 for k = 1..Rd, the smoothing taps s_i / s_0 for
+    i = 1..Rs and the factor d_1 * s_0, so that a strip needs no multiply for the first taps.
+    """
+    d = np.asarray(kernel.derivative, dtype=np.float64)
+    s = np.asarray(kernel.smoothing, dtype=np.float64)
+    rd, rs = len(d) // 2, len(s) // 2
+    d_pos = d[rd + 1 :]
+    s_pos = s[rs + 1 :]
+    d1, s0 = d_pos[0], s[rs]
+    return (d_pos / d1).astype(np.float32), (s_pos / s0).astype(np.float32), float(d1 * s0)
+
+
+class _Scratch:
+    """Per-thread float32 buffers, reused from strip to strip (no allocation per strip)."""
+
+    def __init__(self) -> None:
+        self.bufs: dict[str, npt.NDArray[np.float32]] = {}
+
+    def get(self, name: str, rows: int, cols: int) -> npt.NDArray[np.float32]:
+        buf = self.bufs.get(name)
+        if buf is None or buf.shape[0] < rows or buf.shape[1] != cols:
+            buf = np.empty((rows, cols), np.float32)
+            self.bufs[name] = buf
+        return buf[:rows]
+
+
+def _separable_gradients(
+    block: npt.NDArray[np.float32],
+    kernel: Kernel,
+    radius: int,
+    n: int,
+    width: int,
+    scratch: _Scratch,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
+    dr, sr, factor = _fold(kernel)
+    rd, rs = len(dr), len(sr)
+    R = radius
+    tmp = scratch.get("tmp", n + 2 * rs, width + 2 * rs)
+    # gx before smoothing, over the rows the smoothing reads.
+    rows = slice(R - rs, R + n + rs)
+    gx = scratch.get("gx0" if rs else "gx", n + 2 * rs, width)
+    np.subtract(block[rows, R + 1 : R + 1 + width], block[rows, R - 1 : R - 1 + width], out=gx)
+    tx = tmp[:, :width]
+    for k in range(2, rd + 1):
+        np.subtract(block[rows, R + k : R + k + width], block[rows, R - k : R - k + width], out=tx)
+        tx *= dr[k - 1]
+        gx += tx
+    cols = slice(R - rs, R + width + rs)
+    gy = scratch.get("gy0" if rs else "gy", n, width + 2 * rs)
+    np.subtract(block[R + 1 : R + 1 + n, cols], block[R - 1 : R - 1 + n, cols], out=gy)
+    ty = tmp[:n]
+    for k in range(2, rd + 1):
+        np.subtract(block[R + k : R + k + n, cols], block[R - k : R - k + n, cols], out=ty)
+        ty *= dr[k - 1]
+        gy += ty
+    if not rs:
+        return gx, gy, factor
+    gxs = scratch.get("gx", n, width)
+    gys = scratch.get("gy", n, width)
+    tx, ty = tmp[:n, :width], tmp[:n, :width]
+    np.copyto(gxs, gx[rs : rs + n])
+    np.copyto(gys, gy[:, rs : rs + width])
+    for i in range(1, rs + 1):
+        np.add(gx[rs + i : rs + i + n], gx[rs - i : rs - i + n], out=tx)
+        tx *= sr[i - 1]
+        gxs += tx
+        np.add(gy[:, rs + i : rs + i + width], gy[:, rs - i : rs - i + width], out=ty)
+        ty *= sr[i - 1]
+        gys += ty
+    return gxs, gys, factor
+
+
+def _matrix_gradients(
+    block: npt.NDArray[np.float32],
+    kernel: Kernel,
+    radius: int,
+    n: int,
+    width: int,
+    scratch: _Scratch,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
+    m = kernel.matrix().astype(np.float32)
+    k = m.shape[0] // 2
+    gx = scratch.get("gx", n, width)
+    gy = scratch.get("gy", n, width)
+    gx.fill(0)
+    gy.fill(0)
+    R = radius
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            window = block[R - k + i : R - k + i + n, R - k + j : R - k + j + width]
+            if m[i, j]:
+                gx += m[i, j] * window
+            if m[j, i]:
+                gy += m[j, i] * window
+    return gx, gy, 1.0
+
+
+class _Worker:
+    """Computes and encodes one strip of rows; thread-safe, allocation per strip is small."""
+
+    def __init__(
+        self,
+        src: npt.NDArray[Any],
+        out: npt.NDArray[Any],
+        plan: _Plan,
+        grads: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None,
+    ) -> None:
+        self.src, self.out, self.plan, self.grads = src, out, plan, grads
+        self.height, self.width = src.shape
+        self.local = threading.local()
+        self.lock = threading.Lock()
+        self.stats = {"min_nz": 1.0, "tilt_sum": 0.0, "tilt_count": 0, "clipped": 0}
+
+    def _scratch(self) -> _Scratch:
+        scratch = getattr(self.local, "scratch", None)
+        if scratch is None:
+            scratch = self.local.scratch = _Scratch()
+        return scratch
+
+    def _block(self, r0: int, r1: int, c0: int, c1: int) -> npt.NDArray[np.float32]:
+        """The tile's heights as float32, with ``radius`` texels of border from the edge rule."""
+        R, H, W = self.plan.radius, self.height, self.width
+        block = self._scratch().get("block", r1 - r0 + 2 * R, c1 - c0 + 2 * R)
+        a, b = r0 - R, r1 + R
+        rows: slice | npt.NDArray[np.intp] = (
+            slice(a, b) if a >= 0 and b <= H else _edge_index(np.arange(a, b), H, self.plan.edges)
+        )
+        ca, cb = c0 - R, c1 + R
+        if ca >= 0 and cb <= W:
+            block[...] = self.src[rows, ca:cb]
+        else:
+            inner = slice(max(ca, 0), min(cb, W))
+            lo, hi = inner.start - ca, inner.stop - ca
+            block[:, lo:hi] = self.src[rows, inner]
+            # Border columns outside the image, from the edge rule (indices into the image).
+            outside = np.r_[np.arange(ca, inner.start), np.arange(inner.stop, cb)]
+            where = np.r_[np.arange(0, lo), np.arange(hi, cb - ca)]
+            if outside.size:
+                block[:, where] = self.src[rows][:, _edge_index(outside, W, self.plan.edges)]
+        return block
+
+    def gradients(
+        self, r0: int, r1: int, c0: int, c1: int
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
+        """Gradients of a tile up to a factor, returned third (folded into the strength, which
+        saves a multiply per texel for single kernels)."""
+        n, W = r1 - r0, c1 - c0
+        if self.grads is not None:
+            gx = self._scratch().get("gx", n, W)
+            gy = self._scratch().get("gy", n, W)
+            np.copyto(gx, self.grads[0][r0:r1, c0:c1])
+            np.copyto(gy, self.grads[1][r0:r1, c0:c1])
+            return gx, gy, 1.0
+        block = self._block(r0, r1, c0, c1)
+        scratch = self._scratch()
+        if len(self.plan.kernels) == 1:
+            kernel, weight = self.plan.kernels[0]
+            fn = _separable_gradients if kernel.separable else _matrix_gradients
+            gx, gy, factor = fn(block, kernel, self.plan.radius, n, W, scratch)
+            return gx, gy, weight * factor
+        gx_total = np.zeros((n, W), np.float32)
+        gy_total = np.zeros((n, W), np.float32)
+        for kernel, weight in self.plan.kernels:
+            fn = _separable_gradients if kernel.separable else _matrix_gradients
+            gx, gy, factor = fn(block, kernel, self.plan.radius, n, W, scratch)
+            f = np.float32(weight * factor)
+            gx_total += f * gx
+            gy_total += f * gy
+        return gx_total, gy_total, 1.0
+
+    def __call__(self, tile: tuple[int, int, int, int]) -> int:
+        r0, r1, c0, c1 = tile
+        p = self.plan
+        gx, gy, factor = self.gradients(r0, r1, c0, c1)
+        a = p.a * factor
+        if a == 0:  # zero strength: every texel is flat
+            gx.fill(0)
+            gy.fill(0)
+            a = 1.0
+        # v = (sx a gx, sy a gy, z) is parallel to (sx sign(a) gx, sy sign(a) gy, z0) with
+        # z0 = z / |a|, so the strength costs no pass; and q = scale / |that| folds the code
+        # scale in, so each channel is one multiply and one add before the store.
+        z0 = np.float32(p.z / abs(a))
+        n, W = gx.shape
+        q = self._scratch().get("q", n, W)
+        t = self._scratch().get("t", n, W)
+        np.multiply(gx, gx, out=q)
+        np.multiply(gy, gy, out=t)
+        q += t
+        q += z0 * z0
+        np.sqrt(q, out=q)
+        np.divide(np.float32(p.scale), q, out=q)
+        stats = self._stats(q, z0)
+        if p.min_z > 0:
+            stats["clipped"] = self._clamp_min_z(gx, gy, q, z0)
+        out = self.out[r0:r1, c0:c1]
+        noise = self._noise(r0, c0, gx.shape)
+        sa = 1.0 if a > 0 else -1.0
+        gx *= q
+        self._encode(gx, out[..., 0], p.x_sign * sa, noise)
+        gy *= q
+        self._encode(gy, out[..., 1], p.y_sign * sa, noise)
+        np.multiply(q, z0, out=t)
+        self._encode(t, out[..., 2], 1.0, noise)
+        with self.lock:
+            self.stats["min_nz"] = min(self.stats["min_nz"], stats["min_nz"])
+            self.stats["tilt_sum"] += stats["tilt_sum"]
+            self.stats["tilt_count"] += stats["tilt_count"]
+            self.stats["clipped"] += stats.get("clipped", 0)
+        return (r1 - r0) * (c1 - c0)
+
+    def _stats(self, q: npt.NDArray[np.float32], z0: np.float32) -> dict[str, Any]:
+        k = float(z0) / self.plan.scale  # n.z = k * q
+        min_nz = float(q.min()) * k
+        # Mean tilt from every 4th row and column: acos is the one costly function here, and
+        # a 1-in-16 sample gives the mean to well under 0.1 degree on real maps.
+        sample = q[::4, ::4] * np.float32(k)
+        np.clip(sample, -1, 1, out=sample)
+        tilt = np.arccos(sample)
+        return {"min_nz": min_nz, "tilt_sum": float(tilt.sum()), "tilt_count": tilt.size}
+
+    def _clamp_min_z(
+        self,
+        gx: npt.NDArray[np.float32],
+        gy: npt.NDArray[np.float32],
+        q: npt.NDArray[np.float32],
+        z0: np.float32,
+    ) -> int:
+        """Shorten the slope of texels steeper than ``min_z`` so that ``n.z == min_z``."""
+        mz = self.plan.min_z
+        scale = self.plan.scale
+        mask = q * (float(z0) / scale) < mz
+        count = int(mask.sum())
+        if count:
+            # Keep the direction of (gx, gy); |g| = z0 sqrt(1 - mz^2) / mz gives n.z = mz.
+            g = np.sqrt(gx[mask] ** 2 + gy[mask] ** 2)
+            target = float(z0) * math.sqrt(1.0 - mz**2) / mz
+            ratio = (target / np.maximum(g, np.float32(1e-30))).astype(np.float32)
+            gx[mask] *= ratio
+            gy[mask] *= ratio
+            q[mask] = np.float32(scale * mz / float(z0))
+        return count
+
+    def _noise(
+        self, r0: int, c0: int, shape: tuple[int, ...]
+    ) -> npt.NDArray[np.float32] | None:
+        if not self.plan.dither:
+            return None
+        return dither_noise(r0, c0, shape, width=self.width, seed=self.plan.seed)
+
+    def _encode(
+        self,
+        n: npt.NDArray[np.float32],
+        out: npt.NDArray[Any],
+        sign: float,
+        noise: npt.NDArray[np.float32] | None,
+    ) -> None:
+        """Store ``sign * n * scale + offset`` (``n`` already carries the scale)."""
+        p = self.plan
+        if noise is None and out.dtype == np.uint16 and p.offset == int(p.offset):
+            # floor(v + 32768) = floor(v) + 32768, and float32 is symmetric about 0 but not
+            # about 32768 (its spacing halves below it): rounding first makes -v the exact
+            # mirror code of v (directx green = 65535 - opengl green) at one pass more.
+            if sign > 0:
+                np.floor(n, out=n)
+                np.add(n, np.float32(p.offset), out=out, casting="unsafe")
+            else:
+                np.ceil(n, out=n)
+                np.subtract(np.float32(p.offset), n, out=out, casting="unsafe")
+            return
+        if noise is None:
+            # The ufunc casts as it stores (truncation, i.e. floor here): one pass, not two.
+            offset = np.float32(p.offset)
+            if sign > 0:
+                np.add(n, offset, out=out, casting="unsafe")
+            else:
+                np.subtract(offset, n, out=out, casting="unsafe")
+            return
+        offset = np.float32(p.offset - 0.5)
+        if sign > 0:
+            n += offset
+        else:
+            np.subtract(offset, n, out=n)
+        n += noise
+        np.clip(n, 0, np.iinfo(out.dtype).max, out=n)
+        out[...] = n
+
+
+def dither_noise(
+    r0: int, c0: int, shape: tuple[int, ...], *, width: int, seed: int
+) -> npt.NDArray[np.float32]:
+    """Uniform [0, 1) noise that depends only on the texel and the seed.
+
+    An integer hash of ``row * width + col`` (xor-shift-multiply rounds), so tiles, strips
+    and threads never change the result.
+    """
+    rows = np.arange(r0, r0 + shape[0], dtype=np.uint32)[:, None]
+    cols = np.arange(c0, c0 + shape[1], dtype=np.uint32)[None, :]
+    x = rows * np.uint32(width) + cols + np.uint32((seed * 0x9E3779B9) & 0xFFFFFFFF)
+    x ^= x >> np.uint32(16)
+    x *= np.uint32(0x7FEB352D)
+    x ^= x >> np.uint32(15)
+    x *= np.uint32(0x846CA68B)
+    x ^= x >> np.uint32(16)
+    return (x >> np.uint32(8)).astype(np.float32) * np.float32(2.0**-24)
+
+
+def _spectral_gradients(
+    h: npt.NDArray[np.float32], threads: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Exact derivatives of the periodic band-limited interpolant of ``h`` (wrap edges)."""
+    import scipy.fft as sfft
+
+    H, W = h.shape
+    # Derivatives ignore an offset; removing one makes a constant map exactly zero in the
+    # spectrum (a flat map stays exactly flat) and keeps float32 precision for the rest.
+    spec = sfft.rfft2(h - h.flat[0], workers=threads)
+    kx = (2 * np.pi * np.fft.rfftfreq(W)).astype(np.float32)
+    ky = (2 * np.pi * np.fft.fftfreq(H)).astype(np.float32)
+    # The Nyquist frequency has no sign, so its derivative is undefined: drop it.
+    if W % 2 == 0:
+        kx[-1] = 0
+    if H % 2 == 0:
+        ky[H // 2] = 0
+    gx = sfft.irfft2(spec * (1j * kx)[None, :], s=(H, W), workers=threads).astype(np.float32)
+    spec *= (1j * ky)[:, None]
+    gy = sfft.irfft2(spec, s=(H, W), workers=threads).astype(np.float32)
+    return gx, gy
+
+
+def _check_options(o: NormalOptions) -> None:
+    if o.filter not in FILTERS:
+        raise OptionError(f"--filter {o.filter!r} is unknown; use one of {', '.join(FILTERS)}")
+    if o.edges is not None and o.edges not in EDGES:
+        raise OptionError(f"--edges {o.edges!r} is unknown; use one of {', '.join(EDGES)}")
+    if o.convention is not None and o.convention not in CONVENTIONS:
+        raise OptionError(f"--convention {o.convention!r} is unknown; use opengl or directx")
+    if o.bits not in (None, 8, 16, 32):
+        raise OptionError(f"--bits {o.bits} is not supported; use 8, 16 or 32")
+    if o.compat is not None and o.compat not in PROFILES:
+        raise OptionError(f"--compat {o.compat!r} is unknown; use one of {', '.join(PROFILES)}")
+    if (o.height_range is None) != (o.texture_size is None):
+        raise OptionError("--height-range and --texture-size go together; give both or neither")
+    if o.texture_size is not None and not (o.texture_size > 0):
+        raise OptionError("--texture-size must be positive (world units across the texture)")
+    if not math.isfinite(o.strength):
+        raise OptionError("--strength must be a finite number")
+    if not 0 <= o.min_z < 1:
+        raise OptionError("--min-z must be in [0, 1)")
+    if o.signed and o.bits != 32:
+        raise OptionError("--signed needs a float output (--bits 32, or an .exr output)")
+    for sigma, weight in o.scales:
+        if not (sigma > 0 and math.isfinite(sigma) and math.isfinite(weight)):
+            raise OptionError(
+                f"--scales: sigma {sigma} / weight {weight} invalid; use SIGMA:WEIGHT"
+            )
+    if o.scales and sum(w for _, w in o.scales) == 0:
+        raise OptionError("--scales: the weights sum to zero; give at least one non-zero weight")
+
+
+def height_to_normal(
+    height: npt.NDArray[Any],
+    *,
+    options: NormalOptions = NormalOptions(),  # noqa: B008 - frozen, never mutated
+    out: npt.NDArray[Any] | None = None,
+    progress: Callable[[int], None] | None = None,
+    input_bits: int | None = None,
+) -> tuple[npt.NDArray[Any], dict[str, Any]]:
+    """Turn a height map into an encoded tangent-space normal map.
+
+    Parameters
+    ----------
+    height : (H, W) uint8, uint16 or float
+        Heights; integers are normalised by their range (255, 65535), floats taken as they are.
+    options : NormalOptions
+    out : (H, W, C) array, C >= 3, optional
+        Where to write (only channels 0..2); its dtype must match the output depth.
+    progress : callable, optional
+        Called with the number of texels finished, as tiles complete.
+    input_bits : int, optional
+        Depth of the file the heights came from, when they were converted to float before
+        (luma of an 8-bit RGB image is still 8-bit data for the ``auto`` rule).
+
+    Returns
+    -------
+    pixels : (H, W, 3) uint8, uint16 or float32
+        ``out`` when given.
+    report : dict
+        What was decided: filter, strength, convention, bits, edges, tilt statistics.
+
+    Examples
+    --------
+    >>> px, rep = height_to_normal(np.zeros((4, 4), np.uint8))
+    >>> px[0, 0].tolist(), rep["filter"]
+    ([128, 128, 255], 'sobel')
+    """
+    o = options
+    _check_options(o)
+    h = np.asarray(height)
+    if h.dtype == np.bool_:
+        h = h.astype(np.uint8) * np.uint8(255)
+    if h.ndim != 2:
+        raise InputError(f"height map must be 2-D (H, W), got shape {h.shape}")
+    H, W = h.shape
+    if H == 0 or W == 0:
+        raise InputError("image has zero size; give a height map with pixels in it")
+    if H == 1 and W == 1:
+        raise InputError("image is 1 x 1 texel, which has no slopes; give at least 2 texels")
+    in_bits = input_bits_of(h.dtype)
+    if in_bits == 32:
+        if not np.issubdtype(h.dtype, np.floating):
+            h = h.astype(np.float32)
+        bad = ~np.isfinite(h)
+        nbad = int(bad.sum())
+        if nbad:
+            r, c = np.argwhere(bad)[0]
+            raise InputError(
+                f"height map has {nbad} NaN/Inf texel(s), the first at row {r}, column {c}; "
+                "replace them in the source (e.g. with the nearest valid height)"
+            )
+        if h.dtype != np.float32:
+            h = h.astype(np.float32)
+    if input_bits is not None:
+        in_bits = input_bits
+    bits = o.bits if o.bits is not None else (8 if in_bits == 8 else 16)
+    profile = PROFILES[o.compat] if o.compat else None
+    edges = o.edges or (profile.edges if profile else "clamp")
+    native = profile.convention if profile else "opengl"
+    convention = o.convention or native
+
+    if o.scales:
+        total = sum(w for _, w in o.scales)
+        kernels = tuple((gaussian_derivative(s), w / total) for s, w in o.scales)
+        chosen = "scales"
+    elif profile is not None:
+        try:
+            kern = profile.kernel(o.filter)
+        except KeyError as exc:
+            raise OptionError(str(exc.args[0])) from None
+        kernels = ((kern, 1.0),)
+        chosen = kern.name
+    else:
+        chosen = o.filter
+        if chosen == "auto":
+            chosen = choose_filter(input_bits=in_bits, output_bits=bits, edges=edges)
+        kernels = () if chosen == "fft" else ((KERNELS[chosen], 1.0),)
+    if chosen == "fft" and edges != "wrap":
+        raise OptionError("--filter fft needs --edges wrap: the spectral derivative assumes the "
+                          "map tiles")
+
+    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(h.dtype, 1.0)
+    strength = o.strength
+    if o.height_range is not None and o.texture_size is not None:
+        strength = o.height_range * W / o.texture_size
+    maxcode = 2**bits - 1
+    if profile is not None:
+        x_sign, y_sign, z = profile.x_sign, profile.y_sign, profile.z
+        if bits != 8:
+            raise OptionError(f"--compat {profile.name} writes 8-bit maps; use --bits 8")
+        scale, offset = profile.code_scale, profile.code_offset
+    else:
+        x_sign, y_sign, z = -1.0, 1.0, 1.0
+        if bits == 32:
+            scale, offset = (1.0, 0.0) if o.signed else (0.5, 0.5)
+        else:
+            scale, offset = maxcode / 2, (maxcode + 1) / 2
+    if convention != native:
+        y_sign = -y_sign
+    if o.flip_x:
+        x_sign = -x_sign
+    if o.invert:
+        x_sign, y_sign = -x_sign, -y_sign
+
+    radius = max((k.radius for k, _ in kernels), default=0)
+    plan = _Plan(
+        kernels=kernels,
+        radius=radius,
+        a=strength * unit,
+        x_sign=x_sign,
+        y_sign=y_sign,
+        z=z,
+        scale=scale,
+        offset=offset,
+        min_z=o.min_z,
+        edges=edges,
+        dither=o.dither and bits != 32,
+        seed=o.seed,
+    )
+    if out is None:
+        out = np.empty((H, W, 3), dtype=dtype_for_bits(bits))
+    elif out.shape[:2] != (H, W) or out.shape[2] < 3 or out.dtype != dtype_for_bits(bits):
+        raise ValueError(f"out must be ({H}, {W}, >=3) {dtype_for_bits(bits)}")
+    threads = o.threads or os.cpu_count() or 1
+    grads = None
+    if chosen == "fft":
+        hf = h.astype(np.float32) if h.dtype != np.float32 else h
+        grads = _spectral_gradients(hf, threads)
+    worker = _Worker(h, out, plan, grads)
+    step = max(1, o.strip_rows)
+    cstep = o.tile_cols if o.tile_cols > 0 else W
+    strips = [
+        (r, min(r + step, H), c, min(c + cstep, W))
+        for r in range(0, H, step)
+        for c in range(0, W, cstep)
+    ]
+    if threads <= 1 or len(strips) == 1:
+        for tile in strips:
+            done = worker(tile)
+            if progress:
+                progress(done)
+    else:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            for done in pool.map(worker, strips):
+                if progress:
+                    progress(done)
+    st = worker.stats
+    report = {
+        "filter": chosen,
+        "filter_requested": o.filter,
+        "kernel_radius": radius,
+        "strength": strength,
+        "strength_from": "physical" if o.height_range is not None else "strength",
+        "edges": edges,
+        "convention": convention,
+        "compat": o.compat,
+        "bits": bits,
+        "input_bits": in_bits,
+        "size": [W, H],
+        "max_tilt_deg": math.degrees(math.acos(max(-1.0, min(1.0, st["min_nz"])))),
+        "mean_tilt_deg": math.degrees(st["tilt_sum"] / max(st["tilt_count"], 1)),
+        "clipped_min_z": st["clipped"],
+        "dither": plan.dither,
+    }
+    if o.scales:
+        report["scales"] = [[s, w] for s, w in o.scales]
+    return out, report

@@ -1,0 +1,1 @@
+"""The only code in nmbake that touches files: images (OpenImageIO) and meshes."""
