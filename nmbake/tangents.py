@@ -108,6 +108,23 @@ def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
     rows = np.ascontiguousarray(rows + np.float32(0.0))  # -0 + 0 == +0: weld signed zeros
     if len(rows) == 0:
         return np.zeros(0, dtype=np.intp), 0
+    bits = rows.view(np.uint32)
+    # Fast path: sort a 64-bit hash of the rows, then check that rows with equal hashes are
+    # equal; on any collision between different rows, fall back to an exact sort of the rows.
+    h = np.zeros(len(rows), dtype=np.uint64)
+    for k in range(bits.shape[1]):
+        h ^= bits[:, k].astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15) + (h << np.uint64(6)) \
+            + (h >> np.uint64(2))
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+    order = np.argsort(h)
+    hs = h[order]
+    same = hs[1:] == hs[:-1]
+    rs = bits[order]
+    if np.all(np.all(rs[1:] == rs[:-1], axis=1) | ~same):
+        start = np.r_[True, ~same]
+        ids = np.empty(len(rows), dtype=np.intp)
+        ids[order] = np.cumsum(start) - 1
+        return ids, int(start.sum())
     void = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
     _, ids = np.unique(void, return_inverse=True)
     ids = ids.reshape(-1).astype(np.intp)
@@ -147,36 +164,37 @@ def _triangle_terms(p: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> d
     ``good`` (F,) bool (both magnitudes non-zero).
     """
     f32 = np.float32
-    d1 = p[:, 1] - p[:, 0]
-    d2 = p[:, 2] - p[:, 0]
-    t21x = t[:, 1, 0] - t[:, 0, 0]
-    t21y = t[:, 1, 1] - t[:, 0, 1]
-    t31x = t[:, 2, 0] - t[:, 0, 0]
-    t31y = t[:, 2, 1] - t[:, 0, 1]
+    pc = [np.ascontiguousarray(p[:, :, k]) for k in range(3)]
+    d1 = [c[:, 1] - c[:, 0] for c in pc]
+    d2 = [c[:, 2] - c[:, 0] for c in pc]
+    tu = np.ascontiguousarray(t[:, :, 0])
+    tv = np.ascontiguousarray(t[:, :, 1])
+    t21x = tu[:, 1] - tu[:, 0]
+    t21y = tv[:, 1] - tv[:, 0]
+    t31x = tu[:, 2] - tu[:, 0]
+    t31y = tv[:, 2] - tv[:, 0]
     area = t21x * t31y - t21y * t31x
-    vos = t31y[:, None] * d1 - t21y[:, None] * d2
-    vot = (-t31x)[:, None] * d1 + t21x[:, None] * d2
+    vos = [t31y * d1[k] - t21y * d2[k] for k in range(3)]
+    vot = [(-t31x) * d1[k] + t21x * d2[k] for k in range(3)]
     orient = area > 0
     nz_area = np.abs(area) > _FLT_MIN
     sign = np.where(orient, f32(1), f32(-1))
     abs_area = np.abs(area)
-
-    def length(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        return np.sqrt((v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]) + v[:, 2] * v[:, 2])
-
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        len_s = length(vos)
-        len_t = length(vot)
+        len_s = np.sqrt((vos[0] * vos[0] + vos[1] * vos[1]) + vos[2] * vos[2])
+        len_t = np.sqrt((vot[0] * vot[0] + vot[1] * vot[1]) + vot[2] * vot[2])
         ok_s = nz_area & (len_s > _FLT_MIN)
         ok_t = nz_area & (len_t > _FLT_MIN)
-        vos = np.where(ok_s[:, None], (sign / np.where(ok_s, len_s, f32(1)))[:, None] * vos, vos)
-        vot = np.where(ok_t[:, None], (sign / np.where(ok_t, len_t, f32(1)))[:, None] * vot, vot)
+        fs = np.where(ok_s, sign / np.where(ok_s, len_s, f32(1)), f32(1))
+        ft = np.where(ok_t, sign / np.where(ok_t, len_t, f32(1)), f32(1))
+        vos_a = np.stack([fs * c for c in vos], axis=1)
+        vot_a = np.stack([ft * c for c in vot], axis=1)
         safe_area = np.where(nz_area, abs_area, f32(1))
         mag_s = np.where(nz_area, len_s / safe_area, f32(0))
         mag_t = np.where(nz_area, len_t / safe_area, f32(0))
     good = nz_area & (np.abs(mag_s) > _FLT_MIN) & (np.abs(mag_t) > _FLT_MIN)
     good &= np.isfinite(mag_s) & np.isfinite(mag_t)
-    return {"area": area, "vos": vos, "vot": vot, "orient": orient, "good": good}
+    return {"area": area, "vos": vos_a, "vot": vot_a, "orient": orient, "good": good}
 
 
 def _corner_angles(p: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[
@@ -251,7 +269,7 @@ def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.
     hi = np.maximum(a, b)
     nw = int(max(hi.max(initial=0), 0)) + 1
     key = lo * nw + hi
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)
     ks = key[order]
     if len(ks) == 0:
         return np.zeros((0, 2), dtype=np.intp)
@@ -265,7 +283,7 @@ def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.
     pairs.append(np.stack([eid[e0[opposite]], eid[e1[opposite]]], axis=1))
     # Edges shared by three or more triangles (rare: non-manifold): greedy, like the reference.
     for s, m in zip(start[runlen > 2], runlen[runlen > 2], strict=True):
-        idx = order[s:s + m]
+        idx = np.sort(order[s:s + m])  # in triangle order, as the reference sorts them
         used = np.zeros(m, dtype=bool)
         for i in range(m):
             if used[i]:
@@ -389,29 +407,33 @@ def _groups(links: npt.NDArray[np.intp], tri_orient: npt.NDArray[np.int8],
     return labels, in_group, orient
 
 
-def _subgroups(labels: npt.NDArray[np.intp], in_group: npt.NDArray[np.bool_],
-               corner_good: npt.NDArray[np.bool_], proj_s: npt.NDArray[np.float32],
-               weight: npt.NDArray[np.float32], proj_t: npt.NDArray[np.float32],
-               t: npt.NDArray[np.float64], valid: npt.NDArray[np.bool_],
-               keys: npt.NDArray[np.intp]) -> None:
-    """MikkTSpace's sub-groups, in place on ``t``, ``valid`` and ``keys``.
+def _subgroup_candidates(labels: Any, in_group: Any, corner_good: Any, proj_s: list[Any],
+                         nl: int) -> npt.NDArray[np.bool_] | None:
+    """Groups that may hold a pair of exactly opposite projected u directions, or None.
 
-    With the reference's default 180 degree threshold, two members of a group are kept apart
-    only when their projected u (or v) directions have a float32 cosine <= -1 (exactly
-    opposite to float precision). Such a pair needs ``|sum of the unit directions|`` <=
-    (members - 2) + a little, so only groups passing that test are examined, pairwise.
+    A pair with float32 cosine <= -1 needs ``|sum of the unit directions|`` <= (members - 2)
+    plus a little, which smooth groups are far from. (An opposite v direction with a matching u
+    direction would mean a fold inside one orientation group; it is not looked for.)
     """
-    nl = int(labels.max(initial=-1)) + 1
-    g = corner_good & in_group
-    lab = labels[g]
-    m = np.bincount(lab, minlength=nl).astype(np.float64)
-    cand = np.zeros(nl, dtype=bool)
-    for vec in (proj_s, proj_t):
-        v = vec[g].astype(np.float64)
-        s = np.stack([np.bincount(lab, weights=v[:, k], minlength=nl) for k in range(3)], 1)
-        cand |= (np.sqrt(np.einsum("ij,ij->i", s, s)) <= m - 2 + 1e-3) & (m >= 2)
-    if not cand.any():
-        return
+    g = (corner_good & in_group).astype(np.float64)
+    m = np.bincount(labels, weights=g, minlength=nl)
+    s2 = np.zeros(nl)
+    for k in range(3):
+        sk = np.bincount(labels, weights=proj_s[k] * g, minlength=nl)
+        s2 += sk * sk
+    cand = (np.sqrt(s2) <= m - 2 + 1e-3) & (m >= 2)
+    return cand if cand.any() else None
+
+
+def _subgroups(labels: Any, in_group: Any, corner_good: Any, proj_s: Any, weight: Any,
+               proj_t: Any, t: Any, valid: Any, keys: Any, n_unit_v: Any, corner_v: Any,
+               cand: Any) -> None:
+    """MikkTSpace's sub-groups for the candidate groups, in place on ``t``, ``valid``, ``keys``.
+
+    With the reference's default 180 degree threshold, two members of a group share a frame
+    unless their projected u or v directions have a float32 cosine <= -1; a member's frame
+    sums the members compatible with it.
+    """
     cand_lab = np.flatnonzero(cand)
     corners = np.flatnonzero(in_group & cand[labels])
     corners = corners[np.argsort(labels[corners], kind="stable")]
@@ -434,10 +456,11 @@ def _subgroups(labels: npt.NDArray[np.intp], in_group: npt.NDArray[np.bool_],
         contrib = (weight[mem, None] * ps).astype(np.float64) * gd[:, None]
         acc = (rows.astype(np.float64) @ contrib).astype(np.float32)
         ok = np.any(np.abs(acc) > _FLT_MIN, axis=1)
-        tt = _normalize32(acc).astype(np.float64)
         inv = inv.reshape(-1)
-        t[mem] = tt[inv]
-        valid[mem] = ok[inv]
+        tt, ok2 = _normalize64(_project(_normalize32(acc)[inv].astype(np.float64),
+                                        n_unit_v[corner_v[mem]]))
+        t[mem] = tt.astype(np.float32)
+        valid[mem] = ok[inv] & ok2
         keys[mem] = next_key + inv
         next_key += len(rows)
 
@@ -514,7 +537,6 @@ def compute_corner_frames(
     corner_v = tri.ravel()
 
     n_unit_v, zero_normals = _unit_normals(nrm)
-    n_c = n_unit_v[corner_v]  # (3F, 3) unit corner normals, float64
 
     p_c32 = pos[tri]  # (F, 3, 3)
     terms = _triangle_terms(p_c32, uv[tri])
@@ -525,98 +547,36 @@ def compute_corner_frames(
         | np.all(p_c32[:, 1] == p_c32[:, 2], axis=1)
     )
     good = terms["good"] & ~degenerate_pos
-    p64 = p_c32.astype(np.float64)
-    cross = np.cross(p64[:, 1] - p64[:, 0], p64[:, 2] - p64[:, 0])
-    zero_area_3d = np.einsum("ij,ij->i", cross, cross) == 0.0
+    cross = np.cross(p_c32[:, 1] - p_c32[:, 0], p_c32[:, 2] - p_c32[:, 0])
+    zero_area_3d = ~np.any(cross != 0, axis=1)
     zero_area_uv = ~(np.abs(area) > _FLT_MIN)
-
-    t = np.zeros((nc, 3), dtype=np.float64)
-    w = np.ones(nc, dtype=np.float64)
-    valid = np.zeros(nc, dtype=bool)
-    keys = np.arange(nc, dtype=np.intp)
     wid, n_weld = weld_vertices(pos, nrm, uv)
     wcorner = wid[corner_v]
-    vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
 
     if method == "mikktspace":
-        live = ~degenerate_pos
-        pairs = _pair_edges(wid[tri], live)
-        links = _corner_links(pairs)
-        tri_orient = np.where(good, orient_tri.astype(np.int8), np.int8(-1))
-        labels, in_group, tri_orient = _groups(links, tri_orient, good, nc)
-        nrm_c = nrm[corner_v]
-        angle = _corner_angles32(p_c32, nrm_c)
-        proj = _normalize32(_project32(np.repeat(vos, 3, axis=0), nrm_c))
-        weight = np.where(np.repeat(good, 3), angle, np.float32(0))
-        nl = labels.max(initial=-1) + 1
-        # float32 terms as the reference forms them, summed exactly (float64) then rounded
-        acc = np.stack([np.bincount(labels, weights=(weight * proj[:, k]).astype(np.float64),
-                                    minlength=nl) for k in range(3)], axis=1)
-        acc32 = acc.astype(np.float32)
-        gok = np.any(np.abs(acc32) > _FLT_MIN, axis=1)
-        gt = _normalize32(acc32).astype(np.float64)
-        corner_orient = np.repeat(tri_orient, 3)
-        t = gt[labels]
-        valid_c = np.ones(nc, dtype=bool)
-        keys = labels.copy()
-        _subgroups(labels, in_group, np.repeat(good, 3), proj, weight,
-                   _normalize32(_project32(np.repeat(terms["vot"], 3, axis=0), nrm_c)),
-                   t, valid_c, keys)
-        w = np.where(corner_orient == 1, 1.0, -1.0)
-        valid = in_group & gok[labels] & np.repeat(live, 3) & valid_c
-        # Degenerate triangles copy the frame of the earliest corner of a non-degenerate
-        # triangle at the same welded vertex (the reference's rule).
-        deg_c = np.repeat(degenerate_pos, 3)
-        if deg_c.any():
-            first = np.full(n_weld, nc, dtype=np.intp)
-            live_c = np.flatnonzero(~deg_c)
-            np.minimum.at(first, wcorner[live_c], live_c)
-            dc = np.flatnonzero(deg_c)
-            src = first[wcorner[dc]]
-            has = src < nc
-            dc, src = dc[has], src[has]
-            t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
-    elif method == "face":
-        t, ok = _normalize64(_project(vos_c, n_c))
-        w = np.where(np.repeat(orient_tri, 3), 1.0, -1.0)
-        valid = ok & np.repeat(good, 3)
-        keys = np.arange(nc, dtype=np.intp)
-    else:  # lengyel
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            r = 1.0 / area.astype(np.float64)
-            d1 = p64[:, 1] - p64[:, 0]
-            d2 = p64[:, 2] - p64[:, 0]
-            t_uv = uv[tri].astype(np.float64)
-            s1 = t_uv[:, 1, 0] - t_uv[:, 0, 0]
-            t1 = t_uv[:, 1, 1] - t_uv[:, 0, 1]
-            s2 = t_uv[:, 2, 0] - t_uv[:, 0, 0]
-            t2 = t_uv[:, 2, 1] - t_uv[:, 0, 1]
-            sdir = (t2[:, None] * d1 - t1[:, None] * d2) * r[:, None]
-            tdir = (s1[:, None] * d2 - s2[:, None] * d1) * r[:, None]
-        fin = np.isfinite(sdir).all(1) & np.isfinite(tdir).all(1) & ~zero_area_uv
-        sdir[~fin] = 0.0
-        tdir[~fin] = 0.0
-        nv = len(pos)
-        tan1 = np.stack([np.bincount(corner_v, weights=np.repeat(sdir[:, k], 3), minlength=nv)
-                         for k in range(3)], axis=1)
-        tan2 = np.stack([np.bincount(corner_v, weights=np.repeat(tdir[:, k], 3), minlength=nv)
-                         for k in range(3)], axis=1)
-        tv, okv = _normalize64(_project(tan1, n_unit_v))
-        wv = np.where(np.einsum("ij,ij->i", np.cross(n_unit_v, tan1), tan2) < 0, -1.0, 1.0)
-        t, w, valid = tv[corner_v], wv[corner_v], okv[corner_v]
-        keys = corner_v.copy()
+        t, w, valid, keys = _mikktspace(p_c32, nrm, n_unit_v, corner_v, wid, wcorner, n_weld,
+                                        tri, terms, good, degenerate_pos)
+    else:
+        n_c = n_unit_v[corner_v]
+        vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
+        if method == "face":
+            t, ok = _normalize64(_project(vos_c, n_c))
+            w = np.where(np.repeat(orient_tri, 3), 1.0, -1.0)
+            valid = ok & np.repeat(good, 3)
+            keys = np.arange(nc, dtype=np.intp)
+        else:
+            t, w, valid = _lengyel(p_c32, uv, tri, area, zero_area_uv, n_unit_v)
+            keys = corner_v.copy()
+        t, _ = _normalize64(_project(t, n_c), eps=0.0)
+        t = t.astype(np.float32)
 
-    # A frame must be unit, orthogonal to the corner normal and finite.
     valid &= np.isfinite(t).all(axis=1)
     n_fallback = int(nc - valid.sum())
     from_neigh = 0
     from_axes = 0
     if n_fallback:
         t, w, keys, from_neigh, from_axes = _fallback(
-            t, w, keys, valid, n_c, wcorner, n_weld, vos_c, area, nf)
-
-    # Final projection onto the corner normal in float64, then float32.
-    t, _ = _normalize64(_project(t, n_c), eps=0.0)
+            t, w, keys, valid, n_unit_v, corner_v, wcorner, n_weld, vos, area, nf)
     frames = np.empty((nc, 4), dtype=np.float32)
     frames[:, :3] = t
     frames[:, 3] = w
@@ -633,17 +593,128 @@ def compute_corner_frames(
     return frames.reshape(nf, 3, 4), keys.reshape(nf, 3), report
 
 
-def _fallback(t: npt.NDArray[np.float64], w: npt.NDArray[np.float64], keys: npt.NDArray[np.intp],
-              valid: npt.NDArray[np.bool_], n_c: npt.NDArray[np.float64],
-              wcorner: npt.NDArray[np.intp], n_weld: int, vos_c: npt.NDArray[np.float64],
-              area: npt.NDArray[np.float32], nf: int) -> tuple[Any, Any, Any, int, int]:
+def _lengyel(p_c32: Any, uv: Any, tri: Any, area: Any, zero_area_uv: Any,
+             n_unit_v: Any) -> tuple[Any, Any, Any]:
+    """Per-vertex Lengyel frames at every corner: (t (3F, 3), w (3F,), valid (3F,))."""
+    p64 = p_c32.astype(np.float64)
+    corner_v = tri.ravel()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        r = 1.0 / area.astype(np.float64)
+        d1 = p64[:, 1] - p64[:, 0]
+        d2 = p64[:, 2] - p64[:, 0]
+        t_uv = uv[tri].astype(np.float64)
+        s1 = t_uv[:, 1, 0] - t_uv[:, 0, 0]
+        t1 = t_uv[:, 1, 1] - t_uv[:, 0, 1]
+        s2 = t_uv[:, 2, 0] - t_uv[:, 0, 0]
+        t2 = t_uv[:, 2, 1] - t_uv[:, 0, 1]
+        sdir = (t2[:, None] * d1 - t1[:, None] * d2) * r[:, None]
+        tdir = (s1[:, None] * d2 - s2[:, None] * d1) * r[:, None]
+    fin = np.isfinite(sdir).all(1) & np.isfinite(tdir).all(1) & ~zero_area_uv
+    sdir[~fin] = 0.0
+    tdir[~fin] = 0.0
+    nv = len(n_unit_v)
+    tan1 = np.stack([np.bincount(corner_v, weights=np.repeat(sdir[:, k], 3), minlength=nv)
+                     for k in range(3)], axis=1)
+    tan2 = np.stack([np.bincount(corner_v, weights=np.repeat(tdir[:, k], 3), minlength=nv)
+                     for k in range(3)], axis=1)
+    tv, okv = _normalize64(_project(tan1, n_unit_v))
+    wv = np.where(np.einsum("ij,ij->i", np.cross(n_unit_v, tan1), tan2) < 0, -1.0, 1.0)
+    return tv[corner_v], wv[corner_v], okv[corner_v]
+
+
+def _soa_project(v: list[Any], n: list[Any]) -> list[Any]:
+    d = (n[0] * v[0] + n[1] * v[1]) + n[2] * v[2]
+    return [v[0] - d * n[0], v[1] - d * n[1], v[2] - d * n[2]]
+
+
+def _soa_normalize(v: list[Any]) -> list[Any]:
+    """Float32 ``v * (1/|v|)`` where a component is non-zero (|x| > FLT_MIN), else ``v``."""
+    nz = (np.abs(v[0]) > _FLT_MIN) | (np.abs(v[1]) > _FLT_MIN) | (np.abs(v[2]) > _FLT_MIN)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = np.float32(1) / np.sqrt((v[0] * v[0] + v[1] * v[1]) + v[2] * v[2])
+    inv = np.where(nz, inv, np.float32(1))
+    return [v[0] * inv, v[1] * inv, v[2] * inv]
+
+
+def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wcorner: Any,
+                n_weld: int, tri: Any, terms: dict[str, Any], good: Any,
+                degenerate_pos: Any) -> tuple[Any, Any, Any, Any]:
+    """MikkTSpace frames per corner: (t (3F, 3) float32, w (3F,), valid (3F,), keys (3F,)).
+
+    The per-corner terms are formed in float32 in the reference's order of operations, as
+    structure-of-arrays (one contiguous array per component) for speed.
+    """
+    nf = len(tri)
+    nc = 3 * nf
+    live = ~degenerate_pos
+    pairs = _pair_edges(wid[tri], live)
+    links = _corner_links(pairs)
+    tri_orient = np.where(good, terms["orient"].astype(np.int8), np.int8(-1))
+    labels, in_group, tri_orient = _groups(links, tri_orient, good, nc)
+    good_c = np.repeat(good, 3)
+
+    n = [np.ascontiguousarray(nrm[:, k])[corner_v] for k in range(3)]
+    vos = terms["vos"]
+    ps = _soa_normalize(_soa_project([np.repeat(vos[:, k], 3) for k in range(3)], n))
+    comp = [np.ascontiguousarray(p_c32[:, :, k]) for k in range(3)]
+    cur = [c.ravel() for c in comp]
+    prev = [c[:, [2, 0, 1]].ravel() for c in comp]
+    nxt = [c[:, [1, 2, 0]].ravel() for c in comp]
+    v1 = _soa_normalize(_soa_project([prev[k] - cur[k] for k in range(3)], n))
+    v2 = _soa_normalize(_soa_project([nxt[k] - cur[k] for k in range(3)], n))
+    cosang = np.clip((v1[0] * v2[0] + v1[1] * v2[1]) + v1[2] * v2[2], np.float32(-1),
+                     np.float32(1))
+    angle = np.arccos(cosang.astype(np.float64)).astype(np.float32)
+    weight = np.where(good_c, angle, np.float32(0))
+    nl = int(labels.max(initial=-1)) + 1
+    # float32 terms as the reference forms them, summed exactly (float64), then rounded
+    acc = np.stack([np.bincount(labels, weights=(weight * ps[k]).astype(np.float64),
+                                minlength=nl) for k in range(3)], axis=1).astype(np.float32)
+    gok = np.any(np.abs(acc) > _FLT_MIN, axis=1)
+    gt = _normalize32(acc)
+    # Project each group's tangent onto its (unit) normal: all its corners share one.
+    rep = np.zeros(nl, dtype=np.intp)
+    rep[labels] = corner_v
+    gn = n_unit_v[rep]
+    g64, ok64 = _normalize64(_project(gt.astype(np.float64), gn))
+    gok &= ok64
+    t = g64.astype(np.float32)[labels]
+    valid = in_group & gok[labels] & np.repeat(live, 3)
+    keys = labels.copy()
+    cand = _subgroup_candidates(labels, in_group, good_c, ps, nl)
+    if cand is not None:
+        ps_arr = np.stack(ps, axis=1)
+        vot = terms["vot"]
+        pt = np.stack(_soa_normalize(_soa_project([np.repeat(vot[:, k], 3) for k in range(3)],
+                                                  n)), axis=1)
+        _subgroups(labels, in_group, good_c, ps_arr, weight, pt, t, valid, keys, n_unit_v,
+                   corner_v, cand)
+    w = np.where(np.repeat(tri_orient, 3) == 1, 1.0, -1.0)
+    # Degenerate triangles copy the frame of the earliest corner of a non-degenerate
+    # triangle at the same welded vertex (the reference's rule).
+    deg_c = np.repeat(degenerate_pos, 3)
+    if deg_c.any():
+        first = np.full(n_weld, nc, dtype=np.intp)
+        live_c = np.flatnonzero(~deg_c)
+        np.minimum.at(first, wcorner[live_c], live_c)
+        dc = np.flatnonzero(deg_c)
+        src = first[wcorner[dc]]
+        has = src < nc
+        dc, src = dc[has], src[has]
+        t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
+    return t, w, valid, keys
+
+
+def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: Any,
+              wcorner: Any, n_weld: int, vos: Any, area: Any, nf: int,
+              ) -> tuple[Any, Any, Any, int, int]:
     """Replace the frames of corners where ``valid`` is False (see compute_corner_frames)."""
     nc = len(t)
     t = t.copy()
     w = w.copy()
     keys = keys.copy()
     bad = np.flatnonzero(~valid)
-    unique_key = keys.max(initial=0) + 1 + np.arange(nc)  # keys no valid corner uses
+    unique_key = int(keys.max(initial=0)) + 1 + np.arange(nc)  # keys no valid corner uses
     # 1. the earliest valid corner at the same welded vertex
     first = np.full(n_weld, nc, dtype=np.intp)
     vc = np.flatnonzero(valid)
@@ -652,16 +723,15 @@ def _fallback(t: npt.NDArray[np.float64], w: npt.NDArray[np.float64], keys: npt.
     has = src < nc
     b1, s1 = bad[has], src[has]
     t[b1], w[b1], keys[b1] = t[s1], w[s1], keys[s1]
-    done = np.zeros(nc, dtype=bool)
-    done[b1] = True
     # 2. the other corners of the same triangle
     rest = bad[~has]
     n_neigh = len(b1)
     if len(rest):
+        n_r = n_unit_v[corner_v[rest]]
         tri_i = rest // 3
         vt = valid.reshape(nf, 3)[tri_i]  # (R, 3)
-        tt = t.reshape(nf, 3, 3)[tri_i] * vt[..., None]
-        acc, ok = _normalize64(_project(tt.sum(axis=1), n_c[rest]))
+        tt = t.reshape(nf, 3, 3)[tri_i].astype(np.float64) * vt[..., None]
+        acc, ok = _normalize64(_project(tt.sum(axis=1), n_r))
         ww = (w.reshape(nf, 3)[tri_i] * vt).sum(axis=1)
         ok &= vt.any(axis=1)
         b2 = rest[ok]
@@ -673,9 +743,10 @@ def _fallback(t: npt.NDArray[np.float64], w: npt.NDArray[np.float64], keys: npt.
     # 3. the triangle's own +u direction; 4. the world axis least aligned with the normal
     n_axes = len(rest)
     if len(rest):
-        tu, ok = _normalize64(_project(vos_c[rest], n_c[rest]), eps=1e-6)
+        n_r = n_unit_v[corner_v[rest]]
+        tu, ok = _normalize64(_project(vos[rest // 3].astype(np.float64), n_r), eps=1e-6)
         ok &= np.abs(area[rest // 3]) > _FLT_MIN
-        ax = _fallback_axis(n_c[rest])
+        ax = _fallback_axis(n_r)
         t[rest] = np.where(ok[:, None], tu, ax)
         w[rest] = np.where(ok & (area[rest // 3] < 0), -1.0, 1.0)
         keys[rest] = unique_key[rest]
