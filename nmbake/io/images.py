@@ -102,7 +102,10 @@ def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
     if p.stat().st_size == 0:
         raise InputError(f"{p}: file is empty; re-export the image")
     with _quiet_stderr():
-        inp = oiio.ImageInput.open(str(p))
+        # Alpha is data too (a height or a mask): never (un)premultiply it.
+        config = oiio.ImageSpec()
+        config.attribute("oiio:UnassociatedAlpha", 1)
+        inp = oiio.ImageInput.open(str(p), config)
         if inp is None:
             why = _first_line(oiio.geterror())
             raise InputError(f"{p}: not a readable image ({why}); re-export it as PNG, TIFF or EXR")
@@ -217,6 +220,7 @@ def write_image(
     spec = oiio.ImageSpec(w, h, nch, fmt)
     # Data, not colour: no sRGB chunk, no gamma, no colour management on load.
     spec.attribute("oiio:ColorSpace", "Raw")
+    spec.attribute("oiio:UnassociatedAlpha", 1)
     level = DEFAULT_PNG_COMPRESSION if compression is None else compression
     if ext == ".png":
         spec.attribute("png:compressionLevel", int(level))
