@@ -799,20 +799,24 @@ def compute_tangents(
     cv = tri.ravel()
     k = keys.ravel().astype(np.int64)
     fr = frames.reshape(-1, 4)
-    first = np.full(nv, np.iinfo(np.int64).max, dtype=np.int64)
-    np.minimum.at(first, cv, k)
-    split = k != first[cv]
+    # A vertex keeps the frame of its first corner; corners whose frame differs (bit for bit)
+    # get one new vertex per distinct frame.
+    rep = np.full(nv, len(cv), dtype=np.intp)
+    np.minimum.at(rep, cv, np.arange(len(cv)))
+    bits = fr.view(np.uint32)
+    split = np.any(bits != bits[rep[cv]], axis=1) & (k != k[rep[cv]])
     new_tri = cv.copy()
     src_extra = np.zeros(0, dtype=np.intp)
     tangents = np.zeros((nv, 4), dtype=np.float32)
     tangents[:, 0] = 1.0  # unreferenced vertices: replaced below
     tangents[:, 3] = 1.0
-    keep = np.flatnonzero(~split)
-    tangents[cv[keep]] = fr[keep]
+    used = rep < len(cv)
+    tangents[used] = fr[rep[used]]
     if split.any():
         sc = np.flatnonzero(split)
-        pair = cv[sc].astype(np.int64) * (k.max() + 1) + k[sc]
-        upair, first_idx, inv = np.unique(pair, return_index=True, return_inverse=True)
+        rows = np.ascontiguousarray(np.column_stack([cv[sc].astype(np.uint32), bits[sc]]))
+        void = rows.view(np.dtype((np.void, rows.itemsize * rows.shape[1]))).ravel()
+        _, first_idx, inv = np.unique(void, return_index=True, return_inverse=True)
         new_tri[sc] = nv + inv.reshape(-1)
         src_extra = cv[sc[first_idx]]
         tangents = np.concatenate([tangents, fr[sc[first_idx]]], axis=0)
