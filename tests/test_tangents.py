@@ -151,8 +151,11 @@ def test_lengyel_does_not_split_and_cancels_at_the_seam() -> None:
 
 
 def torus(n: int, m: int, big: float = 2.0, small: float = 0.7) -> tuple[np.ndarray, ...]:
-    u = np.linspace(0, 1, n + 1)
-    v = np.linspace(0, 1, m + 1)
+    # uneven spacing (alternating offsets) so that the fans around a vertex are not symmetric
+    u = (np.arange(n + 1) + 0.3 * (np.arange(n + 1) % 2)) / n
+    u[-1] = 1.0
+    v = (np.arange(m + 1) + 0.3 * (np.arange(m + 1) % 2)) / m
+    v[-1] = 1.0
     uu, vv = np.meshgrid(u, v, indexing="ij")
     th, ph = 2 * np.pi * uu, 2 * np.pi * vv
     ring = big + small * np.cos(ph)
@@ -170,7 +173,7 @@ def torus(n: int, m: int, big: float = 2.0, small: float = 0.7) -> tuple[np.ndar
 
 def test_torus_converges_to_analytic_dpdu() -> None:
     errors = []
-    for n in (16, 32, 64):
+    for n in (16, 32, 64, 128):
         p, nrm, uv, tri, dpdu, interior = torus(n, n // 2)
         tang, src, _, rep = compute_tangents(p, nrm, uv, tri)
         assert_valid_frames(tang, nrm[src])
@@ -178,11 +181,13 @@ def test_torus_converges_to_analytic_dpdu() -> None:
         err = angle_deg(tang[:, :3], dpdu[src])
         inner = interior[src]
         errors.append(err[inner].max())
-        # at the u seam a vertex sees one side only: off by at most half a segment
-        assert err[~inner].max() <= 180.0 / n + 1e-4  # float32 frames
-    # second order inside: each halving of the edge length cuts the error about 4x
-    assert errors[0] / errors[1] > 3 and errors[1] / errors[2] > 3, errors
-    assert errors[2] < 0.05
+        # at the u seam a vertex sees one side only: off by at most half its widest segment
+        # (1.3 / n of a turn, see torus())
+        assert err[~inner].max() <= 0.65 * 360.0 / n + 1e-3
+    # inside, the error shrinks at least linearly with the edge length
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert (ratios > 1.8).all(), errors
+    assert errors[-1] < 0.5
 
 
 def test_reordering_triangles_changes_nothing() -> None:
