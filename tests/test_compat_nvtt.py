@@ -426,3 +426,52 @@ def test_nmbake_uint8_grey_matches_nvcompress(tmp_path: Path) -> None:
     rgb, _ = run_nvcompress(tmp_path, h)
     px, _ = height_to_normal(h, options=nvtt_options())
     assert check_differences(px, rgb, h, False) <= h.size // 1000
+
+
+def read_png(path: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None
+    px = inp.read_image("uint8")
+    inp.close()
+    return np.asarray(px)
+
+
+@needs_nvcompress
+@pytest.mark.parametrize("layout", ["grey", "rgb"])
+def test_cli_matches_nvcompress(layout: str, tmp_path: Path) -> None:
+    # The user's path: nmbake height2normal IN.png -o OUT.png --compat nvtt.
+    from conftest import run_nmbake
+
+    rng = np.random.default_rng(9)
+    shape = (40, 56) if layout == "grey" else (40, 56, 3)
+    pixels = rng.integers(0, 256, shape, dtype=np.uint8)
+    rgb, _ = run_nvcompress(tmp_path, pixels)
+    out = tmp_path / "nmbake.png"
+    done = run_nmbake(
+        "height2normal", tmp_path / "in.png", "-o", out, "--compat", "nvtt", "--alpha", "none"
+    )
+    assert done.returncode == 0, done.stderr
+    px = read_png(out)
+    assert px.shape == (*shape[:2], 3)
+    assert check_differences(px, rgb, pixels, False) <= pixels.shape[0] * pixels.shape[1] // 1000
+
+
+@needs_nvcompress
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap: the CLI filters 16-bit heights at full precision, while nvcompress 2.0 "
+    "keeps only the high byte (nmbake.compat.nvtt_heights does that); about half the texels "
+    "differ by up to 2 codes",
+)
+def test_cli_16bit_matches_nvcompress(tmp_path: Path) -> None:
+    from conftest import run_nmbake
+
+    pixels = np.random.default_rng(10).integers(0, 65536, (24, 32), dtype=np.uint16)
+    rgb, _ = run_nvcompress(tmp_path, pixels)
+    out = tmp_path / "nmbake.png"
+    args = ["height2normal", str(tmp_path / "in.png"), "-o", str(out), "--compat", "nvtt"]
+    done = run_nmbake(*args, "--bits", "8", "--alpha", "none")
+    assert done.returncode == 0, done.stderr
+    check_differences(read_png(out), rgb, pixels, False)
