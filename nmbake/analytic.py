@@ -1,4 +1,4 @@
-"""Analytic height fields with closed-form normals, shared by tests and benchmarks."""
+"""Analytic height fields with closed-form normals, for tests, checks and `nmbake bench`."""
 
 from __future__ import annotations
 

@@ -12,6 +12,7 @@ stores ``floor(n * code_scale + code_offset)`` per channel.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -53,6 +54,9 @@ class CompatProfile:
     code_offset: float
     edges: str
     convention: str
+    # How the tool turns an image's pixels into 0..1 float32 heights, where its own order of
+    # operations matters for exact output; None: weighted channels by ``height_weights``.
+    height_reader: Callable[[np.ndarray], np.ndarray] | None = None
 
     def kernel(self, filter_name: str) -> Kernel:
         """The tool's kernel for ``filter_name`` (``auto`` means the tool's default)."""
@@ -117,6 +121,7 @@ _NVTT_BAND_WEIGHTS = (1.0, 0.5, 0.25, 0.125)  # 3x3, 5x5, 7x7, 9x9: InputOptions
 _NVTT_SIZE = 9  # the blended kernel's window
 _NVTT_OFF_CENTRE = 1  # texels by which 2.0.x misplaces the kernel (down and right)
 _NVTT_Z = 1.0 / 16.0  # hard-coded in 2.0.x ("height scale")
+_NVTT_HEIGHT_WEIGHTS = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0)  # nvcompress -tonormal
 
 
 def _nvtt_pyramid(size: int) -> np.ndarray:
@@ -154,24 +159,6 @@ def _nvtt_off_centre(k: np.ndarray) -> np.ndarray:
 
 _NVTT_K9 = _nvtt_blended_kernel(_NVTT_BAND_WEIGHTS)
 
-NVTT = CompatProfile(
-    name="nvtt",
-    kernels={
-        "default": Kernel(
-            "nvtt-blended-sobel",
-            tuple(float(v) for v in _NVTT_K9[_NVTT_SIZE // 2]),  # centre row, for tables
-            matrix2d=_nvtt_off_centre(_NVTT_K9),
-        ),
-    },
-    height_weights=(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0),
-    x_sign=1.0,
-    y_sign=1.0,
-    z=_NVTT_Z,
-    code_scale=127.5,
-    code_offset=127.5,
-    edges="clamp",
-    convention="opengl",
-)
 
 
 # Two steps the profile's fields give only to within float32 rounding: the order of operations
@@ -186,7 +173,7 @@ def nvtt_heights(pixels: np.ndarray) -> np.ndarray:
     ``pixels`` is (H, W) or (H, W, C) with C = 1 (grey), 2 (grey, alpha), 3 (RGB) or 4 (RGBA),
     uint8 or uint16. NVTT reads 8 bits per channel (of 16-bit files it keeps the high byte), a
     grey image as R = G = B, and weighs channels by ``NVTT.height_weights`` in float32:
-    ``sum_k (c_k * f32(1/255)) * w_k``.
+    ``sum_k (c_k * f32(1/255)) * w_k`` with ``_NVTT_HEIGHT_WEIGHTS``.
     """
     p = np.asarray(pixels)
     if p.dtype == np.uint16:
@@ -206,7 +193,7 @@ def nvtt_heights(pixels: np.ndarray) -> np.ndarray:
         raise ValueError(f"nvtt_heights takes 1 to 4 channels, not {nch}")
     unit = np.float32(1) / np.float32(255)
     h = np.zeros(p.shape[:2], np.float32)
-    for c, w in zip(rgba, NVTT.height_weights, strict=True):
+    for c, w in zip(rgba, _NVTT_HEIGHT_WEIGHTS, strict=True):
         # A missing alpha reads as 255 (opaque).
         v = np.full(p.shape[:2], 255, np.float32) if c is None else c.astype(np.float32)
         h += (v * unit) * np.float32(w)
@@ -223,5 +210,25 @@ def nvtt_encode(n: np.ndarray) -> np.ndarray:
     packed = np.float32(0.5) * f + np.float32(0.5)
     return np.clip((np.float32(255) * packed).astype(np.int64), 0, 255).astype(np.uint8)
 
+
+NVTT = CompatProfile(
+    name="nvtt",
+    kernels={
+        "default": Kernel(
+            "nvtt-blended-sobel",
+            tuple(float(v) for v in _NVTT_K9[_NVTT_SIZE // 2]),  # centre row, for tables
+            matrix2d=_nvtt_off_centre(_NVTT_K9),
+        ),
+    },
+    height_weights=_NVTT_HEIGHT_WEIGHTS,
+    x_sign=1.0,
+    y_sign=1.0,
+    z=_NVTT_Z,
+    code_scale=127.5,
+    code_offset=127.5,
+    edges="clamp",
+    convention="opengl",
+    height_reader=nvtt_heights,
+)
 
 PROFILES: dict[str, CompatProfile] = {"gimp": GIMP, "nvtt": NVTT}

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from analytic import quantise, wave_field
 from click.testing import CliRunner
 from conftest import run_nmbake
 
+from nmbake.analytic import quantise, wave_field
 from nmbake.cli import cli
 from nmbake.encoding import decode_normals
 from nmbake.io.images import read_image, write_image

@@ -459,12 +459,6 @@ def test_cli_matches_nvcompress(layout: str, tmp_path: Path) -> None:
 
 
 @needs_nvcompress
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: the CLI filters 16-bit heights at full precision, while nvcompress 2.0 "
-    "keeps only the high byte (nmbake.compat.nvtt_heights does that); about half the texels "
-    "differ by up to 2 codes",
-)
 def test_cli_16bit_matches_nvcompress(tmp_path: Path) -> None:
     from conftest import run_nmbake
 

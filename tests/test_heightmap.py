@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from analytic import angle_deg, normals_from_gradients, quantise, wave_field
 
+from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_field
 from nmbake.encoding import decode_normals, quantisation_bound
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap import NormalOptions, height_to_normal, select_height

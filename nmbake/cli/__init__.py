@@ -84,11 +84,23 @@ class ChainCommand(click.Command):
             if isinstance(p, click.Option) and not p.is_flag and not p.count
             for opt in (*p.opts, *p.secondary_opts)
         }
-        cut = len(args)
+        slots = [p for p in self.params if isinstance(p, click.Argument)]
+        cut, filled, skip = len(args), 0, False
         for i, token in enumerate(args):
-            if token in names and not (i > 0 and args[i - 1] in valued):
+            if skip or token.startswith("-"):
+                skip = not skip and token in valued
+                continue
+            slot = slots[filled] if filled < len(slots) else None
+            # A command's name ends this command, unless it is a value this argument takes
+            # (``nmbake bench height2normal``).
+            if token in names and not (
+                isinstance(slot, click.Argument)
+                and isinstance(slot.type, click.Choice)
+                and token in slot.type.choices
+            ):
                 cut = i
                 break
+            filled += 1
         ctx.allow_interspersed_args = True
         super().parse_args(ctx, args[:cut])
         ctx.args = [*ctx.args, *args[cut:]]
@@ -157,12 +169,7 @@ def main() -> None:
 
 def _register() -> None:
     # Each command lives in its own module; importing it adds it to the group.
-    from nmbake.cli import height2normal  # noqa: F401
-
-    try:
-        from nmbake.cli import tangents  # noqa: F401
-    except ImportError:  # pragma: no cover - while the module is being written
-        pass
+    from nmbake.cli import bench, height2normal, tangents  # noqa: F401
 
 
 _register()

@@ -124,14 +124,22 @@ def run_height2normal(
     t0 = time.perf_counter()
     pixels, info = read_image(height_path)
     source_bits = 32 if info.is_float else info.bits
+    profile = PROFILES.get(options.get("compat") or "")
+    if profile is not None and bits is None:
+        bits = 8  # the tools nmbake reproduces write 8-bit maps
     out_bits = output_bits(output, bits, source_bits)
     ext = output.suffix.lower()
     check_image_output(output, out_bits)  # before any work: a bad -o leaves nothing behind
     core_bits = 32 if ext == ".exr" else out_bits  # EXR half: computed as float, cast at the end
-    compat = options.get("compat")
-    weights = PROFILES[compat].height_weights if compat in PROFILES else LUMA_709
+    weights = profile.height_weights if profile else LUMA_709
     try:
-        h = select_height(pixels, channel=channel, weights=weights)
+        if profile is not None and profile.height_reader is not None and channel == "auto":
+            if info.is_float:
+                raise InputError(f"--compat {profile.name} reads 8/16-bit images only")
+            h = profile.height_reader(pixels)
+            source_bits = 8
+        else:
+            h = select_height(pixels, channel=channel, weights=weights)
         keep_alpha = alpha == "keep" and pixels.shape[2] in (2, 4) and channel != "a"
         nch = 4 if alpha == "height" or keep_alpha else 3
         out = np.empty((*h.shape, nch), dtype=dtype_for_bits(core_bits))

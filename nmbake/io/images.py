@@ -22,9 +22,14 @@ import numpy.typing as npt
 from nmbake.errors import InputError, OutputError
 from nmbake.io.files import atomic_output
 
-# zlib level 1: on normal maps it is ~8x faster than level 6 for files ~10% larger, and
-# encoding, not filtering, dominates a run (see docs/height2normal.md).
+# zlib level 1: on a 2K normal map it is ~7x faster than level 6 (0.15 s against 1 s) for a
+# file ~25% larger, and encoding, not filtering, dominates a run (docs/height2normal.md).
 DEFAULT_PNG_COMPRESSION = 1
+
+# libpng's default tries every row filter; on normal maps the "up" filter alone is 2.3x faster
+# at level 1 for files ~7% larger. Higher levels ask for small files, so they keep the search.
+PNG_FILTER_UP = 32
+PNG_FAST_FILTER_MAX_LEVEL = 3
 
 WRITERS: dict[str, tuple[int, ...]] = {
     ".png": (8, 16),
@@ -224,6 +229,8 @@ def write_image(
     level = DEFAULT_PNG_COMPRESSION if compression is None else compression
     if ext == ".png":
         spec.attribute("png:compressionLevel", int(level))
+        if level <= PNG_FAST_FILTER_MAX_LEVEL:
+            spec.attribute("png:filter", PNG_FILTER_UP)
     elif ext in (".tif", ".tiff"):
         spec.attribute("compression", "zip" if compression is None or compression > 0 else "none")
     elif ext == ".exr":
