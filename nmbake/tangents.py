@@ -504,7 +504,9 @@ def compute_corner_frames(
     report : dict
         Counts: ``triangles``, ``mirrored_triangles``, ``degenerate_triangles`` (zero area in
         3D or in UV), ``fallback_frames`` (corners whose frame came from the fallback),
-        ``fallback_from_neighbours``, ``fallback_from_axes``, ``zero_normals``.
+        ``fallback_from_neighbours``, ``fallback_from_axes``, ``zero_normals``; for
+        ``mikktspace`` also ``charts`` (non-degenerate triangles connected through edges whose
+        end points have equal position, normal and uv).
 
     Notes
     -----
@@ -553,9 +555,10 @@ def compute_corner_frames(
     wid, n_weld = weld_vertices(pos, nrm, uv)
     wcorner = wid[corner_v]
 
+    charts = None
     if method == "mikktspace":
-        t, w, valid, keys = _mikktspace(p_c32, nrm, n_unit_v, corner_v, wid, wcorner, n_weld,
-                                        tri, terms, good, degenerate_pos)
+        t, w, valid, keys, charts = _mikktspace(p_c32, nrm, n_unit_v, corner_v, wid, wcorner,
+                                                n_weld, tri, terms, good, degenerate_pos)
     else:
         n_c = n_unit_v[corner_v]
         vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
@@ -590,6 +593,8 @@ def compute_corner_frames(
         "fallback_from_axes": from_axes,
         "zero_normals": zero_normals,
     }
+    if charts is not None:
+        report["charts"] = charts
     return frames.reshape(nf, 3, 4), keys.reshape(nf, 3), report
 
 
@@ -702,7 +707,11 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
         has = src < nc
         dc, src = dc[has], src[has]
         t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
-    return t, w, valid, keys
+    # UV charts: non-degenerate triangles connected through paired edges (end points with the
+    # same position, normal and uv; a hard edge inside a chart therefore also separates).
+    tri_lab = _components(nf, pairs // 3)
+    charts = int(len(np.unique(tri_lab[live])))
+    return t, w, valid, keys, charts
 
 
 def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: Any,
@@ -862,7 +871,9 @@ def mesh_with_tangents(mesh: Mesh, *, method: str = DEFAULT_METHOD) -> tuple[Mes
     for part in split_parts(mesh):
         tang, src, tri, rep = compute_tangents(part.positions, part.normals, part.uvs,
                                                part.triangles, method=method)
-        rep["uv_charts"] = count_uv_charts(part.positions, part.uvs, part.triangles)
+        rep["uv_charts"] = rep.pop("charts", None)
+        if rep["uv_charts"] is None:
+            rep["uv_charts"] = count_uv_charts(part.positions, part.uvs, part.triangles)
         results.append((part, tang, src, tri, rep))
     from nmbake.mesh import join_parts
 
