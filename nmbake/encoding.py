@@ -136,7 +136,7 @@ def decode_normals(
 
     Examples
     --------
-    >>> decode_normals([128, 128, 255], bits=8).round(4).tolist()
+    >>> [round(float(x), 4) for x in decode_normals([128, 128, 255], bits=8)]
     [0.0039, 0.0039, 1.0]
     """
     c = np.asarray(texels)[..., :3]
