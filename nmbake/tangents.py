@@ -194,7 +194,10 @@ def _triangle_terms(p: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> d
         mag_t = np.where(nz_area, len_t / safe_area, f32(0))
     good = nz_area & (np.abs(mag_s) > _FLT_MIN) & (np.abs(mag_t) > _FLT_MIN)
     good &= np.isfinite(mag_s) & np.isfinite(mag_t)
-    return {"area": area, "vos": vos_a, "vot": vot_a, "orient": orient, "good": good}
+    zero_3d = ((d1[1] * d2[2] == d1[2] * d2[1]) & (d1[2] * d2[0] == d1[0] * d2[2])
+               & (d1[0] * d2[1] == d1[1] * d2[0]))
+    return {"area": area, "vos": vos_a, "vot": vot_a, "orient": orient, "good": good,
+            "zero_area_3d": zero_3d}
 
 
 def _corner_angles(p: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[
@@ -251,6 +254,22 @@ def _corner_angles32(p: npt.NDArray[np.float32], n: npt.NDArray[np.float32]) -> 
 # neighbours and groups
 
 
+def _argsort_keys(key: npt.NDArray[np.int64], bound: int) -> tuple[
+        npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """(order, key[order]) for non-negative ``key < bound``, ties in index order.
+
+    Sorting values is several times faster than argsort in numpy, so where the key and the
+    index fit in 63 bits together, they are packed into one int64 and sorted as values.
+    """
+    n = len(key)
+    ibits = max(int(n - 1).bit_length(), 1)
+    if int(bound - 1).bit_length() + ibits <= 63:
+        packed = np.sort((key << np.int64(ibits)) | np.arange(n, dtype=np.int64))
+        return packed & np.int64((1 << ibits) - 1), packed >> np.int64(ibits)
+    order = np.argsort(key, kind="stable")
+    return order, key[order]
+
+
 def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.NDArray[np.intp]:
     """Pairs of directed edges (edge id = 3*f + e, from corner e to e+1) that traverse the same
     welded edge in opposite directions, among triangles where ``live``.
@@ -269,10 +288,9 @@ def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.
     hi = np.maximum(a, b)
     nw = int(max(hi.max(initial=0), 0)) + 1
     key = lo * nw + hi
-    order = np.argsort(key)
-    ks = key[order]
-    if len(ks) == 0:
+    if len(key) == 0:
         return np.zeros((0, 2), dtype=np.intp)
+    order, ks = _argsort_keys(key, nw * nw)
     start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     runlen = np.diff(np.r_[start, len(ks)])
     pairs = []
@@ -549,8 +567,7 @@ def compute_corner_frames(
         | np.all(p_c32[:, 1] == p_c32[:, 2], axis=1)
     )
     good = terms["good"] & ~degenerate_pos
-    cross = np.cross(p_c32[:, 1] - p_c32[:, 0], p_c32[:, 2] - p_c32[:, 0])
-    zero_area_3d = ~np.any(cross != 0, axis=1)
+    zero_area_3d = terms["zero_area_3d"]
     zero_area_uv = ~(np.abs(area) > _FLT_MIN)
     wid, n_weld = weld_vertices(pos, nrm, uv)
     wcorner = wid[corner_v]
@@ -661,20 +678,23 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
     n = [np.ascontiguousarray(nrm[:, k])[corner_v] for k in range(3)]
     vos = terms["vos"]
     ps = _soa_normalize(_soa_project([np.repeat(vos[:, k], 3) for k in range(3)], n))
+    # corner i: edges to the previous and the next corner (exactly p_prev - p_i, p_next - p_i)
     comp = [np.ascontiguousarray(p_c32[:, :, k]) for k in range(3)]
-    cur = [c.ravel() for c in comp]
-    prev = [c[:, [2, 0, 1]].ravel() for c in comp]
-    nxt = [c[:, [1, 2, 0]].ravel() for c in comp]
-    v1 = _soa_normalize(_soa_project([prev[k] - cur[k] for k in range(3)], n))
-    v2 = _soa_normalize(_soa_project([nxt[k] - cur[k] for k in range(3)], n))
+    e01 = [c[:, 1] - c[:, 0] for c in comp]
+    e12 = [c[:, 2] - c[:, 1] for c in comp]
+    e20 = [c[:, 0] - c[:, 2] for c in comp]
+    to_prev = [np.stack([-e20[k], -e01[k], -e12[k]], axis=1).ravel() for k in range(3)]
+    to_next = [np.stack([e01[k], e12[k], e20[k]], axis=1).ravel() for k in range(3)]
+    v1 = _soa_normalize(_soa_project(to_prev, n))
+    v2 = _soa_normalize(_soa_project(to_next, n))
     cosang = np.clip((v1[0] * v2[0] + v1[1] * v2[1]) + v1[2] * v2[2], np.float32(-1),
                      np.float32(1))
     angle = np.arccos(cosang.astype(np.float64)).astype(np.float32)
     weight = np.where(good_c, angle, np.float32(0))
     nl = int(labels.max(initial=-1)) + 1
     # float32 terms as the reference forms them, summed exactly (float64), then rounded
-    acc = np.stack([np.bincount(labels, weights=(weight * ps[k]).astype(np.float64),
-                                minlength=nl) for k in range(3)], axis=1).astype(np.float32)
+    acc = np.stack([np.bincount(labels, weights=weight * ps[k], minlength=nl)
+                    for k in range(3)], axis=1).astype(np.float32)
     gok = np.any(np.abs(acc) > _FLT_MIN, axis=1)
     gt = _normalize32(acc)
     # Project each group's tangent onto its (unit) normal: all its corners share one.
@@ -710,7 +730,7 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
     # UV charts: non-degenerate triangles connected through paired edges (end points with the
     # same position, normal and uv; a hard edge inside a chart therefore also separates).
     tri_lab = _components(nf, pairs // 3)
-    charts = int(len(np.unique(tri_lab[live])))
+    charts = int(np.count_nonzero(np.bincount(tri_lab[live], minlength=1)))
     return t, w, valid, keys, charts
 
 
@@ -813,7 +833,9 @@ def compute_tangents(
     rep = np.full(nv, len(cv), dtype=np.intp)
     np.minimum.at(rep, cv, np.arange(len(cv)))
     bits = fr.view(np.uint32)
-    split = np.any(bits != bits[rep[cv]], axis=1) & (k != k[rep[cv]])
+    split = k != k[rep[cv]]
+    sc0 = np.flatnonzero(split)
+    split[sc0] = np.any(bits[sc0] != bits[rep[cv[sc0]]], axis=1)
     new_tri = cv.copy()
     src_extra = np.zeros(0, dtype=np.intp)
     tangents = np.zeros((nv, 4), dtype=np.float32)
