@@ -1,0 +1,57 @@
+"""`nmbake bench` at --quick size: the files appear and the numbers make sense (not speed)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from nmbake.cli import cli
+
+
+@pytest.fixture(scope="module")
+def quick_bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    res = CliRunner().invoke(cli, ["bench", "height2normal", "-o", str(out), "--quick"],
+                             catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_bench_writes_tables_and_chart(quick_bench):
+    out, results = quick_bench
+    assert (out / "results.md").read_text().startswith("# nmbake bench")
+    assert (out / "speed_accuracy_height2normal.png").stat().st_size > 1000
+    assert results["machine"]["cpus"] >= 1 and results["quick"] is True
+
+
+def test_bench_accuracy_makes_sense(quick_bench):
+    _, results = quick_bench
+    acc = results["height2normal"]["accuracy"]
+
+    def rms(name, lam, bits):
+        return next(r["rms_deg"] for r in acc
+                    if r["filter"] == name and r["wavelength"] == lam and r["input_bits"] == bits)
+
+    for lam in {r["wavelength"] for r in acc}:
+        # on periodic 16-bit input the spectral and 4th-order derivatives beat the 2-tap one
+        # (between those two, 16-bit input noise decides)
+        assert rms("fft", lam, 16) < rms("central", lam, 16)
+        assert rms("central4", lam, 16) < rms("central", lam, 16)
+        # 8-bit banding costs every filter accuracy
+        for name in ("central", "central4", "fft"):
+            assert rms(name, lam, 8) > rms(name, lam, 16)
+    for r in acc:
+        assert 0 <= r["rms_deg"] <= r["p99_deg"] + 1e-12 or r["rms_deg"] < 1e-9
+
+
+def test_bench_speed_rows_are_ratios_to_an_in_run_baseline(quick_bench):
+    _, results = quick_bench
+    speed = results["height2normal"]["speed"]
+    assert speed["baseline_seconds"] > 0
+    for row in speed["filters"]:
+        assert row["ratio_to_baseline"] == pytest.approx(row["seconds"] / speed["baseline_seconds"])
+        assert row["peak_mib"] > 0
+    e2e = results["height2normal"]["end_to_end"]
+    assert 0 < e2e["startup_seconds"] < e2e["nmbake_seconds"]
