@@ -55,3 +55,22 @@ def test_bench_speed_rows_are_ratios_to_an_in_run_baseline(quick_bench):
         assert row["peak_mib"] > 0
     e2e = results["height2normal"]["end_to_end"]
     assert 0 < e2e["startup_seconds"] < e2e["nmbake_seconds"]
+
+
+def test_stability_table_is_made_by_running_each_case(quick_bench):
+    from nmbake.bench import h2n_stability
+
+    out, _ = quick_bench
+    text = (out / "stability.md").read_text()
+    assert "| fft |" in text and "8-bit banding" in text
+    table = h2n_stability(("central", "fft", "scales 2"))
+    for method, row in table.items():
+        assert row["flat (constant) height"].startswith("ok: exactly"), method
+        assert row["NaN in float heights"].startswith("refused (exit 3)"), method
+        assert row["1 x 1 image"].startswith("refused (exit 3)"), method
+        assert row["extreme strength with --min-z 0.2"].startswith("fallback"), method
+    # the spectral filter on a non-periodic ramp rings; Gaussian smoothing removes banding
+    assert table["fft"]["8-bit banding (smooth ramp)"].startswith("poor")
+    assert table["scales 2"]["8-bit banding (smooth ramp)"].startswith("ok")
+    assert table["central"]["wrap seam (tiled 2 x 2 vs tiled output)"] == (
+        "ok: tiles exactly (16-bit codes)")

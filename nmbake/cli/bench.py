@@ -41,6 +41,7 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
         results: dict[str, Any] = {"machine": bench.machine(), "quick": quick}
         md = ["# nmbake bench", "", f"Machine: {results['machine']}", ""]
         charts = []
+        stability: list[str] = []
         if task in ("height2normal", "all"):
             res = bench.run_height2normal(quick=quick, size=size, progress=say)
             results["height2normal"] = res
@@ -48,8 +49,15 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
             chart = bench.chart_height2normal(res, outdir / "speed_accuracy_height2normal.png")
             if chart:
                 charts.append(chart)
+            say("height2normal stability")
+            stability.append(bench.markdown_stability(
+                "height2normal (filter by failure case)", bench.h2n_stability()))
         (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")
         (outdir / "results.md").write_text("\n".join(md))
+        (outdir / "stability.md").write_text(
+            "# nmbake stability\n\nEach cell ran: ok (with what was measured), fallback (and "
+            "which), poor (valid output, large error), refused (a clean error, and its exit "
+            "code) or fails (and how).\n\n" + "\n".join(stability))
         say(f"bench: wrote {outdir / 'results.md'}" + "".join(f", {c}" for c in charts))
         return asset.with_report({"step": "bench", "task": task, "output": outdir,
                                   "charts": charts, "results": results})
