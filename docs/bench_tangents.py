@@ -7,7 +7,8 @@ the requested number of triangles, writes it as GLB with nmbake's writer, then t
 run: the computation alone (``nmbake.tangents.compute_tangents``), ``nmbake tangents in.glb -o
 out.glb`` end to end (a fresh process), and ``gltf-transform tangents in.glb out.glb`` where
 that tool is installed (npm ``@gltf-transform/cli``; skipped otherwise). Peak memory is the
-maximum resident set size of each child process (``resource.getrusage``).
+maximum resident set size of the first nmbake child process (``resource.getrusage``).
+Each figure is the best of ``--repeat`` runs.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--triangles", type=int, default=1_000_000)
     ap.add_argument("--gltf-transform", default=shutil.which("gltf-transform"))
-    ap.add_argument("--repeat", type=int, default=3, help="runs of the computation alone")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each measurement (best)")
     args = ap.parse_args()
 
     from nmbake.io.meshes import write_mesh
@@ -96,14 +97,17 @@ def main() -> None:
         src = Path(tmp) / "sphere.glb"
         write_mesh(src, make_mesh(pos, tri, normals=nrm, uvs=uv))
         exe = [sys.executable, "-m", "nmbake.cli"] if not shutil.which("nmbake") else ["nmbake"]
-        wall, peak, _ = timed([*exe, "tangents", str(src), "-o", str(Path(tmp) / "n.glb")])
-        print(f"nmbake tangents end to end: {wall:.3f} s, peak RSS {peak:.0f} MB "
-              "(target < 2048)")
+        runs = [timed([*exe, "tangents", str(src), "-o", str(Path(tmp) / "n.glb")])
+                for _ in range(args.repeat)]
+        wall = min(r[0] for r in runs)
+        peak = runs[0][1]  # the first child: nmbake alone
+        print(f"nmbake tangents end to end (best of {args.repeat}): {wall:.3f} s, "
+              f"peak RSS {peak:.0f} MB (target < 2048)")
         if args.gltf_transform:
             env_note = os.path.basename(args.gltf_transform)
-            gw, gpeak, _ = timed([args.gltf_transform, "tangents", str(src),
-                                  str(Path(tmp) / "g.glb")])
-            print(f"{env_note} tangents: {gw:.3f} s (peak RSS of children so far {gpeak:.0f} MB)")
+            gw = min(timed([args.gltf_transform, "tangents", str(src),
+                            str(Path(tmp) / "g.glb")])[0] for _ in range(args.repeat))
+            print(f"{env_note} tangents (best of {args.repeat}): {gw:.3f} s")
             print(f"speed-up end to end: {gw / wall:.2f}x (target >= 5)")
         else:
             print("gltf-transform not found: comparison skipped")
