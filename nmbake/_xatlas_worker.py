@@ -1,0 +1,190 @@
+"""The xatlas call, in a process of its own (started by :mod:`nmbake.unwrap`).
+
+xatlas can crash (segfault) or run for hours; running it here keeps the parent alive to report
+one clear error. Protocol: the parent starts ``python -m nmbake._xatlas_worker`` (which imports
+numpy and xatlas while the parent cleans the mesh), then writes one line to its stdin: the job
+folder. The folder holds ``job.json`` (options, chunk sizes) and ``positions.npy``,
+``normals.npy``, ``triangles.npy`` (the chunks one after another, triangles indexed per chunk).
+The worker writes ``out_*.npy`` and ``result.json`` there and exits 0; a problem it can name
+goes to ``error.txt`` with exit status 3.
+
+Only numpy and xatlas are imported: this module must stay cheap to start.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xatlas
+
+FAULT_ENV = "NMBAKE_TEST_XATLAS_FAULT"
+"""Test hook: ``abort`` makes the worker abort (as a segfault would), ``sleep`` makes it hang."""
+
+
+class Misfit(Exception):
+    """The charts cannot be packed into one atlas of the requested size."""
+
+
+def _chart_options(o: dict[str, Any]) -> Any:
+    co = xatlas.ChartOptions()
+    for key in ("max_chart_area", "max_boundary_length", "normal_deviation_weight",
+                "roundness_weight", "straightness_weight", "normal_seam_weight", "max_cost"):
+        setattr(co, key, float(o[key]))
+    co.max_iterations = int(o["max_iterations"])
+    co.fix_winding = False
+    return co
+
+
+def _pack_options(o: dict[str, Any], resolution: int, texels_per_unit: float) -> Any:
+    po = xatlas.PackOptions()
+    po.padding = int(o["padding"])
+    po.resolution = int(resolution)
+    po.texels_per_unit = float(texels_per_unit)
+    po.bilinear = bool(o["bilinear"])
+    po.bruteForce = False  # far too slow on real meshes (minutes at 20k triangles)
+    po.blockAlign = False
+    return po
+
+
+def _collect(atlas: Any, n_meshes: int) -> tuple[Any, Any, Any, Any]:
+    """Concatenate xatlas's output meshes: (mesh id, vertex in mesh, uv, triangles)."""
+    mesh_id, vert, uvs, tris = [], [], [], []
+    base = 0
+    for i in range(n_meshes):
+        vm, ind, uv = atlas.get_mesh(i)
+        mesh_id.append(np.full(len(vm), i, dtype=np.int32))
+        vert.append(vm.astype(np.int64))
+        uvs.append(uv)
+        tris.append(ind.reshape(-1, 3).astype(np.int64) + base)
+        base += len(vm)
+    return (np.concatenate(mesh_id), np.concatenate(vert), np.concatenate(uvs),
+            np.concatenate(tris))
+
+
+def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[str, Any]
+         ) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """Repack the charts of ``first`` until they fill one ``resolution``² atlas.
+
+    xatlas sizes an atlas from texels per unit, not the other way round, so the charts found
+    once are packed again (as a UV mesh: packing only, no charting) at other texels per unit
+    until the largest scale that still fits one atlas is bracketed within ``fit_tolerance``.
+    """
+    o = job["options"]
+    res = int(o["resolution"])
+    mesh_id, vert, uv, tri = meshes
+    tpu0 = float(first.texels_per_unit)
+    # Charts in surface units (xatlas scaled them by tpu0 and normalised by the atlas size).
+    chart_uv = (uv.astype(np.float64) * [first.width, first.height] / tpu0).astype(np.float32)
+    if first.atlas_count == 1:
+        scale = res / max(first.width, first.height)
+    else:
+        scale = 1.0 / np.sqrt(first.atlas_count)
+    lo = hi = None  # texels per unit known to fit / known not to fit
+    best = None
+    tries = []
+    t = tpu0 * scale
+    for _ in range(int(o["fit_tries"])):
+        atlas = xatlas.Atlas()
+        atlas.add_uv_mesh(chart_uv, tri.astype(np.uint32))
+        atlas.generate(_chart_options(o), _pack_options(o, res, t))
+        fits = atlas.atlas_count == 1
+        tries.append({"texels_per_unit": round(t, 4), "fits": fits,
+                      "utilization": round(float(atlas.get_utilization(0)), 4)})
+        if fits:
+            lo = t
+            vm2, ind2, uv2 = atlas.get_mesh(0)
+            best = (mesh_id[vm2], vert[vm2], uv2 * np.float32(atlas.width / res),
+                    ind2.reshape(-1, 3).astype(np.int64))
+            info.update(width=res, height=res, texels_per_unit=t, atlas_count=1,
+                        utilization=float(atlas.get_utilization(0)) * atlas.width
+                        * atlas.height / res**2)
+        else:
+            hi = t
+        if lo is not None and hi is not None and hi / lo < 1 + float(o["fit_tolerance"]):
+            break
+        if hi is None:
+            t *= 1 + 2 * float(o["fit_tolerance"])
+        elif lo is None:
+            t *= 0.85
+        else:
+            t = float(np.sqrt(lo * hi))
+    info["fit_tries"] = tries
+    if best is None:
+        raise Misfit(f"{int(first.chart_count)} charts with {o['padding']} texels of padding do "
+                     f"not fit one {res}x{res} atlas (tried down to {t:.4g} texels per unit); "
+                     "raise --resolution, lower --padding or make fewer charts (--max-cost)")
+    return best, info
+
+
+def run(folder: Path) -> dict[str, Any]:
+    """Chart and pack the job in ``folder``; write the outputs there; return the info."""
+    job = json.loads((folder / "job.json").read_text())
+    o = job["options"]
+    pos = np.load(folder / "positions.npy")
+    nrm = np.load(folder / "normals.npy")
+    tri = np.load(folder / "triangles.npy")
+    fault = os.environ.get(FAULT_ENV, "")
+    if fault == "abort":
+        os.abort()
+    if fault == "sleep":
+        time.sleep(3600)
+    start = time.perf_counter()
+    atlas = xatlas.Atlas()
+    v0 = f0 = 0
+    for nv, nf in job["chunks"]:
+        atlas.add_mesh(pos[v0:v0 + nv], tri[f0:f0 + nf], nrm[v0:v0 + nv])
+        v0 += nv
+        f0 += nf
+    res = int(o["resolution"])
+    tpu = float(o["texels_per_unit"])
+    atlas.generate(_chart_options(o), _pack_options(o, res, tpu))
+    meshes = _collect(atlas, len(job["chunks"]))
+    info: dict[str, Any] = {"charts": int(atlas.chart_count), "xatlas_width": int(atlas.width),
+                            "xatlas_height": int(atlas.height),
+                            "xatlas_atlas_count": int(atlas.atlas_count),
+                            "xatlas_texels_per_unit": float(atlas.texels_per_unit),
+                            "chart_seconds": time.perf_counter() - start}
+    fits = atlas.atlas_count == 1 and (res == 0 or max(atlas.width, atlas.height) <= res)
+    if tpu > 0 and not fits:
+        raise Misfit(f"at {tpu:g} texels per unit the charts need {atlas.atlas_count} atlases of "
+                     f"{atlas.width}x{atlas.height}; lower --texels-per-unit, raise --resolution "
+                     "or leave --texels-per-unit out to have it chosen")
+    if fits:
+        mesh_id, vert, uv, tris = meshes
+        width, height = (res, res) if res else (int(atlas.width), int(atlas.height))
+        uv = uv * np.array([atlas.width / width, atlas.height / height], dtype=np.float32)
+        meshes = (mesh_id, vert, uv, tris)
+        info.update(width=width, height=height, texels_per_unit=float(atlas.texels_per_unit),
+                    atlas_count=1, utilization=float(atlas.get_utilization(0)) * atlas.width
+                    * atlas.height / (width * height), fit_tries=[])
+    else:
+        meshes, info = _fit(job, atlas, meshes, info)
+    for name, arr in zip(("mesh", "vertex", "uv", "triangles"), meshes, strict=True):
+        np.save(folder / f"out_{name}.npy", np.ascontiguousarray(arr))
+    info["xatlas_seconds"] = time.perf_counter() - start
+    (folder / "result.json").write_text(json.dumps(info))
+    return info
+
+
+def main() -> int:
+    """Wait for the job folder on stdin, run it, exit 0 (or 3 with ``error.txt``)."""
+    line = sys.stdin.readline().strip()
+    if not line:
+        return 2
+    folder = Path(line)
+    try:
+        run(folder)
+    except Misfit as exc:
+        (folder / "error.txt").write_text(str(exc))
+        return 3
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
