@@ -318,13 +318,11 @@ def _corner_links(pairs: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
     """Corner pairs (L, 2) at the same welded vertex across paired edges."""
     e = pairs[:, 0]
     g = pairs[:, 1]
-    f0, i0 = np.divmod(e, 3)
-    f1, i1 = np.divmod(g, 3)
-    # edge e of f runs corner i0 -> i0+1 (a -> b); edge of g runs j -> j+1 (b -> a)
-    a_f = 3 * f0 + i0
-    b_f = 3 * f0 + (i0 + 1) % 3
-    b_g = 3 * f1 + i1
-    a_g = 3 * f1 + (i1 + 1) % 3
+    # edge e runs from corner e to the next corner of its triangle (a -> b); g runs b -> a
+    a_f = e
+    b_f = e - e % 3 + (e + 1) % 3
+    b_g = g
+    a_g = g - g % 3 + (g + 1) % 3
     return np.concatenate([np.stack([a_f, a_g], 1), np.stack([b_f, b_g], 1)], axis=0)
 
 
@@ -338,12 +336,14 @@ def _components(n: int, links: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
     return labels.astype(np.intp)
 
 
-def _groups(links: npt.NDArray[np.intp], tri_orient: npt.NDArray[np.int8],
+def _groups(links: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp],
+            tri_orient: npt.NDArray[np.int8],
             good: npt.NDArray[np.bool_], n_corners: int) -> tuple[
                 npt.NDArray[np.intp], npt.NDArray[np.bool_], npt.NDArray[np.int8]]:
     """Orientation groups of corners.
 
-    ``links`` (L, 2) are corner pairs at one welded vertex across paired edges;
+    ``links`` (L, 2) are corner pairs at one welded vertex across the paired edges ``pairs``
+    (P, 2), as :func:`_corner_links` makes them;
     ``tri_orient`` (F,) is 1 / 0 for orientation preserving / mirrored good triangles and -1
     for the others; ``good`` (F,) marks triangles with a usable UV derivative.
 
@@ -359,15 +359,17 @@ def _groups(links: npt.NDArray[np.intp], tri_orient: npt.NDArray[np.int8],
     """
     orient = tri_orient.copy()
     corner_good = np.repeat(good, 3)
-    l0, l1 = links[:, 0], links[:, 1]
-    live = corner_good[l0] & corner_good[l1] & (orient[l0 // 3] == orient[l1 // 3])
-    labels = _components(n_corners, links[live])
+    # links come from pairs, two per pair (see _corner_links): liveness per pair
+    pf0 = pairs[:, 0] // 3
+    pf1 = pairs[:, 1] // 3
+    plive = good[pf0] & good[pf1] & (orient[pf0] == orient[pf1])
+    labels = _components(n_corners, links[np.concatenate([plive, plive])])
     in_group = corner_good.copy()
-    corner_any = np.repeat((orient < 0) & ~good, 3)
-    touch = corner_any[l0] | corner_any[l1]
-    if not touch.any():
+    tri_any = (orient < 0) & ~good
+    ptouch = tri_any[pf0] | tri_any[pf1]
+    if not ptouch.any():
         return labels, in_group, orient
-    lk = links[touch]
+    lk = links[np.concatenate([ptouch, ptouch])]
     lk = np.concatenate([lk, lk[:, ::-1]], axis=0)
     lk = lk[np.argsort(lk[:, 0], kind="stable")]
     adj: dict[int, list[int]] = {}
@@ -672,7 +674,7 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
     pairs = _pair_edges(wid[tri], live)
     links = _corner_links(pairs)
     tri_orient = np.where(good, terms["orient"].astype(np.int8), np.int8(-1))
-    labels, in_group, tri_orient = _groups(links, tri_orient, good, nc)
+    labels, in_group, tri_orient = _groups(links, pairs, tri_orient, good, nc)
     good_c = np.repeat(good, 3)
 
     n = [np.ascontiguousarray(nrm[:, k])[corner_v] for k in range(3)]
