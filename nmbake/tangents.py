@@ -196,8 +196,13 @@ def _triangle_terms(p: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> d
     good &= np.isfinite(mag_s) & np.isfinite(mag_t)
     zero_3d = ((d1[1] * d2[2] == d1[2] * d2[1]) & (d1[2] * d2[0] == d1[0] * d2[2])
                & (d1[0] * d2[1] == d1[1] * d2[0]))
+    # two equal positions (a difference of floats is zero exactly when they are equal)
+    degenerate = ((d1[0] == 0) & (d1[1] == 0) & (d1[2] == 0)) \
+        | ((d2[0] == 0) & (d2[1] == 0) & (d2[2] == 0)) \
+        | ((pc[0][:, 2] == pc[0][:, 1]) & (pc[1][:, 2] == pc[1][:, 1])
+           & (pc[2][:, 2] == pc[2][:, 1]))
     return {"area": area, "vos": vos_a, "vot": vot_a, "orient": orient, "good": good,
-            "zero_area_3d": zero_3d}
+            "zero_area_3d": zero_3d, "degenerate": degenerate}
 
 
 def _corner_angles(p: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[
@@ -563,11 +568,7 @@ def compute_corner_frames(
     p_c32 = pos[tri]  # (F, 3, 3)
     terms = _triangle_terms(p_c32, uv[tri])
     area, vos, orient_tri = terms["area"], terms["vos"], terms["orient"]
-    degenerate_pos = (
-        np.all(p_c32[:, 0] == p_c32[:, 1], axis=1)
-        | np.all(p_c32[:, 0] == p_c32[:, 2], axis=1)
-        | np.all(p_c32[:, 1] == p_c32[:, 2], axis=1)
-    )
+    degenerate_pos = terms["degenerate"]
     good = terms["good"] & ~degenerate_pos
     zero_area_3d = terms["zero_area_3d"]
     zero_area_uv = ~(np.abs(area) > _FLT_MIN)
@@ -591,8 +592,7 @@ def compute_corner_frames(
             keys = corner_v.copy()
         t, _ = _normalize64(_project(t, n_c), eps=0.0)
         t = t.astype(np.float32)
-
-    valid &= np.isfinite(t).all(axis=1)
+        valid &= np.isfinite(t).all(axis=1)
     n_fallback = int(nc - valid.sum())
     from_neigh = 0
     from_axes = 0
@@ -704,7 +704,7 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
     rep[labels] = corner_v
     gn = n_unit_v[rep]
     g64, ok64 = _normalize64(_project(gt.astype(np.float64), gn))
-    gok &= ok64
+    gok &= ok64 & np.isfinite(g64).all(axis=1)
     t = g64.astype(np.float32)[labels]
     valid = in_group & gok[labels] & np.repeat(live, 3)
     keys = labels.copy()
