@@ -287,7 +287,7 @@ def validate_map(
     >>> validate_map(flat, bits=8).passed
     True
     >>> validate_map(flat[..., ::-1], bits=8).failed
-    ['negative_z', 'low_z', 'channel_order', 'tangent_space']
+    ['low_z', 'channel_order', 'tangent_space']
     """
     o = options
     px = np.asarray(pixels)
