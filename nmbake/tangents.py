@@ -156,19 +156,20 @@ def _unit_normals(normals: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], i
 # per-triangle quantities (float32, in the reference's order of operations)
 
 
-def _triangle_terms(p: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> dict[str, Any]:
-    """MikkTSpace's per-triangle terms for corner positions ``p`` (F, 3, 3), uvs ``t`` (F, 3, 2).
+def _triangle_terms(pc: list[npt.NDArray[np.float32]], tc: list[npt.NDArray[np.float32]]
+                    ) -> dict[str, Any]:
+    """MikkTSpace's per-triangle terms from corner positions ``pc`` (x, y, z arrays, each
+    (F, 3)) and uvs ``tc`` (u, v arrays, each (F, 3)).
 
     Returns a dict with ``area`` (F,) twice the signed UV area, ``vos``/``vot`` (F, 3) the
-    normalised, orientation-signed UV derivative directions, ``orient`` (F,) bool (A > 0) and
-    ``good`` (F,) bool (both magnitudes non-zero).
+    normalised, orientation-signed UV derivative directions, ``orient`` (F,) bool (A > 0),
+    ``good`` (F,) bool (both magnitudes non-zero), ``zero_area_3d`` and ``degenerate`` (two
+    equal positions).
     """
     f32 = np.float32
-    pc = [np.ascontiguousarray(p[:, :, k]) for k in range(3)]
     d1 = [c[:, 1] - c[:, 0] for c in pc]
     d2 = [c[:, 2] - c[:, 0] for c in pc]
-    tu = np.ascontiguousarray(t[:, :, 0])
-    tv = np.ascontiguousarray(t[:, :, 1])
+    tu, tv = tc
     t21x = tu[:, 1] - tu[:, 0]
     t21y = tv[:, 1] - tv[:, 0]
     t31x = tu[:, 2] - tu[:, 0]
@@ -565,8 +566,9 @@ def compute_corner_frames(
 
     n_unit_v, zero_normals = _unit_normals(nrm)
 
-    p_c32 = pos[tri]  # (F, 3, 3)
-    terms = _triangle_terms(p_c32, uv[tri])
+    # corner positions and uvs as one contiguous (F, 3) array per component
+    pcs = [np.ascontiguousarray(pos[:, k])[tri] for k in range(3)]
+    terms = _triangle_terms(pcs, [np.ascontiguousarray(uv[:, k])[tri] for k in range(2)])
     area, vos, orient_tri = terms["area"], terms["vos"], terms["orient"]
     degenerate_pos = terms["degenerate"]
     good = terms["good"] & ~degenerate_pos
@@ -577,7 +579,7 @@ def compute_corner_frames(
 
     charts = None
     if method == "mikktspace":
-        t, w, valid, keys, charts = _mikktspace(p_c32, nrm, n_unit_v, corner_v, wid, wcorner,
+        t, w, valid, keys, charts = _mikktspace(pcs, nrm, n_unit_v, corner_v, wid, wcorner,
                                                 n_weld, tri, terms, good, degenerate_pos)
     else:
         n_c = n_unit_v[corner_v]
@@ -588,7 +590,8 @@ def compute_corner_frames(
             valid = ok & np.repeat(good, 3)
             keys = np.arange(nc, dtype=np.intp)
         else:
-            t, w, valid = _lengyel(p_c32, uv, tri, area, zero_area_uv, n_unit_v)
+            t, w, valid = _lengyel(np.stack(pcs, axis=2), uv, tri, area, zero_area_uv,
+                                   n_unit_v)
             keys = corner_v.copy()
         t, _ = _normalize64(_project(t, n_c), eps=0.0)
         t = t.astype(np.float32)
@@ -660,7 +663,7 @@ def _soa_normalize(v: list[Any]) -> list[Any]:
     return [v[0] * inv, v[1] * inv, v[2] * inv]
 
 
-def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wcorner: Any,
+def _mikktspace(pcs: list[Any], nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wcorner: Any,
                 n_weld: int, tri: Any, terms: dict[str, Any], good: Any,
                 degenerate_pos: Any) -> tuple[Any, Any, Any, Any]:
     """MikkTSpace frames per corner: (t (3F, 3) float32, w (3F,), valid (3F,), keys (3F,)).
@@ -681,7 +684,7 @@ def _mikktspace(p_c32: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wc
     vos = terms["vos"]
     ps = _soa_normalize(_soa_project([np.repeat(vos[:, k], 3) for k in range(3)], n))
     # corner i: edges to the previous and the next corner (exactly p_prev - p_i, p_next - p_i)
-    comp = [np.ascontiguousarray(p_c32[:, :, k]) for k in range(3)]
+    comp = pcs
     e01 = [c[:, 1] - c[:, 0] for c in comp]
     e12 = [c[:, 2] - c[:, 1] for c in comp]
     e20 = [c[:, 0] - c[:, 2] for c in comp]
