@@ -43,7 +43,9 @@ def _chart_options(o: dict[str, Any]) -> Any:
 
 def _pack_options(o: dict[str, Any], resolution: int, texels_per_unit: float) -> Any:
     po = xatlas.PackOptions()
-    po.padding = int(o["padding"])
+    # xatlas pads each chart on its own, so two charts end up 2 x padding apart; nmbake's
+    # padding is the gap between charts (measured: xatlas padding 4 leaves 8 empty texels).
+    po.padding = (int(o["padding"]) + 1) // 2
     po.resolution = int(resolution)
     po.texels_per_unit = float(texels_per_unit)
     po.bilinear = bool(o["bilinear"])
@@ -80,7 +82,18 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     mesh_id, vert, uv, tri = meshes
     tpu0 = float(first.texels_per_unit)
     # Charts in surface units (xatlas scaled them by tpu0 and normalised by the atlas size).
-    chart_uv = (uv.astype(np.float64) * [first.width, first.height] / tpu0).astype(np.float32)
+    chart_uv = uv.astype(np.float64) * [first.width, first.height] / tpu0
+    # xatlas mirrors some charts (about half, at random); mirror those back so every chart
+    # keeps the surface's winding (tangent w = +1 throughout, as artists expect).
+    chart = np.concatenate(job["_charts"])
+    t = chart_uv[tri]
+    signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+              - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
+    per_chart = np.bincount(chart[tri[:, 0]], weights=signed, minlength=int(chart.max()) + 1)
+    flip = per_chart[chart] < 0
+    chart_uv[flip, 0] *= -1
+    info["mirrored_charts_fixed"] = int((per_chart < 0).sum())
+    chart_uv = chart_uv.astype(np.float32)
     if first.atlas_count == 1:
         scale = res / max(first.width, first.height)
     else:
@@ -92,7 +105,10 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     for _ in range(int(o["fit_tries"])):
         atlas = xatlas.Atlas()
         atlas.add_uv_mesh(chart_uv, tri.astype(np.uint32))
-        atlas.generate(_chart_options(o), _pack_options(o, res, t))
+        pack = _pack_options(o, res, t)
+        # Rotations only: xatlas's "rotate_charts" also transposes charts, which mirrors them.
+        pack.rotate_charts = False
+        atlas.generate(_chart_options(o), pack)
         fits = atlas.atlas_count == 1
         tries.append({"texels_per_unit": round(t, 4), "fits": fits,
                       "utilization": round(float(atlas.get_utilization(0)), 4)})
@@ -145,7 +161,15 @@ def run(folder: Path) -> dict[str, Any]:
     tpu = float(o["texels_per_unit"])
     atlas.generate(_chart_options(o), _pack_options(o, res, tpu))
     meshes = _collect(atlas, len(job["chunks"]))
-    info: dict[str, Any] = {"charts": int(atlas.chart_count), "xatlas_width": int(atlas.width),
+    # Chart ids, unique over all meshes (xatlas numbers charts per mesh).
+    charts, base = [], 0
+    for i in range(len(job["chunks"])):
+        cid = atlas.get_mesh_vertex_assignment(i)[1].astype(np.int64) + base
+        charts.append(cid)
+        base = int(cid.max()) + 1 if len(cid) else base
+    job["_charts"] = charts
+    info: dict[str, Any] = {"charts": int(atlas.chart_count), "mirrored_charts_fixed": 0,
+                            "xatlas_width": int(atlas.width),
                             "xatlas_height": int(atlas.height),
                             "xatlas_atlas_count": int(atlas.atlas_count),
                             "xatlas_texels_per_unit": float(atlas.texels_per_unit),

@@ -57,8 +57,9 @@ class UnwrapOptions:
     # Atlas width and height in texels, exactly. 1024 is what xatlas aims at when given none;
     # 0 lets --texels-per-unit alone decide the (then non-square) size.
     padding: int = 8
-    # Texels between charts. 8 keeps charts apart through 3 mip levels (8, 4, 2, 1 texels);
-    # xatlas's own default (0) makes charts bleed into each other at the first mip.
+    # Empty texels between any two charts (at least; odd values round up to even, since
+    # xatlas pads each chart by half). 8 keeps charts apart through 3 mip levels (8, 4, 2, 1)
+    # and leaves 4 texels of dilation room per chart; xatlas's default (0) lets charts touch.
     texels_per_unit: float = 0.0
     # 0: searched, the largest scale at which the charts fill one resolution² atlas.
     max_cost: float = 2.0
@@ -171,23 +172,24 @@ def clean(positions: npt.ArrayLike, triangles: npt.ArrayLike,
     finite_v = np.isfinite(pos).all(axis=1)
     bad_face = ~finite_v[tri].all(axis=1)
     tri_ok = tri[~bad_face]
-    if normals is None:
-        nrm = smooth_normals(np.where(finite_v[:, None], pos, 0), tri_ok)
-        replaced = 0
-    else:
-        nrm = np.asarray(normals, dtype=np.float32).reshape(-1, 3).copy()
-        bad_n = ~np.isfinite(nrm).all(axis=1)
-        replaced = int(bad_n[np.unique(tri_ok)].sum()) if len(tri_ok) else 0
-        if bad_n.any():
-            nrm[bad_n] = smooth_normals(np.where(finite_v[:, None], pos, 0), tri_ok)[bad_n]
-    # Merge vertices equal in part, position and normal (bitwise, with -0 == +0).
     used = np.zeros(nv, dtype=bool)
     used[tri_ok.ravel()] = True
-    keys = np.concatenate([
-        _part_labels(nv, parts, 0)[:, None].astype(np.float64),
-        pos.astype(np.float64) + 0.0, nrm.astype(np.float64) + 0.0], axis=1)
     used_idx = np.flatnonzero(used)
-    rows = np.ascontiguousarray(keys[used_idx]).view(np.dtype((np.void, keys.itemsize * 7)))
+    replaced = 0
+    nrm = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float32).reshape(-1, 3).copy()
+        bad_n = ~np.isfinite(nrm).all(axis=1)
+        replaced = int(bad_n[used_idx].sum())
+        if bad_n.any():
+            nrm[bad_n] = smooth_normals(np.where(finite_v[:, None], pos, 0), tri_ok)[bad_n]
+    # Merge vertices equal in part, position and normal (bitwise, with -0 == +0); without
+    # normals, equal in part and position (smooth normals are computed after the merge).
+    cols = [_part_labels(nv, parts, 0)[:, None].astype(np.float64), pos.astype(np.float64) + 0.0]
+    if nrm is not None:
+        cols.append(nrm.astype(np.float64) + 0.0)
+    keys = np.ascontiguousarray(np.concatenate(cols, axis=1)[used_idx])
+    rows = keys.view(np.dtype((np.void, keys.itemsize * keys.shape[1])))
     _, first, inverse = np.unique(rows.ravel(), return_index=True, return_inverse=True)
     # Representatives in order of first use, so the input's vertex order survives.
     order = np.argsort(first, kind="stable")
@@ -220,8 +222,11 @@ def clean(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "zero_area_faces": int(zero.sum()),
         "unused_vertices": int(nv - used.sum() + (~live).sum()),
     }
-    return Cleaned(vertex=vertex[live], triangles=remap[t3], face=keep_face,
-                   normals=nrm[vertex[live]], removed=removed)
+    out_tri = remap[t3]
+    kept = vertex[live]
+    out_nrm = (smooth_normals(pos[kept], out_tri) if nrm is None else nrm[kept])
+    return Cleaned(vertex=kept, triangles=out_tri, face=keep_face, normals=out_nrm,
+                   removed=removed)
 
 
 def spatial_chunks(centroids: npt.NDArray[np.floating[Any]], limit: int
@@ -504,6 +509,10 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         vcount = np.bincount(vpart, minlength=len(parts))
         fcount = np.bincount(face_part, minlength=len(parts))
         out_parts = tuple((int(a), int(b)) for a, b in zip(vcount, fcount, strict=True))
+    t = uvs[out_tri].astype(np.float64)
+    signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+              - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
+    uv_area = 0.5 * float(np.abs(signed).sum())
     report: dict[str, Any] = {
         "triangles_in": int(len(tri_in)), "triangles_out": int(len(out_tri)),
         "vertices_in": int(len(pos)), "vertices_out": int(len(out_vertex)),
@@ -513,8 +522,12 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "atlas_width": int(info["width"]), "atlas_height": int(info["height"]),
         "padding": options.padding,
         "texels_per_unit": round(float(info["texels_per_unit"]), 4),
-        "utilization": round(float(info["utilization"]), 4),
+        # Share of the atlas that charts cover (xatlas's own figure counts padding as used).
+        "utilization": round(uv_area, 4),
+        "xatlas_utilization": round(float(info["utilization"]), 4),
         "fit_repacks": len(info["fit_tries"]),
+        "mirrored_charts_fixed": int(info["mirrored_charts_fixed"]),
+        "mirrored_faces": int((signed < 0).sum()),
         "xatlas_first_size": [info["xatlas_width"], info["xatlas_height"]],
         **distortion(pos[out_vertex], uvs, out_tri),
         "clean_seconds": round(t_clean, 4),
