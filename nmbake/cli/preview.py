@@ -1,0 +1,151 @@
+"""``nmbake preview``: a lit picture of a normal map (or of its mesh shaded with it)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from nmbake.cli import cli, say
+from nmbake.pipeline import Asset, Step
+
+
+def parse_floats(text: str | None, count: int, option: str) -> tuple[float, ...] | None:
+    """``"x,y,z"`` -> floats, or a usage error naming the option."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != count or not all(abs(v) < float("inf") for v in values):
+        example = {3: "-1,1,1", 2: "30,25"}[count]
+        raise click.BadParameter(f"{text!r} is not {count} numbers; e.g. {option} {example}",
+                                 param_hint=option)
+    return values
+
+
+@cli.command(
+    "preview",
+    short_help="Render a normal map lit by a light (dot3), or its mesh shaded with it.",
+    epilog="""\b
+Examples:
+  nmbake preview rock_n.png -o rock_lit.png
+  nmbake preview rock_n.png -o sheet.png --turntable 8 --albedo rock_albedo.png
+  nmbake preview crate_n.png -o crate.png --mesh crate.glb --light 1,1,0.5
+  nmbake height2normal h.png -o n.png preview -o lit.png
+""",
+)
+@click.argument("normalmap", required=False, type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Picture to write (.png, .tif, .tga; 8 bit).")
+@click.option("--albedo", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Diffuse colour image (default: 0.75 grey).")
+@click.option("--light", default=None, metavar="X,Y,Z",
+              help="Towards the light: tangent space (x right, y up, z out), or view space "
+                   "with --mesh. Default -1,1,1 (upper left).")
+@click.option("--turntable", type=click.IntRange(1, 64), default=None, metavar="N",
+              help="N lights circling at 45 degrees, laid out as a contact sheet.")
+@click.option("--mesh", "mesh_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None, help="Render this mesh shaded with the map (orthographic).")
+@click.option("--size", type=click.IntRange(16, 8192), default=512, show_default=True,
+              help="Picture size in pixels with --mesh.")
+@click.option("--view", default="30,25", show_default=True, metavar="AZ,EL",
+              help="Camera azimuth and elevation in degrees with --mesh.")
+@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="The mesh's up axis (glTF and most OBJ: y).")
+@click.option("--convention", type=click.Choice(["opengl", "directx"]), default=None,
+              help="Green channel of the map (default: the chain's, else opengl).")
+@click.option("--signed", is_flag=True, help="Float maps hold raw -1..1, not 0..1.")
+def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
+                    light: str | None, turntable: int | None, mesh_path: Path | None,
+                    size: int, view: str, up: str, convention: str | None,
+                    signed: bool) -> Step:
+    """The classic dot3 shader: decode each texel, dot it with the light, times the albedo.
+
+    NORMALMAP defaults to the map the previous command wrote. With --mesh, the mesh is drawn
+    with the map applied through its tangent frames, so a map that disagrees with them shows
+    seams.
+    """
+    lt = parse_floats(light, 3, "--light")
+    if lt is not None and not any(lt):
+        raise click.BadParameter("the light has no direction; e.g. --light -1,1,1",
+                                 param_hint="--light")
+    az_el = parse_floats(view, 2, "--view")
+    assert az_el is not None
+
+    def step(asset: Asset) -> Asset:
+        return run_preview(asset, normalmap, output, albedo_path=albedo, light=lt,
+                           turntable=turntable, mesh_path=mesh_path, size=size, view=az_el,
+                           up=up, convention=convention, signed=signed)
+
+    return step
+
+
+def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_path: Path | None,
+                light: tuple[float, ...] | None, turntable: int | None,
+                mesh_path: Path | None, size: int, view: tuple[float, ...], up: str,
+                convention: str | None, signed: bool) -> Asset:
+    """Read, light, write."""
+    import numpy as np
+
+    from nmbake import preview as pv
+    from nmbake.encoding import decode_normals
+    from nmbake.errors import InputError
+    from nmbake.io.images import check_image_output, read_image, write_image
+    from nmbake.io.meshes import read_mesh
+
+    t0 = time.perf_counter()
+    check_image_output(output, 8)
+    nm = asset.normal_map
+    if map_path is not None:
+        pixels, info = read_image(map_path)
+        is_float = info.is_float
+        bits = info.bits
+        source = map_path
+    elif nm is not None:
+        pixels, bits, source = nm.pixels, nm.bits, nm.path
+        is_float = bool(np.issubdtype(pixels.dtype, np.floating))
+        convention = convention or nm.convention
+        signed = signed or nm.signed
+    else:
+        raise InputError("preview: no normal map; give one (nmbake preview MAP.png -o OUT.png)"
+                         " or put a command that writes one before it")
+    if pixels.shape[2] < 3:
+        raise InputError(f"{source}: {pixels.shape[2]} channel(s); a normal map needs RGB")
+    conv = convention or "opengl"
+    n = decode_normals(np.nan_to_num(pixels[..., :3]), bits=32 if is_float else bits,
+                       convention=conv, signed=signed)
+    albedo = None
+    if albedo_path is not None:
+        apx, _ = read_image(albedo_path)
+        albedo = pv.albedo_to_unit(apx)
+        if mesh_path is None and albedo.shape[:2] != n.shape[:2]:
+            albedo = pv.resample_nearest(albedo, n.shape[0], n.shape[1])
+    lights = ([light or pv.DEFAULT_LIGHT] if turntable is None
+              else pv.turntable_lights(turntable))
+    inputs = [p for p in (source, albedo_path, mesh_path) if p is not None]
+    if mesh_path is not None:
+        mesh = read_mesh(mesh_path)
+        if mesh.uvs is None:
+            raise InputError(f"{mesh_path}: the mesh has no UVs, so the map cannot be put on "
+                             f"it; run `nmbake unwrap {mesh_path} tangents ...` first")
+        frames = [pv.render_mesh(mesh, n, size=size, light=lt, albedo=albedo,
+                                 azimuth_deg=view[0], elevation_deg=view[1], up=up)
+                  for lt in lights]
+    else:
+        frames = [pv.dot3(n, light=lt, albedo=albedo) for lt in lights]
+    picture = frames[0] if len(frames) == 1 else pv.contact_sheet(frames)
+    write_image(output, pv.to_8bit(picture), inputs=inputs)
+    report = {"step": "preview", "input": source, "output": output, "mesh": mesh_path,
+              "albedo": albedo_path, "convention": conv,
+              "lights": [[round(float(c), 4) for c in lt] for lt in lights],
+              "size": [int(picture.shape[1]), int(picture.shape[0])],
+              "seconds": round(time.perf_counter() - t0, 4)}
+    say(f"preview: {source if source is not None else 'normal map'} -> {output} "
+        f"({picture.shape[1]} x {picture.shape[0]}, {len(lights)} light"
+        f"{'s' if len(lights) > 1 else ''}" + (f", mesh {mesh_path}" if mesh_path else "")
+        + f", {report['seconds']:.2f} s)")
+    return asset.with_report(report)

@@ -1,0 +1,173 @@
+"""``nmbake validate``: check a normal map (and the mesh it belongs to); exit 1 when it fails."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from nmbake.cli import cli, say
+from nmbake.pipeline import Asset, Step
+
+# Light module (numpy only at import): imported for the defaults of the threshold options.
+from nmbake.validate import ValidateOptions  # noqa: E402  isort: skip
+
+DEFAULTS = ValidateOptions()
+# Thresholds offered as options, with their help; the defaults come from ValidateOptions.
+THRESHOLDS = {
+    "max_negative_z": "Largest share of texels with z <= 0.",
+    "low_z": "z below which a texel counts as nearly horizontal.",
+    "max_low_z": "Largest share of texels with z < --low-z.",
+    "length_tolerance": "Allowed ||n|-1| (p99) in units of the depth's quantisation bound "
+                        "(2 for dithered maps).",
+    "max_truncation": "Largest truncation score (0 rounded, 1 truncated).",
+    "min_convention_confidence": "How sure the green-channel test must be to fail a map.",
+    "min_mean_z": "Smallest mean z (object/world-space maps average near 0).",
+    "max_empty": "Largest share of empty texels (alpha 0 or black).",
+    "max_flat": "Largest share of flat texels (default: reported only).",
+    "max_overlap": "Largest share of covered texels in overlapping UVs (stacked UVs: raise).",
+    "max_backfacing": "Largest share of texels whose shaded normal faces inwards.",
+    "max_seam_deg": "Largest mean angle (degrees) across smooth UV seams.",
+    "max_invalid_frames": "Largest share of vertices with invalid tangent frames.",
+    "max_wrong_handedness": "Largest share of triangles whose w disagrees with their UVs.",
+    "max_mirrored": "Largest share of texels on mirrored charts (default: counted only).",
+}
+
+
+def _threshold_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    for name in reversed(list(THRESHOLDS)):
+        default = getattr(DEFAULTS, name)
+        shown = "none" if default is None else f"{default:g}"
+        f = click.option(f"--{name.replace('_', '-')}", name, type=float, default=None,
+                         help=f"{THRESHOLDS[name]} [default: {shown}]")(f)
+    return f
+
+
+@cli.command(
+    "validate",
+    short_help="Check a normal map (and its mesh's frames); exit 1 when it fails.",
+    epilog="""\b
+Examples:
+  nmbake validate rock_n.png
+  nmbake validate crate_n.png --mesh crate.glb --heatmap crate_fail.png
+  nmbake --json validate n.png --convention directx
+  nmbake height2normal h.png -o n.png validate
+""",
+)
+@click.argument("normalmap", required=False, type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--mesh", "mesh_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None, help="The mesh the map belongs to (default: the chain's mesh).")
+@click.option("--convention", type=click.Choice(["opengl", "directx"]), default=None,
+              help="Green channel the map must be in (default: the chain's, else opengl).")
+@click.option("--signed", is_flag=True, help="Float maps: expect raw -1..1, not 0..1.")
+@click.option("--heatmap", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Write the per-texel failures as a picture (PNG, 8 bit).")
+@_threshold_options
+def validate_command(normalmap: Path | None, mesh_path: Path | None, convention: str | None,
+                     signed: bool, heatmap: Path | None, **thresholds: float | None) -> Step:
+    """Check a tangent-space normal map: blue tint, unit length, encoding, channel order, green
+    convention, object space, empty or flat; with a mesh also gutter, facing, seams, overlapping
+    UVs, mirrored charts and frames.
+
+    NORMALMAP defaults to the map the previous command wrote. Exit 0 when every check passes,
+    1 when one fails, 3 when an input cannot be read.
+    """
+    given = {k: v for k, v in thresholds.items() if v is not None}
+
+    def step(asset: Asset) -> Asset:
+        return run_validate(asset, normalmap, mesh_path, convention=convention, signed=signed,
+                            heatmap_path=heatmap, thresholds=given)
+
+    return step
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    """The readable table of a validate report, one line per check."""
+    lines = []
+    for c in report["checks"]:
+        status = "ok  " if c["passed"] and c["judged"] else ("FAIL" if not c["passed"]
+                                                             else "--  ")
+        lines.append(f"  {status} {c['name']:<17} {_fmt(c['value']):>12}  "
+                     f"(limit {_fmt(c['threshold'])})  {c['message']}")
+    return lines
+
+
+def run_validate(
+    asset: Asset,
+    map_path: Path | None,
+    mesh_path: Path | None,
+    *,
+    convention: str | None,
+    signed: bool,
+    heatmap_path: Path | None,
+    thresholds: dict[str, float],
+) -> Asset:
+    """Read (or take the chain's map and mesh), run the checks, report."""
+    import numpy as np
+
+    from nmbake.errors import InputError
+    from nmbake.io.images import check_image_output, read_image, write_image
+    from nmbake.io.meshes import read_mesh
+    from nmbake.validate import heatmap, validate_map
+
+    t0 = time.perf_counter()
+    if heatmap_path is not None:
+        check_image_output(heatmap_path, 8)
+    nm = asset.normal_map
+    if map_path is not None:
+        pixels, info = read_image(map_path)
+        bits, is_float = info.bits, info.is_float
+        source = map_path
+    elif nm is not None:
+        pixels = nm.pixels
+        is_float = bool(np.issubdtype(pixels.dtype, np.floating))
+        bits = 16 if pixels.dtype == np.float16 else nm.bits
+        source = nm.path
+        convention = convention or nm.convention
+        signed = signed or nm.signed
+    else:
+        raise InputError("validate: no normal map; give one (nmbake validate MAP.png) or put "
+                         "a command that writes one before it")
+    mesh = None
+    mesh_source = None
+    if mesh_path is not None:
+        mesh = read_mesh(mesh_path)
+        mesh_source = mesh_path
+    elif asset.mesh is not None:
+        mesh, mesh_source = asset.mesh, asset.mesh_path
+    options = dataclasses.replace(ValidateOptions(), convention=convention, signed=signed,
+                                  **thresholds)
+    result = validate_map(pixels, bits=bits, is_float=is_float, options=options, mesh=mesh)
+    written = None
+    if heatmap_path is not None:
+        inputs = [p for p in (source, mesh_source) if p is not None]
+        write_image(heatmap_path, heatmap(result, pixels), inputs=inputs)
+        written = heatmap_path
+    body = result.to_dict()
+    report = {"step": "validate", "input": source, "mesh": mesh_source, **body,
+              "heatmap": written, "seconds": round(time.perf_counter() - t0, 4)}
+    name = source if source is not None else "normal map"
+    kind = f"{bits}-bit {'float' if is_float else 'integer'}"
+    verdict = "pass" if result.passed else "FAIL (" + ", ".join(result.failed) + ")"
+    say(f"validate: {name} ({pixels.shape[1]} x {pixels.shape[0]}, {kind}, expected "
+        f"{body['convention_expected']}"
+        + (f", mesh {mesh_source}" if mesh is not None else "") + f"): {verdict}")
+    for line in summary_lines(body):
+        say(line)
+    if written is not None:
+        say(f"  heat map: {written}")
+    return asset.with_report(report)
