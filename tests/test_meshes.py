@@ -80,6 +80,14 @@ def test_obj_quads_are_fans_and_uv_seams_stay_separate(tmp_path: Path) -> None:
     assert not mesh.normals_generated
 
 
+def test_obj_negative_indices_and_tabs_read_the_same(tmp_path: Path) -> None:
+    plain = read_mesh(write(tmp_path, "q.obj", QUAD_OBJ))
+    text = QUAD_OBJ.replace("f 1/1/1 2/2/1 3/3/1 4/4/1", "f\t-6/-6/-1 -5/-5/-1 -4/-4/-1 -3/-3/-1")
+    odd = read_mesh(write(tmp_path, "neg.obj", "  # indented comment\n" + text))
+    np.testing.assert_array_equal(odd.positions[odd.triangles], plain.positions[plain.triangles])
+    np.testing.assert_array_equal(odd.uvs[odd.triangles], plain.uvs[plain.triangles])
+
+
 def test_fan_triangulation_rule() -> None:
     assert fan_triangulate([5], [9, 8, 7, 6, 5]).tolist() == [[9, 8, 7], [9, 7, 6], [9, 6, 5]]
 

@@ -83,9 +83,52 @@ def read_mesh(path: str | Path) -> Mesh:
 # OBJ
 
 
+def _obj_fast(text: str) -> tuple[Any, ...] | None:
+    """Vectorised OBJ records for plain files (one format for all face corners, no negative
+    indices, no tabs or indented lines); None where the general parser is needed."""
+    if "\t" in text or "\r" in text or "\n " in text or text.startswith(" "):
+        return None
+    lines = text.splitlines()
+    v = [line[2:] for line in lines if line[:2] == "v "]
+    vt = [line[3:] for line in lines if line[:3] == "vt "]
+    vn = [line[3:] for line in lines if line[:3] == "vn "]
+    f = [line[2:] for line in lines if line[:2] == "f "]
+    if not f:
+        return None
+    sizes = np.fromiter((len(x.split()) for x in f), dtype=np.int64, count=len(f))
+    if (sizes < 3).any():
+        return None
+    ntok = int(sizes.sum())
+    joined = " ".join(f)
+    first = f[0].split()[0]
+    k = first.count("/")
+    if k > 2 or joined.count("/") != k * ntok:
+        return None
+    if k == 2:
+        double = joined.count("//")
+        if double not in (0, ntok):
+            return None
+        if double:
+            joined = joined.replace("//", "/0/")
+    try:
+        vals = np.fromstring(joined.replace("/", " "), dtype=np.int64, sep=" ")
+    except ValueError:
+        return None
+    if len(vals) != ntok * (k + 1) or (vals < 0).any():
+        return None
+    vals = vals.reshape(ntok, k + 1) - 1  # absent (0) becomes -1
+    corners = np.full((ntok, 3), -1, dtype=np.int64)
+    corners[:, :k + 1] = vals
+    return v, vt, vn, sizes, corners
+
+
 def _read_obj(p: Path) -> Mesh:
     name = str(p)
     text = p.read_bytes().decode("utf-8")
+    fast = _obj_fast(text)
+    if fast is not None:
+        v, vt, vn, sizes, c = fast
+        return _obj_mesh(name, v, vt, vn, sizes, c)
     v: list[str] = []
     vt: list[str] = []
     vn: list[str] = []
@@ -96,7 +139,8 @@ def _read_obj(p: Path) -> Mesh:
         line = raw.strip()
         if not line or line[0] == "#":
             continue
-        head, _, rest = line.partition(" ")
+        head, _, rest = line.replace("\t", " ").partition(" ")
+        rest = rest.strip()
         if head == "v":
             v.append(rest)
         elif head == "vt":
@@ -130,7 +174,23 @@ def _read_obj(p: Path) -> Mesh:
         raise InputError(f"{name}: the mesh has {what}; nmbake needs polygons, "
                          "export the surface")
 
+    return _obj_mesh(name, v, vt, vn, sizes, np.asarray(corners, dtype=np.int64))
+
+
+def _obj_mesh(name: str, v: list[str], vt: list[str], vn: list[str], sizes: Any,
+              c: npt.NDArray[np.int64]) -> Mesh:
+    """The mesh from OBJ records: element rows as text and face corners (v, vt, vn) 0-based,
+    -1 where absent."""
+
     def floats(rows: list[str], width: int, what: str) -> npt.NDArray[np.float64]:
+        if not rows:
+            return np.zeros((0, width), dtype=np.float64)
+        try:
+            flat = np.fromstring(" ".join(rows), dtype=np.float64, sep=" ")
+            if len(flat) == width * len(rows):
+                return flat.reshape(-1, width)
+        except ValueError:
+            pass
         out = np.zeros((len(rows), width), dtype=np.float64)
         for i, r in enumerate(rows):
             vals = r.split()
@@ -147,7 +207,6 @@ def _read_obj(p: Path) -> Mesh:
     pos = floats(v, 3, "vertex")
     uvt = floats(vt, 2, "texture coordinate")
     nrm = floats(vn, 3, "normal")
-    c = np.asarray(corners, dtype=np.int64)
     for col, count, what in ((0, len(v), "vertex"), (1, len(vt), "texture coordinate"),
                              (2, len(vn), "normal")):
         idx = c[:, col]
@@ -166,7 +225,12 @@ def _read_obj(p: Path) -> Mesh:
         raise InputError(f"{name}: {int((~has_n).sum())} of {len(c)} face corners have no "
                          "normal; give every face normals, or none")
     # One vertex per distinct (v, vt, vn) triple, numbered in order of first use.
-    _, first, inv = np.unique(c, axis=0, return_index=True, return_inverse=True)
+    dims = [len(v) + 1, len(vt) + 1, len(vn) + 1]
+    if dims[0] * dims[1] * dims[2] < 2**62:  # one int64 key per (v, vt, vn) triple
+        key = (c[:, 0] * dims[1] + (c[:, 1] + 1)) * dims[2] + (c[:, 2] + 1)
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    else:
+        _, first, inv = np.unique(c, axis=0, return_index=True, return_inverse=True)
     inv = inv.reshape(-1)
     order = np.argsort(first, kind="stable")
     rank = np.empty_like(order)
