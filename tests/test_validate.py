@@ -1,0 +1,357 @@
+"""validate: maps of known truth pass, deliberately broken copies fail with the right check."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import run_nmbake
+from nmfixtures import bake_for_mesh, height_map, two_chart_mesh, wave_normal_map
+
+from nmbake.analytic import quantise
+from nmbake.cli import cli
+from nmbake.encoding import decode_normals, encode_normals
+from nmbake.io.images import read_image, write_image
+from nmbake.io.meshes import write_mesh
+from nmbake.pipeline import jsonable
+from nmbake.validate import FAIL_FACING, FAIL_Z, ValidateOptions, heatmap, validate_map
+
+
+def unit(n):
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def gl8():
+    return wave_normal_map(128)
+
+
+@pytest.fixture(scope="module")
+def truth(gl8):
+    return unit(decode_normals(gl8, bits=8).astype(np.float64))
+
+
+def check(px, bits=8, **kw):
+    return validate_map(px, bits=bits, options=ValidateOptions(**kw))
+
+
+# --- correct maps pass ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("convention", ["opengl", "directx"])
+def test_height_field_maps_pass_and_the_convention_is_found(bits, convention):
+    px = wave_normal_map(128, convention=convention, bits=bits)
+    rep = check(px, bits=bits, convention=convention)
+    assert rep.passed, rep.failed
+    g = rep.check("green_convention")
+    assert g.value == convention and g.detail["confidence"] > 0.9
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_flat_maps_pass(bits):
+    px = encode_normals(np.tile([0.0, 0.0, 1.0], (32, 48, 1)), bits=bits)
+    rep = check(px, bits=bits)
+    assert rep.passed, rep.failed
+    assert rep.check("flat").value == 1.0 and not rep.check("flat").judged
+    assert rep.check("green_convention").value == "undetermined"
+    assert not check(px, bits=bits, max_flat=0.99).passed  # "mostly flat" when asked
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_float_maps_pass(truth, signed):
+    px = encode_normals(truth, bits=32, signed=signed)
+    assert check(px, bits=32, signed=signed).passed
+
+
+def test_every_check_has_value_threshold_and_verdict(gl8):
+    rep = check(gl8)
+    d = rep.to_dict()
+    json.dumps(jsonable(d))
+    assert d["passed"] and d["failed"] == []
+    names = [c["name"] for c in d["checks"]]
+    for name in ("negative_z", "low_z", "unit_length", "rounding", "channel_order",
+                 "float_encoding", "green_convention", "tangent_space", "empty", "flat"):
+        assert name in names
+    for c in d["checks"]:
+        assert {"name", "value", "threshold", "passed"} <= set(c)
+    u = rep.check("unit_length").detail
+    assert u["mean"] <= u["p99"] <= u["max"] <= u["bound"]
+
+
+# --- broken copies fail with the right check --------------------------------------------------
+
+def green_flipped(gl8, truth):
+    return gl8.copy(), {}, "green_convention"  # an opengl map is a directx map green-flipped
+
+
+def scaled(gl8, truth):
+    return encode_normals(truth * 0.8), {}, "unit_length"
+
+
+def z_patches(gl8, truth):
+    n = truth.copy()
+    n[10:40, 20:60, 2] *= -1
+    n[80:100, 90:120, 2] *= -1
+    return encode_normals(n), {}, "negative_z"
+
+
+def bgr(gl8, truth):
+    return gl8[..., ::-1].copy(), {}, "channel_order"
+
+
+def rg(gl8, truth):
+    return gl8[..., [1, 0, 2]].copy(), {}, "channel_order"
+
+
+def truncated(gl8, truth):
+    return np.floor((truth * 0.5 + 0.5) * 255).astype(np.uint8), {}, "rounding"
+
+
+def truncated_flat(gl8, truth):
+    return np.full((64, 64, 3), (127, 127, 255), np.uint8), {}, "rounding"
+
+
+def sphere_object_space(gl8, truth):
+    rows, cols = np.mgrid[0:128, 0:256] + 0.5
+    theta, phi = rows / 128 * np.pi, cols / 256 * 2 * np.pi
+    n = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+    return encode_normals(n), {}, "tangent_space"
+
+
+def cube_object_space(gl8, truth):
+    # six charts, one per face of a cube, each holding its face's object-space normal
+    faces = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    cols = np.arange(192) // 32
+    n = np.broadcast_to(faces[cols][None], (32, 192, 3)).astype(np.float64)
+    return encode_normals(n), {}, "tangent_space"
+
+
+def signed_as_unsigned(gl8, truth):
+    return encode_normals(truth, bits=32, signed=True), {"bits": 32}, "float_encoding"
+
+
+def unsigned_as_signed(gl8, truth):
+    return encode_normals(truth, bits=32), {"bits": 32, "signed": True}, "float_encoding"
+
+
+def mostly_empty(gl8, truth):
+    px = gl8.copy()
+    px[:, 20:] = 0
+    return px, {}, "empty"
+
+
+BROKEN = [green_flipped, scaled, z_patches, bgr, rg, truncated, truncated_flat,
+          sphere_object_space, cube_object_space, signed_as_unsigned, unsigned_as_signed,
+          mostly_empty]
+
+
+@pytest.mark.parametrize("make", BROKEN, ids=lambda f: f.__name__)
+def test_broken_map_fails_with_the_right_check(gl8, truth, make):
+    px, kw, expected = make(gl8, truth)
+    bits = kw.pop("bits", 8)
+    convention = "directx" if make is green_flipped else None
+    rep = check(px, bits=bits, convention=convention, **kw)
+    assert not rep.passed
+    assert expected in rep.failed, (expected, rep.failed)
+
+
+def test_green_flipped_names_the_convention_found(gl8):
+    rep = check(gl8, convention="directx")
+    assert rep.check("green_convention").value == "opengl"
+    assert rep.info["convention_found"] == "opengl"
+
+
+def test_heatmap_marks_the_failing_texels(truth):
+    n = truth.copy()
+    n[10:40, 20:60, 2] *= -1
+    rep = check(encode_normals(n))
+    assert (rep.failures[10:40, 20:60] & FAIL_Z).all()
+    assert not (rep.failures[50:, :] & FAIL_Z).any()
+    img = heatmap(rep, encode_normals(n))
+    assert img.shape == (128, 128, 3) and img.dtype == np.uint8
+    assert img[20, 30].tolist() == [255, 0, 0]
+
+
+def test_dithered_map_needs_a_wider_length_tolerance():
+    h, strength = height_map(128)
+    from nmbake.heightmap import NormalOptions, height_to_normal
+
+    px, _ = height_to_normal(h, options=NormalOptions(strength=strength, dither=True, bits=8,
+                                                      edges="wrap"))
+    assert "unit_length" in check(px).failed
+    assert check(px, length_tolerance=2.0).passed
+
+
+def test_bad_maps_never_raise():
+    assert check(np.zeros((8, 8, 1), np.uint8)).failed == ["format"]
+    f = np.full((8, 8, 3), 0.5, np.float32)
+    f[..., 2] = 1.0
+    f[0, 0] = np.nan
+    assert "format" in check(f, bits=32).failed
+    assert "empty" in check(np.zeros((8, 8, 3), np.uint8)).failed
+    rgba = np.zeros((8, 8, 4), np.uint8)
+    assert "empty" in check(rgba).failed
+
+
+# --- against a mesh ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def mesh():
+    return two_chart_mesh()
+
+
+@pytest.fixture(scope="module")
+def baked(mesh):
+    return bake_for_mesh(mesh, 128)
+
+
+def mesh_check(px, mesh, **kw):
+    return validate_map(px, bits=8, mesh=mesh, options=ValidateOptions(**kw))
+
+
+def test_map_baked_for_the_frames_passes(baked, mesh):
+    rep = mesh_check(baked, mesh)
+    assert rep.passed, rep.failed
+    assert 0.05 < rep.check("gutter").value < 0.5 and not rep.check("gutter").judged
+    seams = rep.check("seams")
+    assert seams.detail["edges"] == 16 and seams.value < 5
+    assert rep.check("facing").value == 0
+    assert rep.covered is not None and rep.covered.sum() == rep.check("gutter").detail[
+        "covered_texels"]
+
+
+def test_flipped_w_fails_handedness_and_seams(baked, mesh):
+    flipped = mesh.replace(tangents=mesh.tangents * np.array([1, 1, 1, -1], np.float32))
+    rep = mesh_check(baked, flipped)
+    assert "handedness" in rep.failed and "seams" in rep.failed
+    assert rep.check("seams").value > 20
+
+
+def test_green_flipped_map_fails_the_seam_check(baked, mesh):
+    n = decode_normals(baked, bits=8)
+    n[..., 1] *= -1
+    px = encode_normals(n)
+    px[(baked == 0).all(axis=2)] = 0
+    assert mesh_check(px, mesh).failed == ["seams"]
+
+
+def test_inward_normals_fail_the_facing_check(baked, mesh):
+    n = decode_normals(baked, bits=8)
+    n[30:60, 10:50, 2] *= -1
+    px = encode_normals(unit(n))
+    px[(baked == 0).all(axis=2)] = 0
+    rep = mesh_check(px, mesh)
+    assert "facing" in rep.failed
+    assert (rep.failures[30:60, 10:50] & FAIL_FACING).any()
+
+
+def test_mirrored_chart_is_counted_not_judged():
+    m = two_chart_mesh(mirror=True)
+    rep = mesh_check(bake_for_mesh(m, 128), m)
+    assert rep.passed, rep.failed
+    assert 0.4 < rep.check("mirrored").value < 0.6
+    assert "mirrored" in mesh_check(bake_for_mesh(m, 128), m, max_mirrored=0.1).failed
+
+
+def test_missing_frames_are_computed(baked, mesh):
+    rep = mesh_check(baked, mesh.replace(tangents=None))
+    assert rep.passed and rep.check("frames").detail["computed"]
+
+
+def test_invalid_frames_fail(baked, mesh):
+    tan = mesh.tangents.copy()
+    tan[:5, :3] = mesh.normals[:5]  # T along N
+    assert "frames" in mesh_check(baked, mesh.replace(tangents=tan)).failed
+
+
+def test_overlapping_uvs_fail(baked, mesh):
+    tri = np.vstack([mesh.triangles, mesh.triangles[:20]])
+    rep = mesh_check(baked, mesh.replace(triangles=tri))
+    assert "uv_overlap" in rep.failed
+    assert mesh_check(baked, mesh.replace(triangles=tri), max_overlap=0.5).check(
+        "uv_overlap").passed
+
+
+def test_mesh_without_uvs_fails(baked, mesh):
+    assert "mesh_uvs" in mesh_check(baked, mesh.replace(uvs=None)).failed
+
+
+def test_reference_sphere(shared_dir):
+    from nmbake.io.meshes import read_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    path = shared_dir / "reference" / "mikktspace" / "sphere.obj"
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    m, _ = mesh_with_tangents(read_mesh(path))
+    rep = mesh_check(bake_for_mesh(m, 256), m)
+    assert rep.passed, rep.failed
+    flipped = m.replace(tangents=m.tangents * np.array([1, 1, 1, -1], np.float32))
+    assert "handedness" in mesh_check(bake_for_mesh(m, 256), flipped).failed
+
+
+# --- command line -----------------------------------------------------------------------------
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_cli_exit_codes_and_json(tmp_path, gl8):
+    good = write_image(tmp_path / "good.png", gl8)
+    res = invoke("validate", good)
+    assert res.exit_code == 0, res.output
+    assert "pass" in res.output and "green_convention" in res.output
+    res = invoke("--json", "validate", good, "--convention", "directx")
+    assert res.exit_code == 1
+    step = json.loads(res.output)["steps"][0]
+    assert step["step"] == "validate" and step["failed"] == ["green_convention"]
+    assert step["checks"][0]["name"] == "format"
+
+
+def test_cli_heatmap_and_thresholds(tmp_path, truth):
+    n = truth.copy()
+    n[0:20, 0:20, 2] *= -1
+    bad = write_image(tmp_path / "bad.png", encode_normals(n))
+    hm = tmp_path / "hm.png"
+    res = invoke("validate", bad, "--heatmap", hm)
+    assert res.exit_code == 1 and "FAIL" in res.output
+    img, _ = read_image(hm)
+    assert img[5, 5, :3].tolist() == [255, 0, 0]
+    res = invoke("validate", bad, "--max-negative-z", "0.1", "--max-low-z", "0.1")
+    assert res.exit_code == 0, res.output
+
+
+def test_cli_with_mesh(tmp_path, baked, mesh):
+    mp = write_image(tmp_path / "baked.png", baked)
+    mfile = tmp_path / "m.glb"
+    write_mesh(mfile, mesh)
+    res = invoke("validate", mp, "--mesh", mfile)
+    assert res.exit_code == 0, res.output
+    assert "seams" in res.output and "gutter" in res.output
+
+
+def test_cli_chain_validates_the_map_just_written(tmp_path):
+    h, _ = height_map(64)
+    hp = write_image(tmp_path / "h.png", quantise(h, 16)[..., None])
+    res = invoke("--json", "height2normal", hp, "-o", tmp_path / "n.png", "--strength", "20",
+                 "validate")
+    assert res.exit_code == 0, res.output
+    steps = json.loads(res.output)["steps"]
+    assert steps[1]["step"] == "validate" and steps[1]["passed"]
+    assert steps[1]["input"] == str(tmp_path / "n.png")
+    res = invoke("height2normal", hp, "-o", tmp_path / "d.png", "--strength", "20",
+                 "--convention", "directx", "validate")
+    assert res.exit_code == 0, res.output  # the chain knows the map is directx
+
+
+def test_cli_unreadable_input_is_exit_3(tmp_path):
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"not a png")
+    res = run_nmbake("validate", junk)
+    assert res.returncode == 3 and res.stderr.count("\n") == 1 and "junk.png" in res.stderr
+    res = run_nmbake("validate", tmp_path / "missing.png")
+    assert res.returncode == 3
+    res = run_nmbake("validate")
+    assert res.returncode == 3 and "no normal map" in res.stderr
