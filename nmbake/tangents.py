@@ -36,7 +36,6 @@ orientation is reproduced approximately (by group creation order, round by round
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -206,30 +205,9 @@ def _triangle_terms(pc: list[npt.NDArray[np.float32]], tc: list[npt.NDArray[np.f
             "zero_area_3d": zero_3d, "degenerate": degenerate}
 
 
-def _corner_angles(p: npt.NDArray[np.float64], n: npt.NDArray[np.float64]) -> npt.NDArray[
-        np.float64]:
-    """Corner angles (F*3,) measured in the plane orthogonal to each corner's normal.
-
-    ``p`` is (F, 3, 3) corner positions, ``n`` is (F*3, 3) unit corner normals.
-    """
-    prev = np.roll(p, 1, axis=1).reshape(-1, 3)
-    nxt = np.roll(p, -1, axis=1).reshape(-1, 3)
-    cur = p.reshape(-1, 3)
-    v1, _ = _normalize64(_project(prev - cur, n))
-    v2, _ = _normalize64(_project(nxt - cur, n))
-    c = np.clip(np.einsum("ij,ij->i", v1, v2), -1.0, 1.0)
-    return np.arccos(c)
-
-
 def _dot32(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """Row dot products in float32, summed as the reference does: (x*x' + y*y') + z*z'."""
     return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
-
-
-def _project32(v: npt.NDArray[np.float32], n: npt.NDArray[np.float32]) -> npt.NDArray[
-        np.float32]:
-    """``v - (n . v) n`` in float32 with the normal as given (the reference's projection)."""
-    return v - _dot32(n, v)[:, None] * n
 
 
 def _normalize32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
@@ -238,26 +216,6 @@ def _normalize32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = np.float32(1) / np.sqrt(_dot32(v, v))
         return np.where(nz[:, None], v * inv[:, None], v)
-
-
-def _corner_angles32(p: npt.NDArray[np.float32], n: npt.NDArray[np.float32]) -> npt.NDArray[
-        np.float32]:
-    """Corner angles (F*3,) float32 in the plane of each corner normal, as the reference
-    computes them: projected, normalised edge vectors, acos in double.
-
-    ``p`` is (F, 3, 3) corner positions, ``n`` is (F*3, 3) corner normals as given.
-    """
-    prev = np.roll(p, 1, axis=1).reshape(-1, 3)
-    nxt = np.roll(p, -1, axis=1).reshape(-1, 3)
-    cur = p.reshape(-1, 3)
-    v1 = _normalize32(_project32(prev - cur, n))
-    v2 = _normalize32(_project32(nxt - cur, n))
-    c = np.clip(_dot32(v1, v2), np.float32(-1), np.float32(1))
-    return np.arccos(c.astype(np.float64)).astype(np.float32)
-
-
-# --------------------------------------------------------------------------------------------
-# neighbours and groups
 
 
 def _argsort_keys(key: npt.NDArray[np.int64], bound: int) -> tuple[
@@ -913,7 +871,7 @@ def mesh_with_tangents(mesh: Mesh, *, method: str = DEFAULT_METHOD) -> tuple[Mes
                 summed[key] = summed.get(key, 0) + int(value)
     summed = {"method": method, **summed, "parts": len(results),
               "seconds": round(time.perf_counter() - start, 4)}
-    return replace(out), summed
+    return out, summed
 
 
 def count_uv_charts(positions: npt.ArrayLike, uvs: npt.ArrayLike,
