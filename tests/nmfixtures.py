@@ -95,11 +95,13 @@ def world_normal_field(p: np.ndarray, n: np.ndarray) -> np.ndarray:
     return t / np.linalg.norm(t, axis=1, keepdims=True)
 
 
-def bake_for_mesh(mesh, size: int = 128, *, bits: int = 8, fill=(0, 0, 0)) -> np.ndarray:
+def bake_for_mesh(mesh, size: int = 128, *, bits: int = 8, fill=(0, 0, 0),
+                  pad: bool = False) -> np.ndarray:
     """The tangent-space map whose shaded normals are :func:`world_normal_field` exactly.
 
     Per covered texel solve ``[T B N] n = target`` with the interpolated frame (DESIGN.md), so
-    a renderer using those frames reproduces the target; the gutter is ``fill``.
+    a renderer using those frames reproduces the target; the gutter is ``fill``, or with
+    ``pad`` the nearest covered texel (the padding a baker adds for texture filtering).
     """
     r = rasterize(mesh.uvs, mesh.triangles, size, size)
     t, b, nn = interpolate_frames(r, mesh.triangles, mesh.normals, mesh.tangents)
@@ -111,4 +113,10 @@ def bake_for_mesh(mesh, size: int = 128, *, bits: int = 8, fill=(0, 0, 0)) -> np
     out = np.empty((size * size, 3), dtype=np.uint8 if bits == 8 else np.uint16)
     out[:] = fill
     out[r.index] = encode_normals(n, bits=bits)
-    return out.reshape(size, size, 3)
+    out = out.reshape(size, size, 3)
+    if pad:
+        from scipy.ndimage import distance_transform_edt
+
+        _, (rows, cols) = distance_transform_edt(~r.mask, return_indices=True)
+        out = out[rows, cols]
+    return out
