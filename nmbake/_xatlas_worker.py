@@ -94,46 +94,76 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     chart_uv[flip, 0] *= -1
     info["mirrored_charts_fixed"] = int((per_chart < 0).sum())
     chart_uv = chart_uv.astype(np.float32)
-    if first.atlas_count == 1:
-        scale = res / max(first.width, first.height)
-    else:
-        scale = 1.0 / np.sqrt(first.atlas_count)
-    lo = hi = None  # texels per unit known to fit / known not to fit
-    best = None
-    tries = []
-    t = tpu0 * scale
-    for _ in range(int(o["fit_tries"])):
+    tol = float(o["fit_tolerance"])
+    tries: list[dict[str, Any]] = []
+    xpad = (int(o["padding"]) + 1) // 2
+
+    def pack(t: float, size: int, pad: int) -> tuple[bool, Any]:
+        t_try = time.perf_counter()
         atlas = xatlas.Atlas()
         atlas.add_uv_mesh(chart_uv, tri.astype(np.uint32))
-        pack = _pack_options(o, res, t)
+        po = _pack_options(o, size, t)
+        po.padding = pad
         # Rotations only: xatlas's "rotate_charts" also transposes charts, which mirrors them.
-        pack.rotate_charts = False
-        atlas.generate(_chart_options(o), pack)
+        po.rotate_charts = False
+        atlas.generate(_chart_options(o), po)
         fits = atlas.atlas_count == 1
-        tries.append({"texels_per_unit": round(t, 4), "fits": fits,
-                      "utilization": round(float(atlas.get_utilization(0)), 4)})
-        if fits:
-            lo = t
-            vm2, ind2, uv2 = atlas.get_mesh(0)
-            best = (mesh_id[vm2], vert[vm2], uv2 * np.float32(atlas.width / res),
-                    ind2.reshape(-1, 3).astype(np.int64))
-            info.update(width=res, height=res, texels_per_unit=t, atlas_count=1,
-                        utilization=float(atlas.get_utilization(0)) * atlas.width
-                        * atlas.height / res**2)
-        else:
-            hi = t
-        if lo is not None and hi is not None and hi / lo < 1 + float(o["fit_tolerance"]):
-            break
-        if hi is None:
-            t *= 1 + 2 * float(o["fit_tolerance"])
-        elif lo is None:
-            t *= 0.85
-        else:
-            t = float(np.sqrt(lo * hi))
+        tries.append({"size": size, "texels_per_unit": round(t, 4), "fits": fits,
+                      "seconds": round(time.perf_counter() - t_try, 4)})
+        return fits, atlas
+
+    def bracket(t: float, size: int, pad: int, budget: int, first_fit: bool
+                ) -> tuple[float | None, Any]:
+        """Largest fitting scale within ``tol`` (or the first that fits), and its atlas."""
+        lo = hi = None  # texels per unit known to fit / known not to fit
+        best = None
+        fails = 0
+        for _ in range(budget):
+            fits, atlas = pack(t, size, pad)
+            if fits:
+                lo, best = t, atlas
+                if first_fit:
+                    break
+            else:
+                hi = t
+                fails += 1
+            if lo is not None and hi is not None and hi / lo < 1 + tol:
+                break
+            if hi is None:
+                t *= 1 + 1.5 * tol
+            elif lo is None:
+                # Just below first; then fast, so that charts that can never fit (too many
+                # for the padding) are found out in a few packs.
+                t *= 1 - tol if fails == 1 else 0.6
+            else:
+                t = float(np.sqrt(lo * hi))
+        return lo, best
+
+    # Measured (tori, spheres; 512..4096 texels): the largest scale that fits is 0.90..1.02
+    # times this guess, so the search starts just below it.
+    t = 0.97 * tpu0 * res / max(first.width, first.height) / np.sqrt(first.atlas_count)
+    budget = int(o["fit_tries"])
+    coarse = False
+    if res >= 2048 and xpad % 2 == 0:
+        # Bracket on a half-size atlas (a quarter of the packing work), then pack once or
+        # twice at full size: the fitting scale of the two differs by about 2 %.
+        lo, _ = bracket(t / 2, res // 2, xpad // 2, budget, first_fit=False)
+        t = 2 * lo * (1 - tol / 2) if lo is not None else t
+        budget = max(2, budget - len(tries))
+        coarse = lo is not None
+    lo, atlas = bracket(t, res, xpad, budget, first_fit=coarse)
+    best = None
+    if atlas is not None:
+        vm2, ind2, uv2 = atlas.get_mesh(0)
+        best = (mesh_id[vm2], vert[vm2], uv2 * np.float32(atlas.width / res),
+                ind2.reshape(-1, 3).astype(np.int64))
+        info.update(width=res, height=res, texels_per_unit=lo, atlas_count=1,
+                    utilization=float(atlas.get_utilization(0)) * atlas.width
+                    * atlas.height / res**2)
     info["fit_tries"] = tries
     if best is None:
         raise Misfit(f"{int(first.chart_count)} charts with {o['padding']} texels of padding do "
-                     f"not fit one {res}x{res} atlas (tried down to {t:.4g} texels per unit); "
+                     f"not fit one {res}x{res} atlas (tried {len(tries)} scales); "
                      "raise --resolution, lower --padding or make fewer charts (--max-cost)")
     return best, info
 
@@ -159,7 +189,11 @@ def run(folder: Path) -> dict[str, Any]:
         f0 += nf
     res = int(o["resolution"])
     tpu = float(o["texels_per_unit"])
-    atlas.generate(_chart_options(o), _pack_options(o, res, tpu))
+    # With a scale to search, the first pack only has to place the charts somewhere: at
+    # xatlas's default size (about 1024 square) it costs a sixteenth of a 4096 pack.
+    search = tpu == 0 and res > 0
+    first_res = 0 if search and res > 1024 else res
+    atlas.generate(_chart_options(o), _pack_options(o, first_res, tpu))
     meshes = _collect(atlas, len(job["chunks"]))
     # Chart ids, unique over all meshes (xatlas numbers charts per mesh).
     charts, base = [], 0
@@ -175,6 +209,8 @@ def run(folder: Path) -> dict[str, Any]:
                             "xatlas_texels_per_unit": float(atlas.texels_per_unit),
                             "chart_seconds": time.perf_counter() - start}
     fits = atlas.atlas_count == 1 and (res == 0 or max(atlas.width, atlas.height) <= res)
+    if search and fits and max(atlas.width, atlas.height) * (1 + float(o["fit_tolerance"])) < res:
+        fits = False  # it fits, but leaves more than the tolerance of the atlas unused
     if tpu > 0 and not fits:
         raise Misfit(f"at {tpu:g} texels per unit the charts need {atlas.atlas_count} atlases of "
                      f"{atlas.width}x{atlas.height}; lower --texels-per-unit, raise --resolution "

@@ -92,8 +92,8 @@ class UnwrapOptions:
     fit_tolerance: float = 0.02
     # The scale search stops when the largest fitting and smallest failing texels per unit
     # are this close (relative): atlas fill is within about 2 % of the best xatlas packs.
-    fit_tries: int = 8
-    # At most this many re-packs in the scale search.
+    fit_tries: int = 10
+    # At most this many re-packs in the scale search (usually 2 to 4 are needed).
     force: bool = False
     # Replace UVs the mesh already has (otherwise they are kept exactly).
 
@@ -526,6 +526,8 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "utilization": round(uv_area, 4),
         "xatlas_utilization": round(float(info["utilization"]), 4),
         "fit_repacks": len(info["fit_tries"]),
+        "fit_tries": info["fit_tries"],
+        "chart_seconds": round(float(info["chart_seconds"]), 4),
         "mirrored_charts_fixed": int(info["mirrored_charts_fixed"]),
         "mirrored_faces": int((signed < 0).sum()),
         "xatlas_first_size": [info["xatlas_width"], info["xatlas_height"]],
