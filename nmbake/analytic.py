@@ -69,3 +69,97 @@ def quantise(h: np.ndarray, bits: int) -> np.ndarray:
     m = 2**bits - 1
     dtype = np.uint8 if bits == 8 else np.uint16
     return np.floor(np.clip(h, 0, 1) * m + 0.5).astype(dtype)
+
+
+def uv_sphere(
+    rings: int = 16, segments: int = 32, radius: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A latitude-longitude sphere with a UV seam: positions, triangles, normals, uvs.
+
+    ``u`` runs with longitude (a seam of duplicated vertices at u = 0 / 1), ``v`` from the
+    south pole (0) to the north pole (1); vertices at the poles are split per segment so each
+    triangle gets its own ``u``. Counter-clockwise seen from outside.
+    """
+    lat = np.linspace(-np.pi / 2, np.pi / 2, rings + 1)
+    lon = np.linspace(0, 2 * np.pi, segments + 1)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")  # (rings+1, segments+1)
+    n = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], axis=-1)
+    uv = np.stack([lo / (2 * np.pi), (la + np.pi / 2) / np.pi], axis=-1)
+    # pole vertices: u at the middle of each segment, so pole triangles are not degenerate
+    uv[0, :-1, 0] = uv[-1, :-1, 0] = (np.arange(segments) + 0.5) / segments
+    idx = np.arange((rings + 1) * (segments + 1)).reshape(rings + 1, segments + 1)
+    a, b = idx[:-1, :-1], idx[:-1, 1:]
+    c, d = idx[1:, :-1], idx[1:, 1:]
+    quads_lo = np.stack([a, b, d], axis=-1)  # (rings, segments, 3)
+    quads_hi = np.stack([a, d, c], axis=-1)
+    # The south ring keeps only (a, d, c) and the north ring only (a, b, d): the other halves
+    # have both pole corners at one position.
+    tris = np.concatenate([quads_hi[:1].reshape(-1, 3), quads_lo[1:-1].reshape(-1, 3),
+                           quads_hi[1:-1].reshape(-1, 3), quads_lo[-1:].reshape(-1, 3)])
+    pos = (radius * n).reshape(-1, 3)
+    return (pos.astype(np.float32), tris.astype(np.int64), n.reshape(-1, 3).astype(np.float32),
+            uv.reshape(-1, 2).astype(np.float32))
+
+
+def bump_field(p: np.ndarray, *, amplitude: float, frequency: float) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+    """``f(p) = amplitude * sin(k x) sin(k y) sin(k z)`` on unit directions, and its gradient."""
+    k = frequency
+    sx, sy, sz = np.sin(k * p[..., 0]), np.sin(k * p[..., 1]), np.sin(k * p[..., 2])
+    cx, cy, cz = np.cos(k * p[..., 0]), np.cos(k * p[..., 1]), np.cos(k * p[..., 2])
+    f = amplitude * sx * sy * sz
+    g = amplitude * k * np.stack([cx * sy * sz, sx * cy * sz, sx * sy * cz], axis=-1)
+    return f, g
+
+
+def bumpy_sphere_normal(x: np.ndarray, *, radius: float, amplitude: float,
+                        frequency: float) -> np.ndarray:
+    """Unit outward normal of ``|X| = radius * (1 + f(X / |X|))`` at points ``x`` on it.
+
+    From the gradient of ``G(X) = |X| - radius (1 + f(X/|X|))``:
+    ``n ~ p - radius / |X| (I - p p^T) grad f(p)``, ``p = X / |X|``.
+    """
+    r = np.linalg.norm(x, axis=-1, keepdims=True)
+    p = x / r
+    _, g = bump_field(p, amplitude=amplitude, frequency=frequency)
+    g_t = g - (g * p).sum(-1, keepdims=True) * p
+    n = p - radius / r * g_t
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def bumpy_sphere(subdivisions: int = 5, *, radius: float = 1.0, amplitude: float = 0.05,
+                 frequency: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An icosphere displaced radially by :func:`bump_field`, with its analytic normals."""
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    p = np.asarray(ico.vertices, np.float64)
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    f, _ = bump_field(p, amplitude=amplitude, frequency=frequency)
+    x = p * (radius * (1 + f))[:, None]
+    n = bumpy_sphere_normal(x, radius=radius, amplitude=amplitude, frequency=frequency)
+    return x.astype(np.float32), np.asarray(ico.faces, np.int64), n.astype(np.float32)
+
+
+def intersect_bumpy_sphere(origins: np.ndarray, dirs: np.ndarray, *, radius: float,
+                           amplitude: float, frequency: float, t_max: np.ndarray,
+                           iterations: int = 60) -> np.ndarray:
+    """Distance along each ray to the bumpy sphere (bisection on the sign change of G), NaN
+    where the segment [0, t_max] does not cross the surface."""
+    def g(t: np.ndarray) -> np.ndarray:
+        x = origins + t[:, None] * dirs
+        r = np.linalg.norm(x, axis=1)
+        f, _ = bump_field(x / r[:, None], amplitude=amplitude, frequency=frequency)
+        return r - radius * (1 + f)
+
+    lo = np.zeros(len(origins))
+    hi = np.asarray(t_max, np.float64).copy()
+    glo, ghi = g(lo), g(hi)
+    ok = (glo > 0) & (ghi <= 0)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        gm = g(mid)
+        outside = gm > 0
+        lo = np.where(outside, mid, lo)
+        hi = np.where(outside, hi, mid)
+    return np.where(ok, 0.5 * (lo + hi), np.nan)

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 CONVENTIONS = ("opengl", "directx")
+ZERO_SNAP = 2.0**-20
 BITS = (8, 16, 32)
 
 
@@ -116,6 +117,10 @@ def encode_normals(
     [32768, 32768, 65535]
     """
     n = np.array(normals, dtype=np.float32, copy=True)
+    # Components within float noise of 0 are 0: 0 is a rounding tie (128 at 8 bit), and a
+    # computed -1e-9 must not turn a flat texel into 127. 2^-20 is far below a 16-bit step.
+    n[np.abs(n) < ZERO_SNAP] = 0
+    np.clip(n, -1, 1, out=n)
     if convention == "directx":
         n[..., 1] *= -1
     elif convention != "opengl":

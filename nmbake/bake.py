@@ -1,0 +1,646 @@
+"""Bake a high-poly surface into a low-poly mesh's tangent frames, by ray casting.
+
+For every texel a UV triangle of the low mesh touches, points on the low surface (one per
+sub-sample) send a ray at the high surface; the high mesh's interpolated normal at the hit is
+expressed in the low mesh's shading frame exactly as a MikkTSpace shader reconstructs it
+(DESIGN.md): ``n_ts = normalize(M^-1 n_high)`` with ``M = [T B N]`` interpolated and not
+renormalised, so that ``normalize(n.x T + n.y B + n.z N)`` in the shader gives back
+``n_high``.
+
+Ray casting is Embree's (embreex), on one BVH built once per bake, in texel order (coherent
+rays), in batches spread over worker processes forked after the BVH is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from nmbake.errors import InputError, OptionError
+from nmbake.mesh import Mesh, smooth_normals
+from nmbake.raster import Raster, rasterize, texel_coordinates
+
+PROJECTIONS = ("averaged", "hard")
+SPACES = ("tangent", "object")
+
+
+@dataclasses.dataclass(frozen=True)
+class BakeOptions:
+    """Options of :func:`bake_normals`; each default is defined here, once.
+
+    Attributes
+    ----------
+    width, height : int
+        Map size (2048: the common size of a hero asset's normal map).
+    samples : int
+        Sub-samples per texel on a square grid (1, 4, 9, 16, ...); each is one ray. 1: the
+        texel centre (and, for texels a triangle touches but whose centre it misses, the
+        nearest point of that triangle).
+    projection : str
+        ``averaged`` (rays along the low mesh's normals averaged over vertices that share a
+        position, so hard edges do not tear the cage) or ``hard`` (along face normals).
+    extrusion : float or None
+        How far outside the low surface rays start (world units). None: 2% of the low mesh's
+        bounding-box diagonal, which covers typical high-to-low distances of game assets.
+    max_front, max_rear : float or None
+        Search distances in front of (outside) and behind the low surface; None: the
+        extrusion for both.
+    backfaces : bool
+        Accept hits on back faces of the high mesh (off: such hits are stepped through).
+    space : str
+        ``tangent`` (the low mesh's frames) or ``object``.
+    padding : int
+        Texels filled outward from each chart (16: enough for 4 mip levels), each gutter texel
+        from its nearest covered texel, so charts never bleed into each other.
+    processes : int or None
+        Worker processes for ray casting (None: all cores).
+    batch : int
+        Rays per Embree call: large batches amortise the call, and keep texel order.
+    """
+
+    width: int = 2048
+    height: int = 2048
+    samples: int = 1
+    projection: str = "averaged"
+    extrusion: float | None = None
+    max_front: float | None = None
+    max_rear: float | None = None
+    backfaces: bool = False
+    space: str = "tangent"
+    padding: int = 16
+    processes: int | None = None
+    batch: int = 1 << 18
+
+
+@dataclasses.dataclass(frozen=True)
+class BakeResult:
+    """What a bake produced.
+
+    Attributes
+    ----------
+    normals : (H, W, 3) float32
+        Unit normals (tangent space in the opengl sense, or object space); flat (0, 0, 1)
+        where nothing was hit and in the gutter beyond the padding.
+    covered : (H, W) bool
+        Texels a UV triangle touches.
+    missed : (H, W) bool
+        Covered texels none of whose rays hit the high mesh.
+    report : dict
+    """
+
+    normals: npt.NDArray[np.float32]
+    covered: npt.NDArray[np.bool_]
+    missed: npt.NDArray[np.bool_]
+    report: dict[str, Any]
+
+
+def _check(o: BakeOptions) -> int:
+    if o.width < 1 or o.height < 1:
+        raise OptionError("--size/--width/--height must be at least 1 texel")
+    n = round(math.sqrt(o.samples))
+    if o.samples < 1 or n * n != o.samples:
+        raise OptionError(f"--samples {o.samples}: use a square number (1, 4, 9, 16, 25)")
+    if o.projection not in PROJECTIONS:
+        raise OptionError(f"--projection must be one of {', '.join(PROJECTIONS)}")
+    if o.space not in SPACES:
+        raise OptionError(f"--space must be one of {', '.join(SPACES)}")
+    for name, v in (("--extrusion", o.extrusion), ("--max-distance", o.max_front),
+                    ("--max-distance", o.max_rear)):
+        if v is not None and not (v >= 0 and math.isfinite(v)):
+            raise OptionError(f"{name} must be a finite distance >= 0")
+    if o.padding < 0:
+        raise OptionError("--padding must be >= 0")
+    return n
+
+
+# ---------------------------------------------------------------------------------------------
+# Where to sample: sub-sample centres inside triangles, plus conservative coverage.
+
+
+def _touched_texels(
+    uvs: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.int64],
+    width: int,
+    height: int,
+    skip: npt.NDArray[np.bool_],
+    chunk: int = 1 << 21,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
+    """Texels a triangle's area overlaps although no sample point of theirs lies inside it.
+
+    For each triangle, the texels of its bounding box whose square overlaps it (separating
+    axes: the box axes and the three edge normals) and which ``skip`` does not exclude; each
+    such texel takes the point of the triangle nearest its centre, from the nearest triangle
+    (ties: the lowest index), so thin charts get no holes.
+
+    Returns flat texel index, triangle and barycentrics (N, 3), one row per texel.
+    """
+    xy = texel_coordinates(uvs, width, height)  # texel centres at integers
+    p = xy[triangles]  # (F, 3, 2)
+    lo = np.floor(p.min(axis=1) + 0.5).astype(np.int64)  # texels whose square the box meets
+    hi = np.ceil(p.max(axis=1) - 0.5).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi[:, 0] = np.minimum(hi[:, 0], width - 1)
+    hi[:, 1] = np.minimum(hi[:, 1], height - 1)
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    live = np.flatnonzero((np.abs(area) > 0) & (hi >= lo).all(axis=1))
+    nx = (hi[live, 0] - lo[live, 0] + 1)
+    ny = (hi[live, 1] - lo[live, 1] + 1)
+    counts = nx * ny
+    out_tex, out_tri, out_d, out_b = [], [], [], []
+    start = 0
+    ends = np.cumsum(counts)
+    while start < len(live):
+        base = int(ends[start - 1]) if start else 0
+        stop = max(int(np.searchsorted(ends, base + chunk, side="right")), start + 1)
+        part = slice(start, stop)
+        start = stop
+        cnt = counts[part]
+        k = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        f = np.repeat(live[part], cnt)
+        w = np.repeat(nx[part], cnt)
+        col = np.repeat(lo[live[part], 0], cnt) + k % w
+        row = np.repeat(lo[live[part], 1], cnt) + k // w
+        tex = row * width + col
+        keep = ~skip[tex]
+        f, col, row, tex = f[keep], col[keep], row[keep], tex[keep]
+        c = np.stack([col, row], axis=1).astype(np.float64)
+        tp = p[f]  # (M, 3, 2)
+        sgn = np.sign(area[f])[:, None]
+        inside = np.ones(len(f), bool)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            d = tp[:, b] - tp[:, a]
+            nrm = np.stack([d[:, 1], -d[:, 0]], axis=1) * sgn  # outward normal
+            # the square's corner deepest inside this edge's half-plane
+            reach = 0.5 * (np.abs(nrm[:, 0]) + np.abs(nrm[:, 1]))
+            inside &= ((c - tp[:, a]) * nrm).sum(axis=1) - reach <= 0
+        f, tex, c, tp = f[inside], tex[inside], c[inside], tp[inside]
+        if not len(f):
+            continue
+        q, bary = _closest_point(c, tp)
+        out_tex.append(tex)
+        out_tri.append(f)
+        out_d.append(((q - c) ** 2).sum(axis=1))
+        out_b.append(bary)
+    if not out_tex:
+        e = np.empty(0, np.int64)
+        return e, e.copy(), np.empty((0, 3), np.float32)
+    tex = np.concatenate(out_tex)
+    tri = np.concatenate(out_tri)
+    dist = np.concatenate(out_d)
+    bary = np.concatenate(out_b)
+    order = np.lexsort((tri, dist, tex))
+    head = np.ones(len(order), bool)
+    head[1:] = tex[order][1:] != tex[order][:-1]
+    pick = order[head]
+    return tex[pick], tri[pick], bary[pick].astype(np.float32)
+
+
+def _closest_point(
+    c: npt.NDArray[np.float64], tp: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Nearest point of each 2-D triangle ``tp`` (M, 3, 2) to ``c`` (M, 2), and its weights."""
+    a, b, cc = tp[:, 0], tp[:, 1], tp[:, 2]
+    v0, v1, v2 = b - a, cc - a, c - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    wb = (d11 * d20 - d01 * d21) / den
+    wc = (d00 * d21 - d01 * d20) / den
+    bary = np.stack([1 - wb - wc, wb, wc], axis=1)
+    best = a + wb[:, None] * v0 + wc[:, None] * v1
+    outside = (bary < 0).any(axis=1)
+    if outside.any():
+        o = np.flatnonzero(outside)
+        best_d = np.full(len(o), np.inf)
+        best_q = np.zeros((len(o), 2))
+        best_b = np.zeros((len(o), 3))
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            s, e = tp[o, i], tp[o, j]
+            d = e - s
+            t = np.clip(((c[o] - s) * d).sum(1) / np.maximum((d * d).sum(1), 1e-300), 0, 1)
+            q = s + t[:, None] * d
+            dist = ((q - c[o]) ** 2).sum(1)
+            better = dist < best_d
+            best_d[better] = dist[better]
+            best_q[better] = q[better]
+            bb = np.zeros((len(o), 3))
+            bb[:, i] = 1 - t
+            bb[:, j] = t
+            best_b[better] = bb[better]
+        best[o] = best_q
+        bary[o] = best_b
+    return best, bary
+
+
+def sample_points(
+    uvs: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.int64],
+    width: int,
+    height: int,
+    *,
+    samples: int = 1,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32], Raster]:
+    """Where to cast rays: per texel, the sub-sample centres its UV triangles contain.
+
+    Sub-samples sit on an ``n x n`` grid inside each texel (``samples = n * n``; n = 1 is the
+    centre), assigned by the rasteriser's exact top-left rule. A texel that a triangle touches
+    but none of whose sub-samples falls inside any triangle gets one sample at the nearest
+    point of the nearest triangle (conservative coverage).
+
+    Returns
+    -------
+    texel : (S,) int64
+        Flat index ``row * width + col`` of the texel each sample belongs to, ascending.
+    triangle : (S,) int64
+    bary : (S, 3) float32
+    fine : Raster
+        The sub-sample raster (its coverage shows UV overlaps).
+    """
+    n = round(math.sqrt(samples))
+    fine = rasterize(uvs, triangles, width * n, height * n)
+    rows, cols = fine.rows // n, fine.cols // n
+    texel = rows * width + cols
+    covered = np.zeros(width * height, bool)
+    covered[texel] = True
+    t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
+    texel = np.concatenate([texel, t_tex])
+    tri = np.concatenate([fine.triangle, t_tri])
+    bary = np.concatenate([fine.bary, t_bary])
+    order = np.argsort(texel, kind="stable")
+    return texel[order], tri[order], bary[order], fine
+
+
+# ---------------------------------------------------------------------------------------------
+# Ray casting.
+
+# The BVH, the rays and the output buffers of a cast, inherited by forked workers (the outputs
+# live in shared anonymous memory, so nothing but (start, stop) crosses a pipe).
+_CAST: dict[str, Any] = {}
+
+
+def _build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64]) -> Any:
+    from embreex.mesh_construction import TriangleMesh
+    from embreex.rtcore_scene import EmbreeScene
+
+    scene = EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(positions, np.float32),
+                 np.ascontiguousarray(triangles, np.int32))
+    return scene
+
+
+def _cast_range(span: tuple[int, int]) -> int:
+    a, b = span
+    c = _CAST
+    r = c["scene"].run(c["origins"][a:b], c["dirs"][a:b], output=1)
+    c["prim"][a:b] = r["primID"]
+    c["u"][a:b] = r["u"]
+    c["v"][a:b] = r["v"]
+    c["t"][a:b] = r["tfar"]
+    return b - a
+
+
+def _shared(n: int, dtype: Any) -> npt.NDArray[Any]:
+    import mmap
+
+    size = max(1, n * np.dtype(dtype).itemsize)
+    return np.frombuffer(mmap.mmap(-1, size), dtype=dtype, count=n)
+
+
+def cast_rays(
+    scene: Any,
+    origins: npt.NDArray[np.float32],
+    dirs: npt.NDArray[np.float32],
+    *,
+    processes: int = 1,
+    batch: int = 1 << 18,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32], npt.NDArray[np.float32],
+           npt.NDArray[np.float32]]:
+    """First hits of rays (unit ``dirs``) on ``scene``: primitive (-1: none), u, v, distance.
+
+    Batches keep the given order (texel order is coherent, several times faster than random
+    order) and run in ``processes`` forked workers that share the BVH and the rays
+    copy-on-write and write their hits into shared memory.
+    """
+    n = len(origins)
+    spans = [(i, min(i + batch, n)) for i in range(0, n, batch)]
+    parallel = processes > 1 and len(spans) > 1 and hasattr(os, "fork")
+    if parallel:
+        outs = {"prim": _shared(n, np.int32), "u": _shared(n, np.float32),
+                "v": _shared(n, np.float32), "t": _shared(n, np.float32)}
+    else:
+        outs = {"prim": np.empty(n, np.int32), "u": np.empty(n, np.float32),
+                "v": np.empty(n, np.float32), "t": np.empty(n, np.float32)}
+    _CAST.update(scene=scene, origins=np.ascontiguousarray(origins, np.float32),
+                 dirs=np.ascontiguousarray(dirs, np.float32), **outs)
+    try:
+        if parallel:
+            import multiprocessing as mp
+
+            with mp.get_context("fork").Pool(processes) as pool:
+                for done in pool.imap_unordered(_cast_range, spans):
+                    if progress:
+                        progress(done)
+        else:
+            for span in spans:
+                done = _cast_range(span)
+                if progress:
+                    progress(done)
+    finally:
+        _CAST.clear()
+    return (np.array(outs["prim"]), np.array(outs["u"]), np.array(outs["v"]),
+            np.array(outs["t"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# The bake.
+
+
+def averaged_normals(positions: npt.NDArray[np.float32],
+                     normals: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Per vertex, the mean of the normals of every vertex at exactly the same position.
+
+    Rays along these stay continuous across hard edges and UV seams (the cage is closed).
+    """
+    _, inv = np.unique(positions, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    acc = np.zeros((int(inv.max()) + 1, 3), np.float64)
+    np.add.at(acc, inv, normals.astype(np.float64))
+    out = acc[inv]
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.where(length > 0, out / np.maximum(length, 1e-300), normals).astype(np.float32)
+
+
+def _interp32(table: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64],
+              tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32]
+              ) -> npt.NDArray[np.float32]:
+    """Per-vertex columns ``table`` (V, C) interpolated at (triangle, barycentrics) samples.
+
+    Returns (C, N): one contiguous row per column (1-D takes are several times faster than
+    gathering rows, and the arithmetic that follows reads whole rows).
+    """
+    cols = np.ascontiguousarray(np.asarray(table, np.float32).T)
+    out = np.empty((cols.shape[0], len(tri)), np.float32)
+    tmp = np.empty(len(tri), np.float32)
+    corner = [np.take(triangles[:, k], tri) for k in range(3)]
+    weight = [np.ascontiguousarray(bary[:, k]) for k in range(3)]
+    for c in range(cols.shape[0]):
+        row = out[c]
+        np.take(cols[c], corner[0], out=row)
+        row *= weight[0]
+        for k in (1, 2):
+            np.take(cols[c], corner[k], out=tmp)
+            tmp *= weight[k]
+            row += tmp
+    return out
+
+
+def _norm32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Length of each row of an (N, 3) array."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _length_soa(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Length of each column of a (3, N) array."""
+    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _unit(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    length = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(length, 1e-300)
+
+
+def to_tangent_space(n: npt.NDArray[np.float32], t: npt.NDArray[np.float32],
+                     w: npt.NDArray[np.float32], nn: npt.NDArray[np.float32]
+                     ) -> npt.NDArray[np.float32]:
+    """Normals in the frame a MikkTSpace shader builds from interpolated ``t``, ``w``, ``nn``.
+
+    All (3, N) (``w``: (N,)), float32. ``B = sign(w) cross(nn, t)`` and ``M = [t B nn]``
+    (interpolated, not renormalised); the result ``normalize(M^-1 n)`` is the exact inverse of
+    the shader's ``normalize(x t + y B + z nn)``. Columns whose frame is singular get
+    (0, 0, 1).
+
+    >>> e = np.eye(3, dtype=np.float32)
+    >>> r = to_tangent_space(np.array([[0.0], [0.6], [0.8]], np.float32), e[:, :1],
+    ...                      np.ones(1, np.float32), e[:, 2:])
+    >>> [round(float(x), 6) for x in r[:, 0]]
+    [0.0, 0.6, 0.8]
+    """
+    tx, ty, tz = t[0], t[1], t[2]
+    nx, ny, nz = nn[0], nn[1], nn[2]
+    s = np.where(w < 0, np.float32(-1), np.float32(1))
+    bx, by, bz = s * (ny * tz - nz * ty), s * (nz * tx - nx * tz), s * (nx * ty - ny * tx)
+    # Rows of M^-1 times det: b x nn, nn x t, t x b.
+    r0 = (by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx)
+    r1 = (ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx)
+    r2 = (ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx)
+    det = tx * r0[0] + ty * r0[1] + tz * r0[2]
+    out = np.empty((3, len(det)), np.float32)
+    for i, r in enumerate((r0, r1, r2)):
+        out[i] = r[0] * n[0] + r[1] * n[1] + r[2] * n[2]
+    # With B = s cross(N, T), det = s |T x N|^2: its sign is s, and dividing by |det| only
+    # rescales (the normalisation below restores unit length).
+    out *= np.sign(det)
+    bad = ~(np.abs(det) > 1e-20)
+    out[:, bad] = np.array([[0.0], [0.0], [1.0]], np.float32)
+    out /= np.maximum(_length_soa(out), np.float32(1e-30))
+    return out
+
+
+def bake_normals(
+    low: Mesh,
+    high: Mesh,
+    *,
+    options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen, never mutated
+    cage: Mesh | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> BakeResult:
+    """Bake ``high``'s normals into ``low``'s UV layout.
+
+    Parameters
+    ----------
+    low : Mesh
+        With ``uvs`` and ``normals``; ``tangents`` (V, 4) for tangent space.
+    high : Mesh
+        Its normals (smooth ones when the file had none) are what the map records.
+    options : BakeOptions
+    cage : Mesh, optional
+        The low mesh's topology pushed out by hand: rays run from the cage to the low surface.
+    progress : callable, optional
+        Called with the number of rays finished.
+    """
+    o = options
+    _check(o)
+    if low.uvs is None:
+        raise InputError("the low mesh has no UVs; run `nmbake unwrap LOW tangents bake ...`")
+    if low.normals is None:
+        raise InputError("the low mesh has no normals")
+    if o.space == "tangent" and low.tangents is None:
+        raise InputError("the low mesh has no tangents; run `nmbake tangents` before `bake`")
+    if cage is not None and (cage.positions.shape != low.positions.shape or
+                             not np.array_equal(cage.triangles, low.triangles)):
+        raise InputError("the cage must have the low mesh's topology (same vertices and "
+                         "triangles); export it from the low mesh")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    W, H = o.width, o.height
+    texel, tri, bary, fine = sample_points(low.uvs, low.triangles, W, H, samples=o.samples)
+    timings["raster_seconds"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    diag = float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
+    extrusion = o.extrusion if o.extrusion is not None else 0.02 * diag
+    front = o.max_front if o.max_front is not None else extrusion
+    rear = o.max_rear if o.max_rear is not None else extrusion
+    # Everything interpolated per sample comes from one table of per-vertex columns, gathered
+    # once: position, ray direction source, normal, tangent xyz, w.
+    cols = [low.positions, low.normals]
+    if cage is not None:
+        cols.append(cage.positions)
+    elif o.projection == "averaged":
+        cols.append(averaged_normals(low.positions, low.normals))
+    if low.tangents is not None and o.space == "tangent":
+        cols.append(low.tangents)
+    table = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
+    vals = _interp32(table, low.triangles, tri, bary)  # (C, N)
+    pos, nrm = vals[0:3], vals[3:6]
+    if cage is not None:
+        d = pos - vals[6:9]
+        dist = _length_soa(d)
+        dirs = d / np.maximum(dist, np.float32(1e-30))
+        origins = vals[6:9]
+        tmax = dist + np.float32(rear)
+    else:
+        if o.projection == "averaged":
+            out_n = vals[6:9] / np.maximum(_length_soa(vals[6:9]), np.float32(1e-30))
+        else:
+            p = low.positions[low.triangles].astype(np.float64)
+            fn = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
+            out_n = np.stack([np.take(fn[:, c], tri) for c in range(3)])
+        origins = pos + np.float32(front) * out_n
+        dirs = -out_n
+        tmax = np.full(pos.shape[1], np.float32(front + rear))
+    origins = np.ascontiguousarray(origins.T, np.float32)
+    dirs = np.ascontiguousarray(dirs.T, np.float32)
+    timings["setup_seconds"] = time.perf_counter() - t1
+
+    t2 = time.perf_counter()
+    scene = _build_scene(high.positions, high.triangles)
+    hp = high.positions[high.triangles].astype(np.float64)
+    high_fn = np.cross(hp[:, 1] - hp[:, 0], hp[:, 2] - hp[:, 0]).astype(np.float32)
+    timings["bvh_seconds"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    procs = o.processes or os.cpu_count() or 1
+    prim, u, v, t = cast_rays(scene, origins, dirs, processes=procs, batch=o.batch,
+                              progress=progress)
+    rays = len(prim)
+    # Back faces: step through them (a few times) unless they are wanted.
+    stepped = 0
+    if not o.backfaces:
+        eps = np.float32(1e-5 * max(diag, 1e-12))
+        for _ in range(4):
+            hit = np.flatnonzero((prim >= 0) & (t <= tmax))
+            back = hit[(high_fn[prim[hit]] * dirs[hit]).sum(axis=1) > 0]
+            if not len(back):
+                break
+            o2 = origins[back] + (t[back] + eps)[:, None] * dirs[back]
+            p2, u2, v2, t2_ = cast_rays(scene, o2, dirs[back], processes=1, batch=o.batch)
+            prim[back], u[back], v[back] = p2, u2, v2
+            t[back] = np.where(p2 >= 0, t[back] + eps + t2_, np.float32(np.inf))
+            stepped += len(back)
+            rays += len(back)
+    timings["ray_seconds"] = time.perf_counter() - t3
+
+    t4 = time.perf_counter()
+    good = (prim >= 0) & (t <= tmax)
+    gi = np.flatnonzero(good)
+    hn = high.normals if high.normals is not None else smooth_normals(high.positions,
+                                                                       high.triangles)
+    hb = np.empty((len(gi), 3), np.float32)
+    hb[:, 1], hb[:, 2] = u[gi], v[gi]
+    hb[:, 0] = 1 - hb[:, 1] - hb[:, 2]
+    n_high = _interp32(np.ascontiguousarray(hn, np.float32), high.triangles, prim[gi], hb)
+    all_hit = len(gi) == len(prim)
+    if o.space == "tangent":
+        k = table.shape[1] - 4
+        sel = vals[:, :] if all_hit else vals[:, gi]
+        vec = to_tangent_space(n_high, sel[k:k + 3], sel[k + 3], sel[3:6])
+    else:
+        vec = n_high / np.maximum(_length_soa(n_high), np.float32(1e-30))
+    covered = np.zeros(W * H, bool)
+    covered[texel] = True
+    hit_tex = np.zeros(W * H, bool)
+    hit_tex[texel[gi]] = True
+    missed = covered & ~hit_tex
+    acc = np.zeros((W * H, 3), np.float32)
+    one_each = bool(len(texel) < 2 or (texel[1:] != texel[:-1]).all())  # texel is sorted
+    hit_texels = texel[gi]
+    if one_each:
+        for c in range(3):
+            acc[hit_texels, c] = vec[c]  # one sample per texel: no sum needed
+    else:
+        for c in range(3):
+            acc[:, c] = np.bincount(hit_texels, weights=vec[c], minlength=W * H)
+    if o.space == "object" and missed.any():
+        # An object-space miss keeps the low surface's own normal (tangent space: flat).
+        miss = np.flatnonzero(missed[texel])
+        for c in range(3):
+            acc[:, c] += np.bincount(texel[miss], weights=nrm[c, miss], minlength=W * H)
+    length = _norm32(acc)
+    empty = ~(length > 0)
+    acc /= np.where(empty, np.float32(1), length)[:, None]
+    acc[empty] = (0.0, 0.0, 1.0)
+    img = acc.reshape(H, W, 3)
+    if o.padding:
+        img = _pad(img, covered.reshape(H, W), o.padding)
+    timings["shade_seconds"] = time.perf_counter() - t4
+    report = {
+        "size": [W, H],
+        "samples": o.samples,
+        "projection": "cage" if cage is not None else o.projection,
+        "space": o.space,
+        "extrusion": extrusion,
+        "max_front": front,
+        "max_rear": rear,
+        "padding": o.padding,
+        "texels_covered": int(covered.sum()),
+        "texels_conservative": int(len(texel) - fine.n_covered),
+        "texels_missed": int(missed.sum()),
+        "uv_overlap_subsamples": int((fine.coverage > 1).sum()),
+        "rays": int(rays),
+        "backface_steps": int(stepped),
+        "processes": procs,
+        "high_triangles": high.n_triangles,
+        "low_triangles": low.n_triangles,
+        **{k: round(v, 4) for k, v in timings.items()},
+    }
+    report["rays_per_second_per_core"] = (
+        rays / max(timings["ray_seconds"], 1e-9) / max(1, min(procs, os.cpu_count() or 1)))
+    return BakeResult(normals=img, covered=covered.reshape(H, W),
+                      missed=missed.reshape(H, W), report=report)
+
+
+def _pad(img: npt.NDArray[np.float64], covered: npt.NDArray[np.bool_],
+         padding: int) -> npt.NDArray[np.float64]:
+    """Fill gutter texels within ``padding`` of a chart from their nearest covered texel."""
+    if covered.all() or not covered.any():
+        return img
+    from scipy.ndimage import distance_transform_edt
+
+    dist, (ri, ci) = distance_transform_edt(~covered, return_indices=True)
+    fill = (~covered) & (dist <= padding)
+    out = img.copy()
+    out[fill] = img[ri[fill], ci[fill]]
+    return out

@@ -1,0 +1,181 @@
+"""bake: analytic truth (a bumpy sphere onto a UV sphere), invariants, coverage, CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import run_nmbake
+
+from nmbake.analytic import (
+    angle_deg,
+    bumpy_sphere,
+    bumpy_sphere_normal,
+    intersect_bumpy_sphere,
+    uv_sphere,
+)
+from nmbake.bake import BakeOptions, averaged_normals, bake_normals, sample_points
+from nmbake.encoding import decode_normals, encode_normals
+from nmbake.errors import InputError, OptionError
+from nmbake.io.images import read_image
+from nmbake.io.meshes import write_mesh
+from nmbake.mesh import make_mesh
+from nmbake.raster import Raster, interpolate_frames, rasterize, shade
+from nmbake.tangents import mesh_with_tangents
+
+A, K = 0.05, 3.0  # bump amplitude and frequency of the analytic high surface
+
+
+@pytest.fixture(scope="module")
+def spheres():
+    p, t, n, uv = uv_sphere(12, 24)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    mirrored_uv = uv.copy()
+    mirrored_uv[:, 0] = 1 - mirrored_uv[:, 0]  # every triangle mirrored in UV: w = -1
+    low_m, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=mirrored_uv))
+    hp, ht, hn = bumpy_sphere(5, amplitude=A, frequency=K)
+    high = make_mesh(hp, ht, normals=hn)
+    return low, low_m, high
+
+
+def shaded_error(low, result, width, height, bits=16):
+    """Angle between the shader's normal from the stored map and the analytic normal where
+    the texel-centre ray meets the analytic surface (independent of the bake's own hits)."""
+    stored = decode_normals(encode_normals(result.normals, bits=bits), bits=bits)
+    tex, tri, bary, fine = sample_points(low.uvs, low.triangles, width, height)
+    sub = Raster(width=width, height=height, index=tex, triangle=tri, bary=bary,
+                 coverage=fine.coverage)
+    pos = sub.interpolate(low.positions, low.triangles).astype(np.float64)
+    out = sub.interpolate(averaged_normals(low.positions, low.normals),
+                          low.triangles).astype(np.float64)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    ext = result.report["extrusion"]
+    origins, dirs = pos + ext * out, -out
+    t = intersect_bumpy_sphere(origins, dirs, radius=1.0, amplitude=A, frequency=K,
+                               t_max=np.full(len(pos), 2 * ext))
+    truth = bumpy_sphere_normal(origins + t[:, None] * dirs, radius=1.0, amplitude=A,
+                                frequency=K)
+    frames = interpolate_frames(sub, low.triangles, low.normals, low.tangents)
+    shaded = shade(stored.reshape(-1, 3)[tex].astype(np.float32), *frames)
+    return angle_deg(shaded, truth)
+
+
+@pytest.mark.parametrize("which", ["plain", "mirrored"])
+def test_bumpy_sphere_matches_the_analytic_normals(spheres, which):
+    low = spheres[0] if which == "plain" else spheres[1]
+    high = spheres[2]
+    res = bake_normals(low, high, options=BakeOptions(width=256, height=128, padding=0))
+    assert res.report["texels_missed"] == 0
+    err = shaded_error(low, res, 256, 128)
+    angle_deg_mean = float(np.mean(err))
+    assert np.isfinite(err).all()
+    assert angle_deg_mean < 0.5, angle_deg_mean
+    assert float(np.percentile(err, 99)) < 1.0
+
+
+def test_baking_a_mesh_onto_itself_is_flat(spheres):
+    low = spheres[0]
+    res = bake_normals(low, low, options=BakeOptions(width=128, height=64))
+    n = res.normals[res.covered]
+    assert np.abs(n - [0, 0, 1]).max() < 1e-5
+    assert (encode_normals(n) == [128, 128, 255]).all()
+
+
+def test_object_space_is_the_high_normal(spheres):
+    low, _, high = spheres
+    res = bake_normals(low, low, options=BakeOptions(width=64, height=32, space="object"))
+    # baking the sphere onto itself in object space gives its (radial) normals
+    r = rasterize(low.uvs, low.triangles, 64, 32)
+    want = r.interpolate(low.normals, low.triangles)
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    got = res.normals.reshape(-1, 3)[r.index]
+    assert angle_deg(got, want).max() < 0.01
+
+
+def test_every_touched_texel_gets_a_sample():
+    # a sliver chart thinner than a texel: no texel centre lies inside it
+    uv = np.array([[0.1, 0.52], [0.9, 0.525], [0.1, 0.53]], np.float32)
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 0.03, 0]], np.float32)
+    tri = np.array([[0, 1, 2]])
+    assert rasterize(uv, tri, 32, 32).n_covered == 0
+    tex, t, bary, _ = sample_points(uv, tri, 32, 32)
+    assert len(tex) >= 25  # a run of texels along the sliver
+    assert len(np.unique(tex)) == len(tex)
+    assert np.allclose(bary.sum(axis=1), 1, atol=1e-6) and (bary >= -1e-6).all()
+    low, _ = mesh_with_tangents(make_mesh(p, tri, uvs=uv))
+    res = bake_normals(low, low, options=BakeOptions(width=32, height=32, padding=0))
+    assert res.covered.sum() == len(tex)
+
+
+def test_supersamples_and_tie_break_are_deterministic(spheres):
+    low, _, high = spheres
+    a = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4))
+    b = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4,
+                                                   processes=1))
+    assert np.array_equal(a.normals, b.normals)
+    # one ray per sub-sample inside a triangle (the 2 x 2 grid of a 128 x 64 raster), plus one
+    # per texel touched but with no sub-sample inside
+    inside = rasterize(low.uvs, low.triangles, 128, 64).n_covered
+    assert a.report["rays"] == inside + a.report["texels_conservative"]
+    assert a.report["texels_covered"] <= a.report["rays"] <= 4 * a.report["texels_covered"]
+
+
+def test_padding_fills_outward_without_bleeding(spheres):
+    low = spheres[0]
+    res = bake_normals(low, low, options=BakeOptions(width=64, height=32, space="object",
+                                                    padding=3))
+    flat = bake_normals(low, low, options=BakeOptions(width=64, height=32, space="object",
+                                                     padding=0))
+    gutter = ~flat.covered
+    # covered texels unchanged; gutter texels within 3 copy a covered neighbour's value
+    assert np.array_equal(res.normals[flat.covered], flat.normals[flat.covered])
+    if gutter.any():
+        vals = {tuple(v) for v in flat.normals[flat.covered].round(6)}
+        filled = res.normals[gutter & (np.abs(res.normals - [0, 0, 1]).sum(-1) > 0)]
+        assert all(tuple(v) in vals for v in filled.round(6))
+
+
+def test_misses_are_flat_and_counted(spheres):
+    low, _, high = spheres
+    far = make_mesh(high.positions + np.float32(10), high.triangles, normals=high.normals)
+    res = bake_normals(low, far, options=BakeOptions(width=32, height=16, padding=0))
+    assert res.report["texels_missed"] == res.report["texels_covered"] > 0
+    assert (res.normals[res.covered] == [0, 0, 1]).all()
+
+
+def test_bad_options_and_inputs(spheres):
+    low, _, high = spheres
+    with pytest.raises(OptionError):
+        bake_normals(low, high, options=BakeOptions(samples=3))
+    no_uv = make_mesh(high.positions, high.triangles)
+    with pytest.raises(InputError, match="UVs"):
+        bake_normals(no_uv, high)
+
+
+def test_cli_bake_writes_map_and_miss_mask(tmp_path, spheres):
+    low, _, high = spheres
+    lo = write_mesh(tmp_path / "low.obj", make_mesh(low.positions, low.triangles,
+                                                    normals=low.normals, uvs=low.uvs))
+    hi = write_mesh(tmp_path / "high.ply", high)
+    out, mask = tmp_path / "n.png", tmp_path / "miss.png"
+    res = run_nmbake("bake", "--high", hi, "--low", lo, "-o", out, "--size", "64",
+                     "--miss-mask", mask)
+    assert res.returncode == 0, res.stderr
+    px, info = read_image(out)
+    assert info.bits == 16 and px.shape == (64, 64, 3)
+    assert (read_image(mask)[0] == 0).all()
+    bad = run_nmbake("bake", "--high", tmp_path / "none.ply", "--low", lo, "-o",
+                     tmp_path / "x.png")
+    assert bad.returncode == 3 and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_cli_bake_in_a_chain(tmp_path, spheres):
+    low, _, high = spheres
+    lo = write_mesh(tmp_path / "low.obj", make_mesh(low.positions, low.triangles,
+                                                    normals=low.normals, uvs=low.uvs))
+    hi = write_mesh(tmp_path / "high.ply", high)
+    out = tmp_path / "n.png"
+    res = run_nmbake("--json", "tangents", lo, "bake", "--high", hi, "-o", out, "--size", "32",
+                     "--bits", "8")
+    assert res.returncode == 0, res.stderr
+    assert read_image(out)[1].bits == 8
