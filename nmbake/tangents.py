@@ -17,9 +17,13 @@ The default method follows the published description of MikkTSpace (Morten Mikke
 4. *Groups*: the corners around one welded vertex that are connected through paired edges of
    triangles with the same UV orientation (connected components, scipy). A mirror seam
    separates groups, so mirrored halves keep their own frames.
-5. Each group's tangent is the sum over its member corners of ``angle * proj_n(vOs)``, where
+5. *Sub-groups*: with the reference's default 180 degree threshold, members of a group whose
+   projected u directions are exactly opposite (float32 cosine <= -1) get separate frames.
+6. Each group's tangent is the sum over its member corners of ``angle * proj_n(vOs)``, where
    ``angle`` is the corner angle in the plane of the normal and ``proj_n`` projects onto the
-   plane orthogonal to the corner normal and normalises; the sum is normalised. The sign
+   plane orthogonal to the corner normal and normalises; the terms are formed in float32 in
+   the reference's order of operations (near-cancelling sums at tiny triangles depend on it)
+   and summed exactly. The sum is normalised and projected onto the unit normal. The sign
    ``w`` is +1 for orientation-preserving groups (``A > 0``), else -1.
 
 Where this gives no valid frame (a zero sum at slivers, a normal parallel to ``vOs``,
@@ -27,10 +31,9 @@ corners of degenerate triangles with nothing to copy, isolated zero-UV triangles
 fallback is used instead (see :func:`compute_corner_frames`) and counted, so the result is
 always a unit tangent orthogonal to the normal with ``w = +-1``.
 
-Not reproduced from the reference: the sub-group split (which with MikkTSpace's default
-180 degree threshold only separates exactly opposite tangents within one group), its float32
-summation order and its edge-sorting bug; the order in which *group with any* triangles adopt an
-orientation is reproduced approximately (by group creation order, round by round).
+Not reproduced from the reference: its sequential float32 summation order, its edge-sorting
+bug, and sub-group splits caused by opposite v directions alone. ``docs/tangents.md`` has the
+measured agreement.
 """
 
 from __future__ import annotations
