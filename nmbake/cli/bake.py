@@ -24,7 +24,8 @@ def parse_distance(text: str | None) -> tuple[float | None, float | None]:
     try:
         vals = [float(x) for x in parts]
     except ValueError:
-        raise click.BadParameter(f"{text!r} is not FRONT[,REAR]", param_hint="--max-distance") from None
+        raise click.BadParameter(f"{text!r} is not FRONT[,REAR]",
+                                 param_hint="--max-distance") from None
     if len(vals) == 1:
         return vals[0], vals[0]
     if len(vals) == 2:
