@@ -189,20 +189,40 @@ def length_bound(bits: int, is_float: bool = False) -> float:
 
 
 def _sobel(f: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """d/dcol and d/drow (unit gain, smoothed across), on the interior (H-2, W-2)."""
-    dc = f[:, 2:] - f[:, :-2]
-    dr = f[2:, :] - f[:-2, :]
-    dcol = (dc[:-2] + 2 * dc[1:-1] + dc[2:]) * np.float32(1 / 8)
-    drow = (dr[:, :-2] + 2 * dr[:, 1:-1] + dr[:, 2:]) * np.float32(1 / 8)
+    """d/dcol and d/drow (unit gain, smoothed across), on the interior (..., H-2, W-2)."""
+    dc = f[..., :, 2:] - f[..., :, :-2]
+    dr = f[..., 2:, :] - f[..., :-2, :]
+    dcol = (dc[..., :-2, :] + 2 * dc[..., 1:-1, :] + dc[..., 2:, :]) * np.float32(1 / 8)
+    drow = (dr[..., :-2] + 2 * dr[..., 1:-1] + dr[..., 2:]) * np.float32(1 / 8)
     return dcol, drow
 
 
 def _erode(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-    """Interior (H-2, W-2) texels whose 3 x 3 neighbourhood is all True."""
-    m = mask[:-2, :-2] & mask[:-2, 1:-1] & mask[:-2, 2:]
-    m &= mask[1:-1, :-2] & mask[1:-1, 1:-1] & mask[1:-1, 2:]
-    m &= mask[2:, :-2] & mask[2:, 1:-1] & mask[2:, 2:]
+    """Interior (..., H-2, W-2) texels whose 3 x 3 neighbourhood is all True."""
+    m = mask[..., :-2, :-2] & mask[..., :-2, 1:-1] & mask[..., :-2, 2:]
+    m &= mask[..., 1:-1, :-2] & mask[..., 1:-1, 1:-1] & mask[..., 1:-1, 2:]
+    m &= mask[..., 2:, :-2] & mask[..., 2:, 1:-1] & mask[..., 2:, 2:]
     return m
+
+
+CURL_TEXELS = 1 << 20
+"""Maps larger than this are sampled for the curl test in 128 x 128 tiles spread evenly."""
+
+
+def _curl_tiles(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, tile: int = 128,
+                budget: int = CURL_TEXELS) -> tuple[npt.NDArray[np.float32],
+                                                    npt.NDArray[np.bool_]]:
+    """The whole map as one tile, or up to ``budget`` texels of evenly spread tiles."""
+    H, W = valid.shape
+    if H * W <= budget or H < tile + 2 or W < tile + 2:
+        return n[None], valid[None]
+    count = max(1, budget // (tile + 2) ** 2)
+    side = max(1, int(math.sqrt(count)))
+    r0 = np.linspace(0, H - tile - 2, side).astype(np.intp)
+    c0 = np.linspace(0, W - tile - 2, side).astype(np.intp)
+    nt = np.stack([n[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
+    vt = np.stack([valid[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
+    return nt, vt
 
 
 def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
@@ -435,11 +455,11 @@ def validate_map(
     # Green convention (and red/green swaps) from the curl of the slope field.
     nfull = np.where(valid[..., None], n, 0)
     noise = 2.0 / (2**bits - 1) if not is_float else 2e-4
-    curl = curl_scores(nfull, valid, noise=noise)
+    curl = curl_scores(*_curl_tiles(nfull, valid), noise=noise)
     scores = curl["scores"]
     found, confidence = "undetermined", 0.0
     rg_swapped = False
-    min_texels = max(64, int(0.001 * nv))
+    min_texels = max(64, int(0.001 * min(nv, CURL_TEXELS)))
     if curl["texels"] >= min_texels and scores:
         gl, dx = scores["opengl"], scores["directx"]
         sgl, sdx = scores["swapped_opengl"], scores["swapped_directx"]
