@@ -435,12 +435,15 @@ def validate_map(
         fit_other = float(np.median(np.abs(other_len - 1.0)))
         wrong = (neg_share > 0.001 and not o.signed) or (
             fit_other < 0.01 and fit_declared > 10 * max(fit_other, bound))
-        which = "signed -1..1" if o.signed else "0..1"
+        expected = "-1..1" if o.signed else "0..1"
+        found_enc = ("0..1" if o.signed else "-1..1") if wrong else expected
         checks.append(Check(
-            "float_encoding", neg_share, 0.001, not wrong, True,
-            f"expected {which}; share of negative values"
-            + ("; the other encoding fits" if wrong else ""),
-            {"median_dev_declared": _r(fit_declared), "median_dev_other": _r(fit_other)}))
+            "float_encoding", found_enc, expected, not wrong, True,
+            f"float encoding found {found_enc}, expected {expected}"
+            + (" (negative values in a 0..1 map)" if neg_share > 0.001 and not o.signed
+               else ""),
+            {"negative_share": neg_share, "median_dev_declared": _r(fit_declared),
+             "median_dev_other": _r(fit_other)}))
     else:
         checks.append(Check("float_encoding", None, None, True, False, "integer map"))
 
@@ -478,8 +481,13 @@ def validate_map(
                 "directx" if convention == "opengl" else "opengl")
     if rg_swapped:
         order_msg = "red and green swapped (the slopes integrate only with x and y exchanged)"
-    checks.append(Check("channel_order", [_r(x, 4) for x in means], None,
-                        not (swapped or rg_swapped), True, order_msg,
+    order = "xyz"
+    if swapped:
+        order = "".join({top: "z", 2: "xyz"[top]}.get(k, "xyz"[k]) for k in range(3))
+    elif rg_swapped:
+        order = "yxz"
+    checks.append(Check("channel_order", order, "xyz", not (swapped or rg_swapped), True,
+                        order_msg + " (what R, G, B hold)",
                         {"mean_rgb_decoded": [_r(x, 4) for x in means]}))
     # The curl test presumes a tangent-space map of a surface; on anything else it is noise.
     applies = float(v[:, 2].mean()) >= o.min_mean_z and not swapped

@@ -28,13 +28,13 @@ THRESHOLDS = {
     "min_convention_confidence": "How sure the green-channel test must be to fail a map.",
     "min_mean_z": "Smallest mean z (object/world-space maps average near 0).",
     "max_empty": "Largest share of empty texels (alpha 0 or black).",
-    "max_flat": "Largest share of flat texels (default: reported only).",
+    "max_flat": "Largest share of flat texels (none: reported only).",
     "max_overlap": "Largest share of covered texels in overlapping UVs (stacked UVs: raise).",
     "max_backfacing": "Largest share of texels whose shaded normal faces inwards.",
     "max_seam_deg": "Largest mean angle (degrees) across smooth UV seams.",
     "max_invalid_frames": "Largest share of vertices with invalid tangent frames.",
     "max_wrong_handedness": "Largest share of triangles whose w disagrees with their UVs.",
-    "max_mirrored": "Largest share of texels on mirrored charts (default: counted only).",
+    "max_mirrored": "Largest share of texels on mirrored charts (none: counted only).",
 }
 
 
