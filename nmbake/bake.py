@@ -17,6 +17,7 @@ import dataclasses
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -130,78 +131,81 @@ def _touched_texels(
     width: int,
     height: int,
     skip: npt.NDArray[np.bool_],
-    chunk: int = 1 << 21,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
-    """Texels a triangle's area overlaps although no sample point of theirs lies inside it.
+    """Texels a triangle's area overlaps although their sample points lie outside it.
 
-    For each triangle, the texels of its bounding box whose square overlaps it (separating
-    axes: the box axes and the three edge normals) and which ``skip`` does not exclude; each
-    such texel takes the point of the triangle nearest its centre, from the nearest triangle
-    (ties: the lowest index), so thin charts get no holes.
+    Per triangle and texel row, the columns whose squares overlap the triangle (its x-extent
+    within the row's strip) minus those whose centres lie strictly inside it (its extent on
+    the row's centre line): only a few texels at each end of each row, so the cost follows
+    the charts' outlines, not their areas. Texels in ``skip`` (already sampled) are dropped;
+    each remaining texel takes the point of the triangle nearest its centre, from the nearest
+    triangle (ties: the lowest index), so thin charts get no holes.
 
     Returns flat texel index, triangle and barycentrics (N, 3), one row per texel.
     """
     xy = texel_coordinates(uvs, width, height)  # texel centres at integers
     p = xy[triangles]  # (F, 3, 2)
-    lo = np.floor(p.min(axis=1) + 0.5).astype(np.int64)  # texels whose square the box meets
-    hi = np.ceil(p.max(axis=1) - 0.5).astype(np.int64)
-    lo = np.maximum(lo, 0)
-    hi[:, 0] = np.minimum(hi[:, 0], width - 1)
-    hi[:, 1] = np.minimum(hi[:, 1], height - 1)
-    e1 = p[:, 1] - p[:, 0]
-    e2 = p[:, 2] - p[:, 0]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    live = np.flatnonzero((np.abs(area) > 0) & (hi >= lo).all(axis=1))
-    nx = (hi[live, 0] - lo[live, 0] + 1)
-    ny = (hi[live, 1] - lo[live, 1] + 1)
-    counts = nx * ny
-    out_tex, out_tri, out_d, out_b = [], [], [], []
-    start = 0
-    ends = np.cumsum(counts)
-    while start < len(live):
-        base = int(ends[start - 1]) if start else 0
-        stop = max(int(np.searchsorted(ends, base + chunk, side="right")), start + 1)
-        part = slice(start, stop)
-        start = stop
-        cnt = counts[part]
-        k = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        f = np.repeat(live[part], cnt)
-        w = np.repeat(nx[part], cnt)
-        col = np.repeat(lo[live[part], 0], cnt) + k % w
-        row = np.repeat(lo[live[part], 1], cnt) + k // w
-        tex = row * width + col
-        keep = ~skip[tex]
-        f, col, row, tex = f[keep], col[keep], row[keep], tex[keep]
-        c = np.stack([col, row], axis=1).astype(np.float64)
-        tp = p[f]  # (M, 3, 2)
-        sgn = np.sign(area[f])[:, None]
-        inside = np.ones(len(f), bool)
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            d = tp[:, b] - tp[:, a]
-            nrm = np.stack([d[:, 1], -d[:, 0]], axis=1) * sgn  # outward normal
-            # the square's corner deepest inside this edge's half-plane
-            reach = 0.5 * (np.abs(nrm[:, 0]) + np.abs(nrm[:, 1]))
-            inside &= ((c - tp[:, a]) * nrm).sum(axis=1) - reach <= 0
-        f, tex, c, tp = f[inside], tex[inside], c[inside], tp[inside]
-        if not len(f):
-            continue
-        q, bary = _closest_point(c, tp)
-        out_tex.append(tex)
-        out_tri.append(f)
-        out_d.append(((q - c) ** 2).sum(axis=1))
-        out_b.append(bary)
-    if not out_tex:
+    y_lo = np.maximum(np.ceil(p[:, :, 1].min(axis=1) - 0.5), 0)
+    y_hi = np.minimum(np.floor(p[:, :, 1].max(axis=1) + 0.5), height - 1)
+    live = np.flatnonzero((np.abs(area) > 0) & (y_hi >= y_lo))
+    nrows = (y_hi[live] - y_lo[live] + 1).astype(np.int64)
+    f = np.repeat(live, nrows)
+    row = (np.repeat(y_lo[live], nrows)
+           + (np.arange(int(nrows.sum())) - np.repeat(np.cumsum(nrows) - nrows, nrows)))
+    tp = p[f]  # (S, 3, 2)
+    vx, vy = tp[:, :, 0], tp[:, :, 1]
+    ax, ay = vx, vy
+    bx, by = np.roll(vx, -1, axis=1), np.roll(vy, -1, axis=1)  # edges 0-1, 1-2, 2-0
+
+    def crossings(yk: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """x where each edge meets the line y = yk (NaN where it does not)."""
+        dy = by - ay
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (yk[:, None] - ay) / dy
+        ok = (dy != 0) & (t >= 0) & (t <= 1)
+        return np.where(ok, ax + t * (bx - ax), np.nan)
+
+    y0, y1 = row - 0.5, row + 0.5
+    in_strip = (vy >= y0[:, None]) & (vy <= y1[:, None])
+    strip_x = np.concatenate([np.where(in_strip, vx, np.nan), crossings(y0), crossings(y1)],
+                             axis=1)
+    centre_x = crossings(row.astype(np.float64))
+    with warnings.catch_warnings():  # rows that miss the centre line are all-NaN: expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        x_min, x_max = np.nanmin(strip_x, axis=1), np.nanmax(strip_x, axis=1)
+        c_min, c_max = np.nanmin(centre_x, axis=1), np.nanmax(centre_x, axis=1)
+    ok = np.isfinite(x_min)
+    lo = np.maximum(np.ceil(x_min - 0.5), 0)
+    hi = np.minimum(np.floor(x_max + 0.5), width - 1)
+    has_c = np.isfinite(c_min)
+    # centres strictly inside: columns floor(c_min) + 1 .. ceil(c_max) - 1
+    in_lo = np.where(has_c, np.floor(c_min) + 1, hi + 1)
+    in_hi = np.where(has_c, np.ceil(c_max) - 1, hi)
+    runs = []
+    for a, b in ((lo, np.minimum(hi, in_lo - 1)), (np.maximum(lo, in_hi + 1), hi)):
+        cnt = np.where(ok & (b >= a), b - a + 1, 0).astype(np.int64)
+        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        runs.append((np.repeat(f, cnt), np.repeat(row, cnt).astype(np.int64),
+                     (np.repeat(a, cnt) + k).astype(np.int64)))
+    fc = np.concatenate([r[0] for r in runs])
+    rc = np.concatenate([r[1] for r in runs])
+    cc = np.concatenate([r[2] for r in runs])
+    tex = rc * width + cc
+    keep = ~skip[tex]
+    fc, tex = fc[keep], tex[keep]
+    if not len(tex):
         e = np.empty(0, np.int64)
         return e, e.copy(), np.empty((0, 3), np.float32)
-    tex = np.concatenate(out_tex)
-    tri = np.concatenate(out_tri)
-    dist = np.concatenate(out_d)
-    bary = np.concatenate(out_b)
-    order = np.lexsort((tri, dist, tex))
+    c = np.stack([tex % width, tex // width], axis=1).astype(np.float64)
+    q, bary = _closest_point(c, p[fc])
+    dist = ((q - c) ** 2).sum(axis=1)
+    order = np.lexsort((fc, dist, tex))
     head = np.ones(len(order), bool)
     head[1:] = tex[order][1:] != tex[order][:-1]
     pick = order[head]
-    return tex[pick], tri[pick], bary[pick].astype(np.float32)
+    return tex[pick], fc[pick], bary[pick].astype(np.float32)
 
 
 def _closest_point(
@@ -275,6 +279,11 @@ def sample_points(
     covered = np.zeros(width * height, bool)
     covered[texel] = True
     t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
+    if n == 1:
+        # Both lists are sorted and disjoint: merge instead of sorting 4M samples.
+        at = np.searchsorted(texel, t_tex)
+        return (np.insert(texel, at, t_tex), np.insert(fine.triangle, at, t_tri),
+                np.insert(fine.bary, at, t_bary, axis=0), fine)
     texel = np.concatenate([texel, t_tex])
     tri = np.concatenate([fine.triangle, t_tri])
     bary = np.concatenate([fine.bary, t_bary])
@@ -284,11 +293,6 @@ def sample_points(
 
 # ---------------------------------------------------------------------------------------------
 # Ray casting.
-
-# The BVH, the rays and the output buffers of a cast, inherited by forked workers (the outputs
-# live in shared anonymous memory, so nothing but (start, stop) crosses a pipe).
-_CAST: dict[str, Any] = {}
-
 
 def _build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64]) -> Any:
     from embreex.mesh_construction import TriangleMesh
@@ -300,17 +304,6 @@ def _build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.i
     return scene
 
 
-def _cast_range(span: tuple[int, int]) -> int:
-    a, b = span
-    c = _CAST
-    r = c["scene"].run(c["origins"][a:b], c["dirs"][a:b], output=1)
-    c["prim"][a:b] = r["primID"]
-    c["u"][a:b] = r["u"]
-    c["v"][a:b] = r["v"]
-    c["t"][a:b] = r["tfar"]
-    return b - a
-
-
 def _shared(n: int, dtype: Any) -> npt.NDArray[Any]:
     import mmap
 
@@ -318,50 +311,73 @@ def _shared(n: int, dtype: Any) -> npt.NDArray[Any]:
     return np.frombuffer(mmap.mmap(-1, size), dtype=dtype, count=n)
 
 
-def cast_rays(
-    scene: Any,
-    origins: npt.NDArray[np.float32],
-    dirs: npt.NDArray[np.float32],
-    *,
-    processes: int = 1,
-    batch: int = 1 << 18,
-    progress: Callable[[int], None] | None = None,
-) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32], npt.NDArray[np.float32],
-           npt.NDArray[np.float32]]:
-    """First hits of rays (unit ``dirs``) on ``scene``: primitive (-1: none), u, v, distance.
+# ---------------------------------------------------------------------------------------------
+# The bake, chunk by chunk: interpolate, cast, step through back faces, shade; each chunk in
+# whichever worker takes it, writing its normals into shared memory.
 
-    Batches keep the given order (texel order is coherent, several times faster than random
-    order) and run in ``processes`` forked workers that share the BVH and the rays
-    copy-on-write and write their hits into shared memory.
-    """
-    n = len(origins)
-    spans = [(i, min(i + batch, n)) for i in range(0, n, batch)]
-    parallel = processes > 1 and len(spans) > 1 and hasattr(os, "fork")
-    if parallel:
-        outs = {"prim": _shared(n, np.int32), "u": _shared(n, np.float32),
-                "v": _shared(n, np.float32), "t": _shared(n, np.float32)}
+_JOB: dict[str, Any] = {}
+
+
+def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
+    """Bake samples ``a..b`` of the job into ``out_vec`` / ``out_hit``; returns (rays cast,
+    back faces stepped through, samples done, seconds inside Embree)."""
+    a, b = span
+    j = _JOB
+    tri, bary = j["tri"][a:b], j["bary"][a:b]
+    vals = _interp32(j["table"], j["low_tri"], tri, bary)  # (C, n)
+    pos = vals[0:3]
+    if j["cage"]:
+        d = pos - vals[6:9]
+        dist = _length_soa(d)
+        dirs = d / np.maximum(dist, np.float32(1e-30))
+        origins = vals[6:9]
+        tmax = dist + j["rear"]
     else:
-        outs = {"prim": np.empty(n, np.int32), "u": np.empty(n, np.float32),
-                "v": np.empty(n, np.float32), "t": np.empty(n, np.float32)}
-    _CAST.update(scene=scene, origins=np.ascontiguousarray(origins, np.float32),
-                 dirs=np.ascontiguousarray(dirs, np.float32), **outs)
-    try:
-        if parallel:
-            import multiprocessing as mp
-
-            with mp.get_context("fork").Pool(processes) as pool:
-                for done in pool.imap_unordered(_cast_range, spans):
-                    if progress:
-                        progress(done)
+        if j["face_n"] is not None:
+            out_n = np.stack([np.take(j["face_n"][:, c], tri) for c in range(3)])
         else:
-            for span in spans:
-                done = _cast_range(span)
-                if progress:
-                    progress(done)
-    finally:
-        _CAST.clear()
-    return (np.array(outs["prim"]), np.array(outs["u"]), np.array(outs["v"]),
-            np.array(outs["t"]))
+            out_n = vals[6:9] / np.maximum(_length_soa(vals[6:9]), np.float32(1e-30))
+        origins = pos + j["front"] * out_n
+        dirs = -out_n
+        tmax = np.full(b - a, j["front"] + j["rear"], np.float32)
+    org = np.ascontiguousarray(origins.T, np.float32)
+    drs = np.ascontiguousarray(dirs.T, np.float32)
+    t_ray = time.perf_counter()
+    r = j["scene"].run(org, drs, output=1)
+    t_ray = time.perf_counter() - t_ray
+    prim, u, v, t = r["primID"], r["u"], r["v"], r["tfar"]
+    rays, stepped = b - a, 0
+    if not j["backfaces"]:
+        # Step through back faces of the high mesh (a few times), unless they are wanted.
+        for _ in range(4):
+            hit = np.flatnonzero((prim >= 0) & (t <= tmax))
+            back = hit[(j["high_fn"][prim[hit]] * drs[hit]).sum(axis=1) > 0]
+            if not len(back):
+                break
+            o2 = org[back] + (t[back] + j["eps"])[:, None] * drs[back]
+            t_back = time.perf_counter()
+            r2 = j["scene"].run(np.ascontiguousarray(o2, np.float32), drs[back], output=1)
+            t_ray += time.perf_counter() - t_back
+            prim[back], u[back], v[back] = r2["primID"], r2["u"], r2["v"]
+            t[back] = np.where(r2["primID"] >= 0, t[back] + j["eps"] + r2["tfar"],
+                               np.float32(np.inf))
+            stepped += len(back)
+            rays += len(back)
+    good = (prim >= 0) & (t <= tmax)
+    gi = np.flatnonzero(good)
+    hb = np.empty((len(gi), 3), np.float32)
+    hb[:, 1], hb[:, 2] = u[gi], v[gi]
+    hb[:, 0] = 1 - hb[:, 1] - hb[:, 2]
+    n_high = _interp32(j["high_n"], j["high_tri"], prim[gi], hb)
+    if j["tangent"]:
+        sel = vals if len(gi) == b - a else vals[:, gi]
+        k = sel.shape[0] - 4
+        vec = to_tangent_space(n_high, sel[k:k + 3], sel[k + 3], sel[3:6])
+    else:
+        vec = n_high / np.maximum(_length_soa(n_high), np.float32(1e-30))
+    j["out_hit"][a:b] = good
+    j["out_vec"][:, a + gi] = vec
+    return rays, stepped, b - a, t_ray
 
 
 # ---------------------------------------------------------------------------------------------
@@ -504,81 +520,66 @@ def bake_normals(
     extrusion = o.extrusion if o.extrusion is not None else 0.02 * diag
     front = o.max_front if o.max_front is not None else extrusion
     rear = o.max_rear if o.max_rear is not None else extrusion
-    # Everything interpolated per sample comes from one table of per-vertex columns, gathered
-    # once: position, ray direction source, normal, tangent xyz, w.
+    # Everything interpolated per sample comes from one table of per-vertex columns:
+    # position, normal, ray source (cage position or averaged normal), tangent xyz and w.
     cols = [low.positions, low.normals]
     if cage is not None:
         cols.append(cage.positions)
     elif o.projection == "averaged":
         cols.append(averaged_normals(low.positions, low.normals))
-    if low.tangents is not None and o.space == "tangent":
+    if o.space == "tangent" and low.tangents is not None:
         cols.append(low.tangents)
     table = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
-    vals = _interp32(table, low.triangles, tri, bary)  # (C, N)
-    pos, nrm = vals[0:3], vals[3:6]
-    if cage is not None:
-        d = pos - vals[6:9]
-        dist = _length_soa(d)
-        dirs = d / np.maximum(dist, np.float32(1e-30))
-        origins = vals[6:9]
-        tmax = dist + np.float32(rear)
-    else:
-        if o.projection == "averaged":
-            out_n = vals[6:9] / np.maximum(_length_soa(vals[6:9]), np.float32(1e-30))
-        else:
-            p = low.positions[low.triangles].astype(np.float64)
-            fn = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
-            out_n = np.stack([np.take(fn[:, c], tri) for c in range(3)])
-        origins = pos + np.float32(front) * out_n
-        dirs = -out_n
-        tmax = np.full(pos.shape[1], np.float32(front + rear))
-    origins = np.ascontiguousarray(origins.T, np.float32)
-    dirs = np.ascontiguousarray(dirs.T, np.float32)
-    timings["setup_seconds"] = time.perf_counter() - t1
-
-    t2 = time.perf_counter()
+    face_n = None
+    if cage is None and o.projection == "hard":
+        p = low.positions[low.triangles].astype(np.float64)
+        face_n = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
     scene = _build_scene(high.positions, high.triangles)
     hp = high.positions[high.triangles].astype(np.float64)
-    high_fn = np.cross(hp[:, 1] - hp[:, 0], hp[:, 2] - hp[:, 0]).astype(np.float32)
-    timings["bvh_seconds"] = time.perf_counter() - t2
-    t3 = time.perf_counter()
-    procs = o.processes or os.cpu_count() or 1
-    prim, u, v, t = cast_rays(scene, origins, dirs, processes=procs, batch=o.batch,
-                              progress=progress)
-    rays = len(prim)
-    # Back faces: step through them (a few times) unless they are wanted.
-    stepped = 0
-    if not o.backfaces:
-        eps = np.float32(1e-5 * max(diag, 1e-12))
-        for _ in range(4):
-            hit = np.flatnonzero((prim >= 0) & (t <= tmax))
-            back = hit[(high_fn[prim[hit]] * dirs[hit]).sum(axis=1) > 0]
-            if not len(back):
-                break
-            o2 = origins[back] + (t[back] + eps)[:, None] * dirs[back]
-            p2, u2, v2, t2_ = cast_rays(scene, o2, dirs[back], processes=1, batch=o.batch)
-            prim[back], u[back], v[back] = p2, u2, v2
-            t[back] = np.where(p2 >= 0, t[back] + eps + t2_, np.float32(np.inf))
-            stepped += len(back)
-            rays += len(back)
-    timings["ray_seconds"] = time.perf_counter() - t3
-
-    t4 = time.perf_counter()
-    good = (prim >= 0) & (t <= tmax)
-    gi = np.flatnonzero(good)
     hn = high.normals if high.normals is not None else smooth_normals(high.positions,
                                                                        high.triangles)
-    hb = np.empty((len(gi), 3), np.float32)
-    hb[:, 1], hb[:, 2] = u[gi], v[gi]
-    hb[:, 0] = 1 - hb[:, 1] - hb[:, 2]
-    n_high = _interp32(np.ascontiguousarray(hn, np.float32), high.triangles, prim[gi], hb)
-    all_hit = len(gi) == len(prim)
-    if o.space == "tangent":
-        k = table.shape[1] - 4
-        sel = vals[:, :] if all_hit else vals[:, gi]
-        vec = to_tangent_space(n_high, sel[k:k + 3], sel[k + 3], sel[3:6])
-    else:
-        vec = n_high / np.maximum(_length_soa(n_high), np.float32(1e-30))
+    n = len(texel)
+    procs = o.processes or os.cpu_count() or 1
+    spans = [(i, min(i + o.batch, n)) for i in range(0, n, o.batch)]
+    parallel = procs > 1 and len(spans) > 1 and hasattr(os, "fork")
+    alloc = _shared if parallel else (lambda k, dt: np.empty(k, dt))
+    out_vec = alloc(3 * n, np.float32).reshape(3, n)
+    out_hit = alloc(n, np.bool_)
+    _JOB.update(
+        scene=scene, table=table, low_tri=low.triangles, tri=tri, bary=bary, face_n=face_n,
+        cage=cage is not None, tangent=o.space == "tangent", front=np.float32(front),
+        rear=np.float32(rear), backfaces=o.backfaces,
+        eps=np.float32(1e-5 * max(diag, 1e-12)),
+        high_tri=high.triangles, high_fn=np.cross(hp[:, 1] - hp[:, 0],
+                                                  hp[:, 2] - hp[:, 0]).astype(np.float32),
+        high_n=np.ascontiguousarray(hn, np.float32), out_vec=out_vec, out_hit=out_hit)
+    timings["setup_seconds"] = time.perf_counter() - t1
+    t3 = time.perf_counter()
+    rays = stepped = 0
+    embree_seconds = 0.0
+    try:
+        if parallel:
+            import multiprocessing as mp
+
+            with mp.get_context("fork").Pool(procs) as pool:
+                for r, st, done, te in pool.imap_unordered(_bake_chunk, spans):
+                    rays, stepped, embree_seconds = rays + r, stepped + st, embree_seconds + te
+                    if progress:
+                        progress(done)
+        else:
+            for span in spans:
+                r, st, done, te = _bake_chunk(span)
+                rays, stepped, embree_seconds = rays + r, stepped + st, embree_seconds + te
+                if progress:
+                    progress(done)
+    finally:
+        _JOB.clear()
+    timings["trace_seconds"] = time.perf_counter() - t3  # interpolate, cast, shade
+
+    t4 = time.perf_counter()
+    good = np.array(out_hit)
+    gi = np.flatnonzero(good)
+    vec = np.array(out_vec[:, gi]) if len(gi) < n else np.array(out_vec)
     covered = np.zeros(W * H, bool)
     covered[texel] = True
     hit_tex = np.zeros(W * H, bool)
@@ -596,8 +597,9 @@ def bake_normals(
     if o.space == "object" and missed.any():
         # An object-space miss keeps the low surface's own normal (tangent space: flat).
         miss = np.flatnonzero(missed[texel])
+        nrm = _interp32(table[:, 3:6], low.triangles, tri[miss], bary[miss])
         for c in range(3):
-            acc[:, c] += np.bincount(texel[miss], weights=nrm[c, miss], minlength=W * H)
+            acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
     length = _norm32(acc)
     empty = ~(length > 0)
     acc /= np.where(empty, np.float32(1), length)[:, None]
@@ -626,8 +628,9 @@ def bake_normals(
         "low_triangles": low.n_triangles,
         **{k: round(v, 4) for k, v in timings.items()},
     }
-    report["rays_per_second_per_core"] = (
-        rays / max(timings["ray_seconds"], 1e-9) / max(1, min(procs, os.cpu_count() or 1)))
+    # Embree's own time, summed over workers: rays per second per busy core.
+    report["embree_seconds"] = round(embree_seconds, 4)
+    report["rays_per_second_per_core"] = rays / max(embree_seconds, 1e-9)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
 
@@ -637,9 +640,12 @@ def _pad(img: npt.NDArray[np.float64], covered: npt.NDArray[np.bool_],
     """Fill gutter texels within ``padding`` of a chart from their nearest covered texel."""
     if covered.all() or not covered.any():
         return img
-    from scipy.ndimage import distance_transform_edt
+    from scipy.ndimage import distance_transform_cdt
 
-    dist, (ri, ci) = distance_transform_edt(~covered, return_indices=True)
+    # Chessboard distance: "padding texels" is a square reach, and the chamfer transform is
+    # ~7x faster than the Euclidean one on a 2K map; each gutter texel copies its nearest
+    # covered texel, so a texel between two charts takes the nearer one.
+    dist, (ri, ci) = distance_transform_cdt(~covered, metric="chessboard", return_indices=True)
     fill = (~covered) & (dist <= padding)
     out = img.copy()
     out[fill] = img[ri[fill], ci[fill]]
