@@ -536,6 +536,10 @@ def _mesh_checks(mesh: Any, n: npt.NDArray[np.float32], valid: npt.NDArray[np.bo
         return checks
     tri = mesh.triangles
     computed = False
+    if mesh.normals is None:
+        from nmbake.mesh import smooth_normals
+
+        mesh = mesh.replace(normals=smooth_normals(mesh.positions, tri))
     if mesh.tangents is None:
         from nmbake.tangents import mesh_with_tangents
 

@@ -346,6 +346,27 @@ def test_cli_chain_validates_the_map_just_written(tmp_path):
     assert res.exit_code == 0, res.output  # the chain knows the map is directx
 
 
+def test_cli_chain_uses_the_chain_mesh_and_its_frames(tmp_path, baked, mesh):
+    mp = write_image(tmp_path / "baked.png", baked)
+    obj = tmp_path / "m.obj"
+    write_mesh(obj, mesh)
+    res = invoke("--json", "tangents", obj, "validate", mp)
+    assert res.exit_code == 0, res.output
+    step = json.loads(res.output)["steps"][1]
+    assert step["mesh"] == str(obj)
+    names = {c["name"]: c for c in step["checks"]}
+    assert names["seams"]["passed"] and not names["frames"]["detail"]["computed"]
+
+
+def test_cli_half_float_exr_passes(tmp_path):
+    h, _ = height_map(64)
+    hp = write_image(tmp_path / "h.png", quantise(h, 16)[..., None])
+    res = invoke("height2normal", hp, "-o", tmp_path / "n.exr", "--strength", "20",
+                 "validate", tmp_path / "n.exr")
+    assert res.exit_code == 0, res.output
+    assert "16-bit float" in res.output
+
+
 def test_cli_unreadable_input_is_exit_3(tmp_path):
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"not a png")
