@@ -69,7 +69,8 @@ class ValidateOptions:
     max_backfacing : float
         Largest share of covered texels whose shaded normal faces into the surface.
     max_seam_deg : float
-        Largest mean angle between the shaded normals on the two sides of UV seams.
+        Largest mean angle between the shaded normals on the two sides of UV seams, beyond
+        the map's own variation over the same distance.
     seam_inset : float
         How far inside each side of a seam (in texels) the seam is sampled.
     max_invalid_frames : float
@@ -93,7 +94,7 @@ class ValidateOptions:
     max_flat: float | None = None
     max_overlap: float = 0.0
     max_backfacing: float = 0.0
-    max_seam_deg: float = 10.0
+    max_seam_deg: float = 5.0
     seam_inset: float = 0.75
     max_invalid_frames: float = 0.0
     max_wrong_handedness: float = 0.0
@@ -698,12 +699,12 @@ def _seam_check(mesh: Any, raster: Any, shaded: npt.NDArray[np.float32],
     slot[raster.index] = np.arange(raster.n_covered)
 
     def sample(f: npt.NDArray[np.int64], v0: npt.NDArray[np.int64], v1: npt.NDArray[np.int64],
-               ) -> npt.NDArray[np.int64]:
+               inset: float) -> npt.NDArray[np.int64]:
         p = uv[v0[e]] + (uv[v1[e]] - uv[v0[e]]) * t[:, None]
         centroid = uv[tri[f[e]]].mean(axis=1)
         d = (centroid - p) * scale
         dl = np.linalg.norm(d, axis=1, keepdims=True)
-        p = p + d / np.maximum(dl, 1e-12) * np.minimum(dl, o.seam_inset) / scale
+        p = p + d / np.maximum(dl, 1e-12) * np.minimum(dl, inset) / scale
         col = np.floor(p[:, 0] * W).astype(np.int64)
         row = np.floor((1 - p[:, 1]) * H).astype(np.int64)
         inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
@@ -711,25 +712,35 @@ def _seam_check(mesh: Any, raster: Any, shaded: npt.NDArray[np.float32],
         s[inside] = slot[row[inside] * W + col[inside]]
         return s
 
-    sa = sample(fa, va0, va1)
-    sb = sample(fb, vb0, vb1)
-    use = (sa >= 0) & (sb >= 0)
-    use[use] &= ok[sa[use]] & ok[sb[use]]
+    def angle(i: npt.NDArray[np.int64], j: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        c = np.clip(np.einsum("ij,ij->i", shaded[i], shaded[j]).astype(np.float64), -1, 1)
+        return np.degrees(np.arccos(c))
+
+    # Across the seam: just inside each side. The map's own variation over the same distance
+    # (one side, from just inside to further in) is the baseline a correct map shows anyway.
+    inset = o.seam_inset
+    sa, sb = sample(fa, va0, va1, inset), sample(fb, vb0, vb1, inset)
+    sa2, sb2 = sample(fa, va0, va1, 3 * inset), sample(fb, vb0, vb1, 3 * inset)
+    use = (sa >= 0) & (sb >= 0) & (sa2 >= 0) & (sb2 >= 0)
+    use[use] &= ok[sa[use]] & ok[sb[use]] & ok[sa2[use]] & ok[sb2[use]]
     if not use.any():
         return Check("seams", None, o.max_seam_deg, True, False,
                      "seam samples fell outside the covered texels", {"edges": len(pairs)})
-    sa, sb = sa[use], sb[use]
-    cosang = np.clip(np.einsum("ij,ij->i", shaded[sa], shaded[sb]), -1, 1)
-    ang = np.degrees(np.arccos(cosang))
-    mean = float(ang.mean())
-    off = ang > o.max_seam_deg
+    sa, sb, sa2, sb2 = sa[use], sb[use], sa2[use], sb2[use]
+    across = angle(sa, sb)
+    within = (angle(sa, sa2) + angle(sb, sb2)) / 2
+    excess = across - within
+    value = float(excess.mean())
+    off = excess > o.max_seam_deg
     flat_fail = failures.reshape(-1)
     flat_fail[raster.index[sa[off]]] |= FAIL_SEAM
     flat_fail[raster.index[sb[off]]] |= FAIL_SEAM
-    return _le("seams", mean, o.max_seam_deg,
-               "mean angle (degrees) between shaded normals across smooth UV seams",
-               edges=len(pairs), samples=int(len(ang)), p95=_r(np.percentile(ang, 95), 3),
-               max=_r(ang.max(), 3), hard_edges_skipped=hard)
+    return _le("seams", value, o.max_seam_deg,
+               "mean angle (degrees) between shaded normals across smooth UV seams, beyond "
+               "the map's own variation over the same distance",
+               edges=len(pairs), samples=int(len(across)), across_mean=_r(across.mean(), 3),
+               within_mean=_r(within.mean(), 3), p95=_r(np.percentile(excess, 95), 3),
+               max=_r(excess.max(), 3), hard_edges_skipped=hard)
 
 
 HEAT_COLOURS = (

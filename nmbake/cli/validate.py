@@ -31,7 +31,8 @@ THRESHOLDS = {
     "max_flat": "Largest share of flat texels (none: reported only).",
     "max_overlap": "Largest share of covered texels in overlapping UVs (stacked UVs: raise).",
     "max_backfacing": "Largest share of texels whose shaded normal faces inwards.",
-    "max_seam_deg": "Largest mean angle (degrees) across smooth UV seams.",
+    "max_seam_deg": "Largest mean angle (degrees) across smooth UV seams, beyond the map's "
+                    "own variation.",
     "max_invalid_frames": "Largest share of vertices with invalid tangent frames.",
     "max_wrong_handedness": "Largest share of triangles whose w disagrees with their UVs.",
     "max_mirrored": "Largest share of texels on mirrored charts (none: counted only).",
