@@ -727,8 +727,20 @@ def _seam_check(mesh: Any, raster: Any, shaded: npt.NDArray[np.float32],
         return Check("seams", None, o.max_seam_deg, True, False,
                      "seam samples fell outside the covered texels", {"edges": len(pairs)})
     sa, sb, sa2, sb2 = sa[use], sb[use], sa2[use], sb2[use]
+    pos = mesh.positions.astype(np.float64)
+
+    def where(i: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        corners = pos[tri[raster.triangle[i]]]
+        return np.einsum("ij,ijk->ik", raster.bary[i].astype(np.float64), corners)
+
+    pa, pb, pa2, pb2 = where(sa), where(sb), where(sa2), where(sb2)
     across = angle(sa, sb)
-    within = (angle(sa, sa2) + angle(sb, sb2)) / 2
+    d_across = np.linalg.norm(pa - pb, axis=1)
+    # The map's own rate of turning (degrees per unit length) just inside each side, applied
+    # to the distance across: what a correct map shows between these two texels anyway.
+    rate_a = angle(sa, sa2) / np.maximum(np.linalg.norm(pa - pa2, axis=1), 1e-12)
+    rate_b = angle(sb, sb2) / np.maximum(np.linalg.norm(pb - pb2, axis=1), 1e-12)
+    within = (rate_a + rate_b) / 2 * d_across
     excess = across - within
     value = float(excess.mean())
     off = excess > o.max_seam_deg
@@ -739,7 +751,7 @@ def _seam_check(mesh: Any, raster: Any, shaded: npt.NDArray[np.float32],
                "mean angle (degrees) between shaded normals across smooth UV seams, beyond "
                "the map's own variation over the same distance",
                edges=len(pairs), samples=int(len(across)), across_mean=_r(across.mean(), 3),
-               within_mean=_r(within.mean(), 3), p95=_r(np.percentile(excess, 95), 3),
+               expected_mean=_r(within.mean(), 3), p95=_r(np.percentile(excess, 95), 3),
                max=_r(excess.max(), 3), hard_edges_skipped=hard)
 
 
