@@ -163,3 +163,29 @@ def intersect_bumpy_sphere(origins: np.ndarray, dirs: np.ndarray, *, radius: flo
         lo = np.where(outside, mid, lo)
         hi = np.where(outside, hi, mid)
     return np.where(ok, 0.5 * (lo + hi), np.nan)
+
+
+def torus(n: int, m: int, big: float = 2.0, small: float = 0.7) -> tuple[np.ndarray, ...]:
+    """A parametric torus, ``n x m`` quads, with its exact ``dP/du``.
+
+    Returns positions, normals, uvs, triangles, ``dP/du`` (unit) per vertex, and a mask of
+    vertices off the u seam. The spacing is uneven (alternating offsets) so that the fans
+    around a vertex are not symmetric and averaging errors do not cancel.
+    """
+    u = (np.arange(n + 1) + 0.3 * (np.arange(n + 1) % 2)) / n
+    u[-1] = 1.0
+    v = (np.arange(m + 1) + 0.3 * (np.arange(m + 1) % 2)) / m
+    v[-1] = 1.0
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    th, ph = 2 * np.pi * uu, 2 * np.pi * vv
+    ring = big + small * np.cos(ph)
+    p = np.stack([ring * np.cos(th), ring * np.sin(th), small * np.sin(ph)], -1)
+    nrm = np.stack([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)], -1)
+    dpdu = np.stack([-np.sin(th), np.cos(th), 0 * th], -1)
+    idx = np.arange((n + 1) * (m + 1)).reshape(n + 1, m + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    tri = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                          np.stack([a, c, d], -1).reshape(-1, 3)])
+    interior = ((uu > 0) & (uu < 1)).reshape(-1)
+    return (p.reshape(-1, 3), nrm.reshape(-1, 3), np.stack([uu, vv], -1).reshape(-1, 2), tri,
+            dpdu.reshape(-1, 3), interior)

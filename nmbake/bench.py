@@ -380,3 +380,388 @@ def markdown_stability(title: str, table: dict[str, dict[str, str]]) -> str:
         cells = [row[c].replace("|", "/") for c in cases]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# tangents
+
+TAN_METHODS = ("mikktspace", "lengyel", "face")
+REFERENCE_MESHES = ("cube", "cube_flat", "sphere", "mirror_grid", "degenerate_uv", "doomcone",
+                    "doomcone_smooth", "crangeract", "tangeract", "obliterated",
+                    "rancid_geometry")
+
+
+def find_reference() -> Path | None:
+    """``shared/reference/mikktspace`` beside the repository or the working folder, if any."""
+    here = Path(__file__).resolve()
+    for base in (here.parents[2], Path.cwd().parent, Path.cwd()):
+        cand = base / "shared" / "reference" / "mikktspace"
+        if cand.is_dir():
+            return cand
+    return None
+
+
+def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a.astype(np.float64)
+    b = b.astype(np.float64)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(1)))
+
+
+def tan_accuracy(*, refinements: tuple[int, ...] = (16, 32, 64, 128),
+                 time_quads: int = 256) -> list[dict[str, Any]]:
+    """Every method against the exact dP/du of a parametric torus as it is refined (vertices
+    off the u seam), and its time per million triangles on a ``time_quads`` torus."""
+    from nmbake.analytic import torus
+    from nmbake.tangents import compute_tangents
+
+    rows = []
+    tp, tn, tuv, ttri, _, _ = torus(time_quads, time_quads // 2)
+    for method in TAN_METHODS:
+        t = best_time(lambda m=method: compute_tangents(tp, tn, tuv, ttri, method=m), 3)
+        per_m = t / (len(ttri) / 1e6)
+        for n in refinements:
+            p, nrm, uv, tri, dpdu, interior = torus(n, n // 2)
+            tang, src, _, _ = compute_tangents(p, nrm, uv, tri, method=method)
+            err = _angles(tang[:, :3], dpdu[src])[interior[src]]
+            rows.append({"method": method, "quads_around": n, "triangles": len(tri),
+                         "rms_deg": float(np.sqrt((err**2).mean())),
+                         "max_deg": float(err.max()), "seconds_per_mtri": per_m})
+    return rows
+
+
+def tan_reference(reference: Path | None = None) -> list[dict[str, Any]] | None:
+    """Every method against the C MikkTSpace outputs, at the corners the issue compares
+    (non-degenerate in 3D and UV, reference tangent unit and orthogonal to the normal)."""
+    from nmbake.tangents import compute_corner_frames
+
+    ref = reference or find_reference()
+    if ref is None:
+        return None
+    rows = []
+    for method in TAN_METHODS:
+        worst, total, count, flips = 0.0, 0.0, 0, 0
+        for name in REFERENCE_MESHES:
+            path = ref / f"{name}.npz"
+            if not path.exists():
+                continue
+            with np.load(path) as d:
+                pos, nrm, uv = d["position"], d["normal"], d["uv"]
+                rt, rw = d["tangent"].reshape(-1, 3), d["sign"].reshape(-1)
+            f = len(pos)
+            frames, _, _ = compute_corner_frames(pos.reshape(-1, 3), nrm.reshape(-1, 3),
+                                                 uv.reshape(-1, 2),
+                                                 np.arange(3 * f).reshape(f, 3), method=method)
+            mine = frames.reshape(-1, 4)
+            p = pos.astype(np.float64)
+            t = uv.astype(np.float64)
+            a3 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+            auv = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                   - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
+            n = nrm.reshape(-1, 3).astype(np.float64)
+            nl = np.linalg.norm(n, axis=1)
+            nu = n / np.where(nl > 0, nl, 1)[:, None]
+            rl = np.linalg.norm(rt, axis=1)
+            ok = (np.repeat((a3 > 0) & (auv != 0), 3) & (np.abs(rl - 1) < 1e-4)
+                  & (np.abs((rt * nu).sum(1)) < 1e-4) & (nl > 0))
+            ang = _angles(mine[ok, :3], rt[ok])
+            worst = max(worst, float(ang.max(initial=0)))
+            total += float(ang.sum())
+            count += int(ok.sum())
+            flips += int((np.sign(mine[ok, 3]) != np.sign(rw[ok])).sum())
+        rows.append({"method": method, "corners": count, "mean_deg": total / max(count, 1),
+                     "max_deg": worst, "sign_mismatches": flips})
+    return rows
+
+
+def tan_stability() -> dict[str, dict[str, str]]:
+    """Every tangent method on the inputs where tangent frames break."""
+    from nmbake.errors import NmbakeError
+    from nmbake.mesh import make_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    quad_p = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    quad_t = [[0, 1, 2], [0, 2, 3]]
+    up = [[0, 0, 1]] * 4
+    cases: dict[str, dict[str, Any]] = {
+        "zero UV area": dict(positions=quad_p, triangles=quad_t, normals=up,
+                             uvs=[[0.5, 0.5]] * 4),
+        "zero-UV triangle beside a good one": dict(
+            positions=quad_p, triangles=quad_t, normals=up,
+            uvs=[[0, 0], [1, 0], [1, 1], [1, 1]]),
+        "sliver (collinear positions)": dict(
+            positions=[[0, 0, 0], [1, 0, 0], [2, 0, 0]], triangles=[[0, 1, 2]],
+            normals=[[0, 0, 1]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
+        "coincident vertices": dict(
+            positions=[[0, 0, 0], [0, 0, 0], [0, 1, 0]], triangles=[[0, 1, 2]],
+            normals=[[0, 0, 1]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
+        "normal parallel to the tangent": dict(
+            positions=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], triangles=[[0, 1, 2]],
+            normals=[[1, 0, 0]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
+        "mirrored UVs (both halves)": dict(
+            positions=[[-1, 0, 0], [0, 0, 0], [0, 1, 0], [-1, 1, 0], [1, 0, 0], [1, 1, 0]],
+            triangles=[[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]],
+            normals=[[0, 0, 1]] * 6,
+            uvs=[[1, 0], [0, 0], [0, 1], [1, 1], [1, 0], [1, 1]]),
+        "NaN in UVs": dict(positions=quad_p, triangles=quad_t, normals=up,
+                           uvs=[[0, 0], [1, 0], [np.nan, 1], [0, 1]]),
+        "Inf in positions": dict(positions=[[0, 0, 0], [1, 0, 0], [1, np.inf, 0], [0, 1, 0]],
+                                 triangles=quad_t, normals=up,
+                                 uvs=[[0, 0], [1, 0], [1, 1], [0, 1]]),
+    }
+    table: dict[str, dict[str, str]] = {}
+    for method in TAN_METHODS:
+        row = {}
+        for case, kw in cases.items():
+            try:
+                mesh = make_mesh(**kw, name=case)
+                out, rep = mesh_with_tangents(mesh, method=method)
+            except NmbakeError as exc:
+                row[case] = f"refused (exit {exc.exit_code}): {str(exc).split(';')[0]}"
+                continue
+            except Exception as exc:  # what this table exists to show
+                row[case] = f"fails: {type(exc).__name__}: {exc}"
+                continue
+            t = out.tangents
+            n = out.normals / np.linalg.norm(out.normals, axis=1, keepdims=True)
+            valid = (np.isfinite(t).all() and np.allclose(np.linalg.norm(t[:, :3], axis=1), 1,
+                                                          atol=1e-5)
+                     and np.abs((t[:, :3] * n).sum(1)).max() < 1e-5
+                     and set(np.unique(t[:, 3]).tolist()) <= {-1.0, 1.0})
+            if not valid:
+                row[case] = "fails: invalid frame (zero, NaN, non-unit or w not +-1)"
+            elif rep["fallback_frames"]:
+                row[case] = (f"fallback: {rep['fallback_frames']} corner(s) "
+                             f"({rep.get('fallback_from_neighbours', 0)} from neighbours, "
+                             f"{rep.get('fallback_from_axes', 0)} from axes)")
+            else:
+                signs = sorted({int(x) for x in t[:, 3]})
+                row[case] = f"ok: w in {signs}, {rep['seams_split']} split"
+        table[method] = row
+    return table
+
+
+def run_tangents(*, quick: bool = False, reference: Path | None = None,
+                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    say = progress or (lambda _msg: None)
+    say("tangents accuracy and speed")
+    acc = tan_accuracy(refinements=(16, 32) if quick else (16, 32, 64, 128),
+                       time_quads=64 if quick else 512)
+    say("tangents against the C reference")
+    ref = tan_reference(reference)
+    return {"accuracy": acc, "reference": ref}
+
+
+def markdown_tangents(res: dict[str, Any]) -> str:
+    lines = ["## tangents", "",
+             "Against the exact dP/du of a parametric torus (vertices off the u seam), RMS / max "
+             "degrees, and time per million triangles (computation alone):", ""]
+    acc = res["accuracy"]
+    ns = sorted({r["quads_around"] for r in acc})
+    lines.append("| method | s per M triangles | " + " | ".join(f"{n} quads" for n in ns) + " |")
+    lines.append("| --- | ---: | " + " | ".join("---:" for _ in ns) + " |")
+    for m in dict.fromkeys(r["method"] for r in acc):
+        rs = [next(r for r in acc if r["method"] == m and r["quads_around"] == n) for n in ns]
+        lines.append(f"| {m} | {rs[0]['seconds_per_mtri']:.2f} | "
+                     + " | ".join(f"{r['rms_deg']:.3f} / {r['max_deg']:.3f}" for r in rs) + " |")
+    ref = res.get("reference")
+    lines.append("")
+    if ref:
+        lines += ["Against the C MikkTSpace reference (11 meshes; corners of non-degenerate "
+                  "triangles where it gives a unit tangent orthogonal to the normal):", "",
+                  "| method | corners | mean deg | max deg | sign mismatches |",
+                  "| --- | ---: | ---: | ---: | ---: |"]
+        for r in ref:
+            lines.append(f"| {r['method']} | {r['corners']} | {r['mean_deg']:.4f} | "
+                         f"{r['max_deg']:.4f} | {r['sign_mismatches']} |")
+    else:
+        lines.append("The C MikkTSpace reference (shared/reference/mikktspace) was not found.")
+    return "\n".join(lines) + "\n"
+
+
+def chart_tangents(res: dict[str, Any], path: Path) -> Path | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    acc = res["accuracy"]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for m in dict.fromkeys(r["method"] for r in acc):
+        rs = [r for r in acc if r["method"] == m]
+        ax.plot([r["seconds_per_mtri"] for r in rs], [max(r["rms_deg"], 1e-5) for r in rs],
+                "o-", label=m)
+        for r in rs:
+            ax.annotate(f"{r['quads_around']}", (r["seconds_per_mtri"], max(r["rms_deg"], 1e-5)),
+                        textcoords="offset points", xytext=(4, 3), fontsize=7)
+    ref = res.get("reference") or []
+    for r in ref:
+        t = next(x["seconds_per_mtri"] for x in acc if x["method"] == r["method"])
+        ax.scatter([t], [max(r["mean_deg"], 1e-5)], marker="x", color="k")
+        ax.annotate(f"{r['method']} vs C reference (mean)", (t, max(r["mean_deg"], 1e-5)),
+                    textcoords="offset points", xytext=(4, -10), fontsize=7)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds per million triangles (computation)")
+    ax.set_ylabel("RMS angle to the analytic dP/du (degrees); labels: quads around")
+    ax.set_title("tangents: speed against accuracy")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# bake
+
+BUMP_AMPLITUDE, BUMP_FREQUENCY = 0.05, 3.0  # the analytic high surface of the bake checks
+
+
+def bake_error_vs_analytic(low: Any, result: Any, *, projection: str = "averaged",
+                           bits: int = 16) -> np.ndarray:
+    """Per texel: the angle between the shader's normal from the stored map and the analytic
+    normal where that texel's centre ray meets the analytic bumpy sphere.
+
+    The truth is computed independently of the bake's own ray hits: bisection on the implicit
+    surface along the same ray, and its closed-form normal; the shader normal uses the
+    rasteriser's frame interpolation (the validator's and a renderer's rule).
+    """
+    from nmbake.analytic import bumpy_sphere_normal, intersect_bumpy_sphere
+    from nmbake.bake import averaged_normals, sample_points
+    from nmbake.encoding import decode_normals, encode_normals
+    from nmbake.raster import Raster, interpolate_frames, shade
+
+    w, h = result.report["size"]
+    stored = decode_normals(encode_normals(result.normals, bits=bits), bits=bits)
+    tex, tri, bary, fine = sample_points(low.uvs, low.triangles, w, h)
+    sub = Raster(width=w, height=h, index=tex, triangle=tri, bary=bary, coverage=fine.coverage)
+    pos = sub.interpolate(low.positions, low.triangles).astype(np.float64)
+    if projection == "averaged":
+        out = sub.interpolate(averaged_normals(low.positions, low.normals),
+                              low.triangles).astype(np.float64)
+    else:
+        p = low.positions[low.triangles].astype(np.float64)
+        out = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[tri]
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    front, rear = result.report["max_front"], result.report["max_rear"]
+    origins, dirs = pos + front * out, -out
+    t = intersect_bumpy_sphere(origins, dirs, radius=1.0, amplitude=BUMP_AMPLITUDE,
+                               frequency=BUMP_FREQUENCY, t_max=np.full(len(pos), front + rear))
+    truth = bumpy_sphere_normal(origins + t[:, None] * dirs, radius=1.0,
+                                amplitude=BUMP_AMPLITUDE, frequency=BUMP_FREQUENCY)
+    frames = interpolate_frames(sub, low.triangles, low.normals, low.tangents)
+    shaded = shade(stored.reshape(-1, 3)[tex].astype(np.float32), *frames)
+    return angle_deg(shaded, truth)
+
+
+def bake_spheres(*, rings: int = 16, subdivisions: int = 6) -> tuple[Any, Any]:
+    """The bake case: a UV sphere (low, MikkTSpace frames) and the analytic bumpy sphere."""
+    from nmbake.analytic import bumpy_sphere, uv_sphere
+    from nmbake.mesh import make_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    p, t, n, uv = uv_sphere(rings, 2 * rings)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    hp, ht, hn = bumpy_sphere(subdivisions, amplitude=BUMP_AMPLITUDE, frequency=BUMP_FREQUENCY)
+    return low, make_mesh(hp, ht, normals=hn)
+
+
+def bake_accuracy(*, size: int = 512, subdivisions: int = 6) -> list[dict[str, Any]]:
+    """Samples per texel and projection modes against the analytic surface, and time per
+    megatexel of the bake call."""
+    from nmbake.bake import BakeOptions, bake_normals
+
+    low, high = bake_spheres(subdivisions=subdivisions)
+    rows = []
+    for projection in ("averaged", "hard"):
+        for samples in (1, 4, 9):
+            opts = BakeOptions(width=size, height=size // 2, samples=samples,
+                               projection=projection, padding=0)
+            t0 = time.perf_counter()
+            res = bake_normals(low, high, options=opts)
+            secs = time.perf_counter() - t0
+            err = bake_error_vs_analytic(low, res, projection=projection)
+            err = err[np.isfinite(err)]
+            rows.append({"projection": projection, "samples": samples,
+                         "mean_deg": float(err.mean()), "p99_deg": float(np.percentile(err, 99)),
+                         "missed": res.report["texels_missed"],
+                         "ms_per_mtexel": secs * 1e3 / (size * size / 2 / 1e6),
+                         "rays_per_second_per_core": res.report["rays_per_second_per_core"]})
+    return rows
+
+
+def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> dict[str, Any]:
+    """The issue's case: a 2048 x 2048 map of a ~330k-triangle high mesh onto a ~1k-triangle
+    UV sphere, bake call only, with its phases."""
+    from nmbake.bake import BakeOptions, bake_normals
+
+    low, high = bake_spheres(rings=rings, subdivisions=subdivisions)
+    t0 = time.perf_counter()
+    res = bake_normals(low, high, options=BakeOptions(width=size, height=size))
+    secs = time.perf_counter() - t0
+    rep = res.report
+    return {"size": size, "low_triangles": low.n_triangles, "high_triangles": high.n_triangles,
+            "seconds": secs, **{k: rep[k] for k in rep if k.endswith("_seconds")},
+            "rays": rep["rays"], "rays_per_second_per_core": rep["rays_per_second_per_core"]}
+
+
+def run_bake(*, quick: bool = False, progress: Callable[[str], None] | None = None
+             ) -> dict[str, Any]:
+    say = progress or (lambda _msg: None)
+    say("bake accuracy")
+    acc = bake_accuracy(size=128 if quick else 512, subdivisions=5 if quick else 6)
+    say("bake speed")
+    speed = bake_speed(size=256 if quick else 2048, subdivisions=5 if quick else 7)
+    return {"accuracy": acc, "speed": speed}
+
+
+def markdown_bake(res: dict[str, Any]) -> str:
+    sp = res["speed"]
+    lines = ["## bake", "",
+             f"Speed: {sp['size']} x {sp['size']} map, {sp['high_triangles']} high triangles "
+             f"onto {sp['low_triangles']} low triangles: {sp['seconds']:.2f} s for the bake call "
+             f"(raster {sp['raster_seconds']:.2f}, setup and BVH {sp['setup_seconds']:.2f}, "
+             f"trace {sp['trace_seconds']:.2f}, shade and pad {sp['shade_seconds']:.2f}); "
+             f"{sp['rays']} rays, {sp['rays_per_second_per_core'] / 1e6:.2f} M rays/s per core "
+             "inside Embree.", "",
+             "Accuracy against the analytic bumpy sphere (16-bit map, per texel, the shader's "
+             "normal against the closed-form normal where the texel's centre ray meets the "
+             "surface):", "",
+             "| projection | samples | mean deg | p99 deg | missed | ms per Mtexel |",
+             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for r in res["accuracy"]:
+        lines.append(f"| {r['projection']} | {r['samples']} | {r['mean_deg']:.4f} | "
+                     f"{r['p99_deg']:.4f} | {r['missed']} | {r['ms_per_mtexel']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def chart_bake(res: dict[str, Any], path: Path) -> Path | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for proj in ("averaged", "hard"):
+        rs = [r for r in res["accuracy"] if r["projection"] == proj]
+        ax.plot([r["ms_per_mtexel"] for r in rs], [max(r["mean_deg"], 1e-5) for r in rs], "o-",
+                label=f"{proj} projection")
+        for r in rs:
+            ax.annotate(f"{r['samples']} spp", (r["ms_per_mtexel"], max(r["mean_deg"], 1e-5)),
+                        textcoords="offset points", xytext=(4, 3), fontsize=8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("bake time per megatexel (ms)")
+    ax.set_ylabel("mean angle to the analytic normal (degrees)")
+    ax.set_title("bake: speed against accuracy")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

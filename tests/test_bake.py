@@ -9,20 +9,17 @@ from conftest import run_nmbake
 from nmbake.analytic import (
     angle_deg,
     bumpy_sphere,
-    bumpy_sphere_normal,
-    intersect_bumpy_sphere,
     uv_sphere,
 )
-from nmbake.bake import BakeOptions, averaged_normals, bake_normals, sample_points
-from nmbake.encoding import decode_normals, encode_normals
+from nmbake.bake import BakeOptions, bake_normals, sample_points
+from nmbake.bench import BUMP_AMPLITUDE, BUMP_FREQUENCY, bake_error_vs_analytic
+from nmbake.encoding import encode_normals
 from nmbake.errors import InputError, OptionError
 from nmbake.io.images import read_image
 from nmbake.io.meshes import write_mesh
 from nmbake.mesh import make_mesh
-from nmbake.raster import Raster, interpolate_frames, rasterize, shade
+from nmbake.raster import rasterize
 from nmbake.tangents import mesh_with_tangents
-
-A, K = 0.05, 3.0  # bump amplitude and frequency of the analytic high surface
 
 
 @pytest.fixture(scope="module")
@@ -32,31 +29,9 @@ def spheres():
     mirrored_uv = uv.copy()
     mirrored_uv[:, 0] = 1 - mirrored_uv[:, 0]  # every triangle mirrored in UV: w = -1
     low_m, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=mirrored_uv))
-    hp, ht, hn = bumpy_sphere(5, amplitude=A, frequency=K)
+    hp, ht, hn = bumpy_sphere(5, amplitude=BUMP_AMPLITUDE, frequency=BUMP_FREQUENCY)
     high = make_mesh(hp, ht, normals=hn)
     return low, low_m, high
-
-
-def shaded_error(low, result, width, height, bits=16):
-    """Angle between the shader's normal from the stored map and the analytic normal where
-    the texel-centre ray meets the analytic surface (independent of the bake's own hits)."""
-    stored = decode_normals(encode_normals(result.normals, bits=bits), bits=bits)
-    tex, tri, bary, fine = sample_points(low.uvs, low.triangles, width, height)
-    sub = Raster(width=width, height=height, index=tex, triangle=tri, bary=bary,
-                 coverage=fine.coverage)
-    pos = sub.interpolate(low.positions, low.triangles).astype(np.float64)
-    out = sub.interpolate(averaged_normals(low.positions, low.normals),
-                          low.triangles).astype(np.float64)
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    ext = result.report["extrusion"]
-    origins, dirs = pos + ext * out, -out
-    t = intersect_bumpy_sphere(origins, dirs, radius=1.0, amplitude=A, frequency=K,
-                               t_max=np.full(len(pos), 2 * ext))
-    truth = bumpy_sphere_normal(origins + t[:, None] * dirs, radius=1.0, amplitude=A,
-                                frequency=K)
-    frames = interpolate_frames(sub, low.triangles, low.normals, low.tangents)
-    shaded = shade(stored.reshape(-1, 3)[tex].astype(np.float32), *frames)
-    return angle_deg(shaded, truth)
 
 
 @pytest.mark.parametrize("which", ["plain", "mirrored"])
@@ -65,7 +40,7 @@ def test_bumpy_sphere_matches_the_analytic_normals(spheres, which):
     high = spheres[2]
     res = bake_normals(low, high, options=BakeOptions(width=256, height=128, padding=0))
     assert res.report["texels_missed"] == 0
-    err = shaded_error(low, res, 256, 128)
+    err = bake_error_vs_analytic(low, res)
     angle_deg_mean = float(np.mean(err))
     assert np.isfinite(err).all()
     assert angle_deg_mean < 0.5, angle_deg_mean

@@ -13,7 +13,7 @@ from nmbake.cli import cli
 @pytest.fixture(scope="module")
 def quick_bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    res = CliRunner().invoke(cli, ["bench", "height2normal", "-o", str(out), "--quick"],
+    res = CliRunner().invoke(cli, ["bench", "all", "-o", str(out), "--quick"],
                              catch_exceptions=False)
     assert res.exit_code == 0, res.output
     return out, json.loads((out / "results.json").read_text())
@@ -22,7 +22,8 @@ def quick_bench(tmp_path_factory):
 def test_bench_writes_tables_and_chart(quick_bench):
     out, results = quick_bench
     assert (out / "results.md").read_text().startswith("# nmbake bench")
-    assert (out / "speed_accuracy_height2normal.png").stat().st_size > 1000
+    for task in ("height2normal", "tangents", "bake"):
+        assert (out / f"speed_accuracy_{task}.png").stat().st_size > 1000
     assert results["machine"]["cpus"] >= 1 and results["quick"] is True
 
 
@@ -74,3 +75,38 @@ def test_stability_table_is_made_by_running_each_case(quick_bench):
     assert table["scales 2"]["8-bit banding (smooth ramp)"].startswith("ok")
     assert table["central"]["wrap seam (tiled 2 x 2 vs tiled output)"] == (
         "ok: tiles exactly (16-bit codes)")
+
+
+def test_tangent_numbers_make_sense(quick_bench):
+    _, results = quick_bench
+    acc = results["tangents"]["accuracy"]
+    by = {(r["method"], r["quads_around"]): r for r in acc}
+    ns = sorted({r["quads_around"] for r in acc})
+    for m in ("mikktspace", "lengyel", "face"):
+        # refining the torus brings every method closer to the analytic dP/du
+        assert by[(m, ns[-1])]["rms_deg"] < by[(m, ns[0])]["rms_deg"]
+    # flat per-face frames are the coarsest
+    assert by[("face", ns[-1])]["rms_deg"] > by[("mikktspace", ns[-1])]["rms_deg"]
+    ref = results["tangents"]["reference"]
+    if ref is None:
+        pytest.skip("the MikkTSpace reference (../shared) is absent")
+    r = {x["method"]: x for x in ref}
+    assert r["mikktspace"]["max_deg"] <= 0.01 and r["mikktspace"]["sign_mismatches"] == 0
+    assert r["mikktspace"]["mean_deg"] < r["lengyel"]["mean_deg"]
+
+
+def test_bake_numbers_make_sense(quick_bench):
+    _, results = quick_bench
+    for r in results["bake"]["accuracy"]:
+        assert r["missed"] == 0
+        assert r["mean_deg"] < 0.5  # the bound at 16 bit
+    assert results["bake"]["speed"]["rays"] >= 256 * 256 * 0.5
+
+
+def test_tangent_stability_never_gives_an_invalid_frame():
+    from nmbake.bench import tan_stability
+
+    for method, row in tan_stability().items():
+        for case, cell in row.items():
+            assert not cell.startswith("fails"), (method, case, cell)
+        assert row["NaN in UVs"].startswith("refused (exit 3)")

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from nmbake.analytic import torus
 from nmbake.mesh import make_mesh
 from nmbake.tangents import (
     METHODS,
@@ -148,27 +149,6 @@ def test_lengyel_does_not_split_and_cancels_at_the_seam() -> None:
     tang, _, _, rep = compute_tangents(p, n, uv, tri, method="lengyel")
     assert rep["seams_split"] == 0
     assert_valid_frames(tang, n)
-
-
-def torus(n: int, m: int, big: float = 2.0, small: float = 0.7) -> tuple[np.ndarray, ...]:
-    # uneven spacing (alternating offsets) so that the fans around a vertex are not symmetric
-    u = (np.arange(n + 1) + 0.3 * (np.arange(n + 1) % 2)) / n
-    u[-1] = 1.0
-    v = (np.arange(m + 1) + 0.3 * (np.arange(m + 1) % 2)) / m
-    v[-1] = 1.0
-    uu, vv = np.meshgrid(u, v, indexing="ij")
-    th, ph = 2 * np.pi * uu, 2 * np.pi * vv
-    ring = big + small * np.cos(ph)
-    p = np.stack([ring * np.cos(th), ring * np.sin(th), small * np.sin(ph)], -1)
-    nrm = np.stack([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)], -1)
-    dpdu = np.stack([-np.sin(th), np.cos(th), 0 * th], -1)
-    idx = np.arange((n + 1) * (m + 1)).reshape(n + 1, m + 1)
-    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
-    tri = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
-                          np.stack([a, c, d], -1).reshape(-1, 3)])
-    interior = ((uu > 0) & (uu < 1)).reshape(-1)
-    return (p.reshape(-1, 3), nrm.reshape(-1, 3), np.stack([uu, vv], -1).reshape(-1, 2), tri,
-            dpdu.reshape(-1, 3), interior)
 
 
 def test_torus_converges_to_analytic_dpdu() -> None:

@@ -10,7 +10,7 @@ import click
 from nmbake.cli import cli, say
 from nmbake.pipeline import Asset, Step
 
-TASKS = ("height2normal", "all")
+TASKS = ("height2normal", "tangents", "bake", "all")
 
 
 @cli.command(
@@ -52,6 +52,23 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
             say("height2normal stability")
             stability.append(bench.markdown_stability(
                 "height2normal (filter by failure case)", bench.h2n_stability()))
+        if task in ("tangents", "all"):
+            res = bench.run_tangents(quick=quick, progress=say)
+            results["tangents"] = res
+            md.append(bench.markdown_tangents(res))
+            chart = bench.chart_tangents(res, outdir / "speed_accuracy_tangents.png")
+            if chart:
+                charts.append(chart)
+            say("tangents stability")
+            stability.append(bench.markdown_stability(
+                "tangents (method by failure case)", bench.tan_stability()))
+        if task in ("bake", "all"):
+            res = bench.run_bake(quick=quick, progress=say)
+            results["bake"] = res
+            md.append(bench.markdown_bake(res))
+            chart = bench.chart_bake(res, outdir / "speed_accuracy_bake.png")
+            if chart:
+                charts.append(chart)
         (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")
         (outdir / "results.md").write_text("\n".join(md))
         (outdir / "stability.md").write_text(
