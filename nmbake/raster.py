@@ -309,10 +309,10 @@ def interpolate_frames(
     -------
     T, B, N : (N, 3) float32 each
     """
-    tan = np.asarray(tangents, dtype=np.float32)
-    t = raster.interpolate(tan[:, :3], triangles)
-    w = raster.interpolate(tan[:, 3], triangles)
-    n = raster.interpolate(normals, triangles)
+    packed = np.concatenate([np.asarray(tangents, dtype=np.float32).reshape(-1, 4),
+                             np.asarray(normals, dtype=np.float32).reshape(-1, 3)], axis=1)
+    both = raster.interpolate(packed, triangles)  # one gather per corner for all of them
+    t, w, n = both[:, :3], both[:, 3], both[:, 4:]
     sign = np.where(w < 0, np.float32(-1), np.float32(1))
     b = np.cross(n, t) * sign[:, None]
     return t, b.astype(np.float32), n
