@@ -34,6 +34,14 @@ FAIL_BITS = {
 }
 
 
+DIAGNOSIS_ORDER = (
+    "format", "texels", "mesh_uvs", "empty", "channel_order", "tangent_space", "float_encoding",
+    "green_convention", "rounding", "unit_length", "negative_z", "low_z", "flat", "frames",
+    "handedness", "uv_overlap", "seams", "facing", "mirrored",
+)
+"""Failed checks from the most specific cause to the most general symptom."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ValidateOptions:
     """Thresholds of every check, each default defined here once (docs/validate.md).
@@ -146,6 +154,19 @@ class Report:
         return all(c.passed for c in self.checks)
 
     @property
+    def diagnosis(self) -> str | None:
+        """The most specific failure, as one line (None when the map passed).
+
+        A swapped or object-space map fails several checks; the cause is the most specific
+        of them, in the order of :data:`DIAGNOSIS_ORDER`.
+        """
+        failed = {c.name: c for c in self.checks if not c.passed}
+        for name in DIAGNOSIS_ORDER:
+            if name in failed:
+                return f"{name}: {failed[name].message}"
+        return None
+
+    @property
     def failed(self) -> list[str]:
         """Names of the failed checks, in order."""
         return [c.name for c in self.checks if not c.passed]
@@ -157,7 +178,8 @@ class Report:
         raise KeyError(name)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"passed": self.passed, "failed": self.failed, **self.info,
+        return {"passed": self.passed, "failed": self.failed, "diagnosis": self.diagnosis,
+                **self.info,
                 "checks": [c.to_dict() for c in self.checks]}
 
 

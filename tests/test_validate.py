@@ -155,6 +155,7 @@ def test_broken_map_fails_with_the_right_check(gl8, truth, make):
     rep = check(px, bits=bits, convention=convention, **kw)
     assert not rep.passed
     assert expected in rep.failed, (expected, rep.failed)
+    assert rep.diagnosis.startswith(expected + ":"), rep.diagnosis
 
 
 def test_green_flipped_names_the_convention_found(gl8):

@@ -163,7 +163,8 @@ def run_validate(
               "heatmap": written, "seconds": round(time.perf_counter() - t0, 4)}
     name = source if source is not None else "normal map"
     kind = f"{bits}-bit {'float' if is_float else 'integer'}"
-    verdict = "pass" if result.passed else "FAIL (" + ", ".join(result.failed) + ")"
+    verdict = "pass" if result.passed else (f"FAIL ({', '.join(result.failed)}); most likely "
+                                            f"{result.diagnosis}")
     say(f"validate: {name} ({pixels.shape[1]} x {pixels.shape[0]}, {kind}, expected "
         f"{body['convention_expected']}"
         + (f", mesh {mesh_source}" if mesh is not None else "") + f"): {verdict}")
