@@ -134,7 +134,7 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
             elif lo is None:
                 # Just below first; then fast, so that charts that can never fit (too many
                 # for the padding) are found out in a few packs.
-                t *= 1 - tol if fails == 1 else 0.6
+                t *= 1 - tol if fails == 1 or first_fit else 0.6
             else:
                 t = float(np.sqrt(lo * hi))
         return lo, best
@@ -144,11 +144,13 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     t = 0.97 * tpu0 * res / max(first.width, first.height) / np.sqrt(first.atlas_count)
     budget = int(o["fit_tries"])
     coarse = False
-    if res >= 2048 and xpad % 2 == 0:
-        # Bracket on a half-size atlas (a quarter of the packing work), then pack once or
-        # twice at full size: the fitting scale of the two differs by about 2 %.
-        lo, _ = bracket(t / 2, res // 2, xpad // 2, budget, first_fit=False)
-        t = 2 * lo * (1 - tol / 2) if lo is not None else t
+    k = next((k for k in (4, 2) if res // k >= 1024 and res % k == 0 and xpad % k == 0), 1)
+    if k > 1:
+        # Bracket on an atlas k times smaller (1/k² of the packing work), then pack once or
+        # twice at full size (the small atlas fits 0..5 % less, and packing is not monotonic
+        # in the scale, so aiming above costs more packs than it gains; measured).
+        lo, _ = bracket(t / k, res // k, xpad // k, budget, first_fit=False)
+        t = k * lo if lo is not None else t
         budget = max(2, budget - len(tries))
         coarse = lo is not None
     lo, atlas = bracket(t, res, xpad, budget, first_fit=coarse)
