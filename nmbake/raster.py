@@ -220,6 +220,8 @@ def rasterize(
         rest_lo.append(rest)
     length = np.maximum(hi - lo + 1, 0)
     keep_seg = np.flatnonzero(length)
+    # Row-major segment order: without overlaps the texels then come out sorted and unique.
+    keep_seg = keep_seg[np.argsort(row[keep_seg] * W + lo[keep_seg], kind="stable")]
     seg, row, lo, length = seg[keep_seg], row[keep_seg], lo[keep_seg], length[keep_seg]
     tri_seg = ids[seg]
     # Weights of the triangle's own corners 1 and 2 (swapped back where it was flipped), as a
@@ -258,38 +260,47 @@ def rasterize(
         b0[out] = np.repeat(b0_lo[part], cnt) + np.repeat(b0_step[part], cnt) * fstep
         b1[out] = np.repeat(b1_lo[part], cnt) + np.repeat(b1_step[part], cnt) * fstep
 
+    if n_hits < 2 or bool((texel[1:] > texel[:-1]).all()):
+        # No overlaps (the usual atlas): texels are unique and already in row-major order.
+        coverage = np.zeros(W * H, np.uint16)
+        coverage[texel] = 1
+        return Raster(width=W, height=H, index=texel, triangle=tri_id,
+                      bary=_bary(b0, b1), coverage=coverage.reshape(H, W))
+
     counts = np.bincount(texel, minlength=W * H)
     coverage = np.minimum(counts, np.iinfo(np.uint16).max).astype(np.uint16).reshape(H, W)
-
     # Winner per texel: the only hit, or among several the lowest index / the nearest depth.
     multi = counts[texel] > 1
-    if multi.any():
-        keep = ~multi
-        m = np.flatnonzero(multi)
-        if depth is not None:
-            d = np.asarray(depth, dtype=np.float64)[tri[tri_id[m]]]
-            bm0, bm1 = b0[m].astype(np.float64), b1[m].astype(np.float64)
-            z = d[:, 0] * bm0 + d[:, 1] * bm1 + d[:, 2] * (1.0 - bm0 - bm1)
-            order = np.lexsort((tri_id[m], z, texel[m]))
-        else:
-            order = np.lexsort((tri_id[m], texel[m]))
-        ms = m[order]
-        head = np.ones(len(ms), dtype=bool)
-        head[1:] = texel[ms][1:] != texel[ms][:-1]
-        keep[ms[head]] = True
-        sel = np.flatnonzero(keep)
-        texel, tri_id, b0, b1 = texel[sel], tri_id[sel], b0[sel], b1[sel]
-    # Row-major order without a sort: scatter into the grid (texels are unique now), gather.
+    keep = ~multi
+    m = np.flatnonzero(multi)
+    if depth is not None:
+        d = np.asarray(depth, dtype=np.float64)[tri[tri_id[m]]]
+        bm0, bm1 = b0[m].astype(np.float64), b1[m].astype(np.float64)
+        z = d[:, 0] * bm0 + d[:, 1] * bm1 + d[:, 2] * (1.0 - bm0 - bm1)
+        order = np.lexsort((tri_id[m], z, texel[m]))
+    else:
+        order = np.lexsort((tri_id[m], texel[m]))
+    ms = m[order]
+    head = np.ones(len(ms), dtype=bool)
+    head[1:] = texel[ms][1:] != texel[ms][:-1]
+    keep[ms[head]] = True
+    sel = np.flatnonzero(keep)
+    texel, tri_id, b0, b1 = texel[sel], tri_id[sel], b0[sel], b1[sel]
+    # Row-major order: scatter into the grid (texels are unique now), gather back.
     slot = np.full(W * H, -1, dtype=np.int64)
     slot[texel] = np.arange(len(texel))
     index = np.flatnonzero(slot >= 0)
     pick = slot[index]
-    bary = np.empty((len(index), 3), dtype=np.float32)
-    bary[:, 0] = b0[pick]
-    bary[:, 1] = b1[pick]
+    return Raster(width=W, height=H, index=index, triangle=tri_id[pick],
+                  bary=_bary(b0[pick], b1[pick]), coverage=coverage)
+
+
+def _bary(b0: npt.NDArray[np.float32], b1: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    bary = np.empty((len(b0), 3), dtype=np.float32)
+    bary[:, 0] = b0
+    bary[:, 1] = b1
     bary[:, 2] = 1.0 - bary[:, 0] - bary[:, 1]
-    return Raster(width=W, height=H, index=index, triangle=tri_id[pick], bary=bary,
-                  coverage=coverage)
+    return bary
 
 
 def interpolate_frames(
