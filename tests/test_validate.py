@@ -16,7 +16,15 @@ from nmbake.encoding import decode_normals, encode_normals
 from nmbake.io.images import read_image, write_image
 from nmbake.io.meshes import write_mesh
 from nmbake.pipeline import jsonable
-from nmbake.validate import FAIL_FACING, FAIL_Z, ValidateOptions, heatmap, validate_map
+from nmbake.validate import (
+    FAIL_FACING,
+    FAIL_FRAME,
+    FAIL_SEAM,
+    FAIL_Z,
+    ValidateOptions,
+    heatmap,
+    validate_map,
+)
 
 
 def unit(n):
@@ -228,6 +236,11 @@ def test_flipped_w_fails_handedness_and_seams(baked, mesh):
     rep = mesh_check(baked, flipped)
     assert "handedness" in rep.failed and "seams" in rep.failed
     assert rep.check("seams").value > 20
+    assert rep.diagnosis.startswith("handedness")
+    assert (rep.failures & FAIL_SEAM).any() and (rep.failures & FAIL_FRAME).any()
+    img = heatmap(rep, baked)
+    assert (img == (255, 255, 0)).all(axis=2).any()  # seam texels in yellow
+    assert (img[~rep.covered] == 0).all()  # the gutter is black
 
 
 def test_green_flipped_map_fails_the_seam_check(baked, mesh):
