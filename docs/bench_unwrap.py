@@ -4,6 +4,7 @@ per mesh size. Run from the repository root::
     python docs/bench_unwrap.py overhead            # 20k triangles, a few repeats
     python docs/bench_unwrap.py sizes 20000 80000   # one run per size
     python docs/bench_unwrap.py sizes 300000 1000000 --repeat 1
+    python docs/bench_unwrap.py sizes 8 --shape icosphere   # the 1.31M sphere xatlas crashes on
 
 Meshes are "scans": a torus grid with bumps at three scales and per-vertex noise, so xatlas
 makes many charts as it does on real scans (a clean sphere charts in a few pieces and says
@@ -109,7 +110,13 @@ def overhead(args: argparse.Namespace) -> None:
 
 def sizes(args: argparse.Namespace) -> None:
     for n in args.sizes:
-        pos, tri = scan_torus(n)
+        if args.shape == "icosphere":
+            import trimesh
+
+            ico = trimesh.creation.icosphere(subdivisions=n)
+            pos, tri = ico.vertices.astype(np.float32), ico.faces.astype(np.int64)
+        else:
+            pos, tri = scan_torus(n)
         opts = UnwrapOptions(resolution=args.resolution,
                              chunk_triangles=args.chunk_triangles)
         best = None
@@ -121,7 +128,8 @@ def sizes(args: argparse.Namespace) -> None:
                 best = (wall, res.report)
         wall, r = best
         print(json.dumps({
-            "bench": "size", "triangles": len(tri), "chunk_triangles": args.chunk_triangles,
+            "bench": "size", "shape": args.shape, "triangles": len(tri),
+            "chunk_triangles": args.chunk_triangles,
             "seconds": round(wall, 2), "xatlas_seconds": r["xatlas_seconds"],
             "chunks": r["chunks"], "charts": r["charts"],
             "size": [r["atlas_width"], r["atlas_height"]], "utilization": r["utilization"],
@@ -143,6 +151,8 @@ def main() -> None:
     s.add_argument("--resolution", type=int, default=4096)
     s.add_argument("--chunk-triangles", type=int, default=UnwrapOptions().chunk_triangles)
     s.add_argument("--repeat", type=int, default=1)
+    s.add_argument("--shape", choices=("scan", "icosphere"), default="scan",
+                   help="icosphere: SIZES are subdivision levels (8: 1.31M triangles)")
     args = ap.parse_args()
     overhead(args) if args.what == "overhead" else sizes(args)
 

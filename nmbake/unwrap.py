@@ -8,8 +8,11 @@ The steps, all on arrays:
    dropped. Every count goes into the report; no other face is ever removed.
 2. **Split** (:func:`spatial_chunks`): a part with more than ``chunk_triangles`` faces is cut
    into spatial clusters (median splits of face centroids along the longest axis) so that no
-   single xatlas chart computation is slow or big enough to crash it. Each cluster is an xatlas
-   mesh of its own; xatlas charts them in parallel and packs all their charts into one atlas.
+   single xatlas chart computation is slow or big enough to crash it; a cluster is also cut
+   while a region of nearly coplanar neighbours in it bends more than ``max_flat_angle``
+   (xatlas makes such a region one chart, see :data:`FLAT_EDGE_COS`). Each cluster is an
+   xatlas mesh of its own; xatlas charts them in parallel and packs all their charts into one
+   atlas.
 3. **Chart and pack** in a separate process (:mod:`nmbake._xatlas_worker`), with a timeout: a
    crash, a timeout or charts that cannot fit become one :class:`~nmbake.errors.StepError`.
    xatlas picks texels per unit for an atlas only roughly the size asked for (4880 x 4744 for
@@ -86,6 +89,12 @@ class UnwrapOptions:
     # Parts with more faces are split into spatial clusters charted separately: xatlas's time
     # grows faster than linearly (20k triangles: about 3 s; 80k: up to minutes) and it crashed
     # on clean 82k- and 1.3M-triangle icospheres in one piece. 0 = never split.
+    max_flat_angle: float = 45.0
+    # Cut a cluster while a region of nearly coplanar neighbours (under 0.81 degrees, which
+    # xatlas charts as one piece however far it turns) bends by more than this many degrees:
+    # dense smooth meshes (subdivided CAD, sculpts) otherwise come back as a few huge, badly
+    # stretched charts (an 82k icosphere in 3 clusters: area stretch 11.6 mean, 274664 worst;
+    # cut at 45 degrees: 24 charts, 1.12 mean, 2.25 worst). 0 = never; needs chunk_triangles.
     timeout: float = 1800.0
     # Seconds the xatlas process may run before it is stopped: generous (30 minutes), since a
     # million triangles take about a minute here split and hours unsplit.
@@ -229,9 +238,75 @@ def clean(positions: npt.ArrayLike, triangles: npt.ArrayLike,
                    removed=removed)
 
 
-def spatial_chunks(centroids: npt.NDArray[np.floating[Any]], limit: int
+FLAT_EDGE_COS = 1.0 - 1e-4
+"""Faces meeting at a smaller angle than this (0.81 degrees) end up in one xatlas chart however
+far the surface turns: on an icosphere of 1.4-degree edges xatlas makes 4 charts of a
+hemisphere, at 0.7 degrees one (measured; an 82k-triangle sphere cut in thirds came back as 3
+charts with area stretch 11 on average, 274664 at worst)."""
+
+
+def flat_pairs(positions: npt.ArrayLike, triangles: npt.ArrayLike
+               ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Pairs of faces that share an edge and are nearly coplanar, and the unit face normals.
+
+    Examples
+    --------
+    >>> pairs, _ = flat_pairs([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]])
+    >>> pairs.tolist()
+    [[0, 1]]
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    c = p[tri]
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    n = n / np.where(length > 0, length, 1.0)[:, None]
+    e = np.stack([tri, np.roll(tri, -1, axis=1)], axis=2).reshape(-1, 2)
+    key = np.minimum(e[:, 0], e[:, 1]) * (len(p) + 1) + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    face = order // 3
+    same = np.flatnonzero(k[1:] == k[:-1])
+    # Manifold edges only: exactly two faces.
+    alone = np.ones(len(same), dtype=bool)
+    alone &= ~np.isin(same - 1, same)
+    alone &= ~np.isin(same + 1, same)
+    same = same[alone]
+    pairs = np.stack([face[same], face[same + 1]], axis=1)
+    flat = np.einsum("ij,ij->i", n[pairs[:, 0]], n[pairs[:, 1]]) > FLAT_EDGE_COS
+    return pairs[flat], n
+
+
+def _widest_flat_region(faces: npt.NDArray[np.int64], pairs: npt.NDArray[np.int64],
+                        normals: npt.NDArray[np.float64]) -> float:
+    """Largest angle (degrees) between a face and its flat region's mean normal."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if not len(pairs):
+        return 0.0
+    local = np.full(int(faces.max()) + 1, -1, dtype=np.int64)
+    local[faces] = np.arange(len(faces))
+    a, b = local[pairs[:, 0]], local[pairs[:, 1]]
+    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(len(faces), len(faces)))
+    _, label = connected_components(g, directed=False)
+    nrm = normals[faces]
+    mean = np.stack([np.bincount(label, weights=nrm[:, k]) for k in range(3)], axis=1)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-300)[:, None]
+    cos = np.einsum("ij,ij->i", nrm, mean[label])
+    return float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+
+
+def spatial_chunks(centroids: npt.NDArray[np.floating[Any]], limit: int, *,
+                   pairs: npt.NDArray[np.int64] | None = None,
+                   normals: npt.NDArray[np.float64] | None = None,
+                   max_flat_angle: float = 0.0, min_faces: int = 256,
                    ) -> list[npt.NDArray[np.int64]]:
     """Split faces into clusters of at most ``limit`` by median cuts along the longest axis.
+
+    With ``pairs`` (from :func:`flat_pairs`) and ``normals``, a cluster is also cut while one
+    of its nearly-flat regions turns by more than ``max_flat_angle`` degrees (and it has more
+    than ``min_faces`` faces): xatlas would make that region one chart, however curved.
 
     Examples
     --------
@@ -240,19 +315,31 @@ def spatial_chunks(centroids: npt.NDArray[np.floating[Any]], limit: int
     [[0, 1], [2, 3]]
     """
     out: list[npt.NDArray[np.int64]] = []
-    stack = [np.arange(len(centroids), dtype=np.int64)]
+    check = pairs is not None and normals is not None and max_flat_angle > 0
+    mark = np.zeros(len(centroids), dtype=bool)
+    stack = [(np.arange(len(centroids), dtype=np.int64),
+              pairs if check else np.zeros((0, 2), dtype=np.int64))]
     while stack:
-        faces = stack.pop()
-        if limit <= 0 or len(faces) <= limit:
+        faces, sub = stack.pop()
+        big = limit > 0 and len(faces) > limit
+        curved = (not big and check and len(faces) > min_faces and len(sub)
+                  and _widest_flat_region(faces, sub, normals) > max_flat_angle)  # type: ignore[arg-type]
+        if not (big or curved):
             out.append(np.sort(faces))
             continue
         c = centroids[faces]
         axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
         order = np.argsort(c[:, axis], kind="stable")
-        pieces = math.ceil(len(faces) / limit)
+        pieces = math.ceil(len(faces) / limit) if big else 2
         cut = len(faces) * (pieces // 2) // pieces
-        stack.append(faces[order[cut:]])
-        stack.append(faces[order[:cut]])
+        for half in (faces[order[cut:]], faces[order[:cut]]):
+            if check and len(sub):
+                mark[half] = True
+                keep = mark[sub[:, 0]] & mark[sub[:, 1]]
+                mark[half] = False
+                stack.append((half, sub[keep]))
+            else:
+                stack.append((half, sub))
     return out
 
 
@@ -458,12 +545,24 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         vpos = pos[cl.vertex]
         face_part = _part_labels(len(tri_in), parts, 1)[cl.face]
         centroids = vpos[cl.triangles].astype(np.float64).mean(axis=1)
+        split = options.chunk_triangles > 0
+        pairs, fnormals = (flat_pairs(vpos, cl.triangles) if split and options.max_flat_angle
+                           else (None, None))
         chunks: list[npt.NDArray[np.int64]] = []
         for part in range(max(1, len(parts))):
             in_part = np.flatnonzero(face_part == part)
-            if len(in_part):
-                chunks += [in_part[c] for c in spatial_chunks(centroids[in_part],
-                                                              options.chunk_triangles)]
+            if not len(in_part):
+                continue
+            sub = None
+            if pairs is not None:
+                local = np.full(len(face_part), -1, dtype=np.int64)
+                local[in_part] = np.arange(len(in_part))
+                sub = local[pairs]
+                sub = sub[(sub >= 0).all(axis=1)]
+            chunks += [in_part[c] for c in spatial_chunks(
+                centroids[in_part], options.chunk_triangles, pairs=sub,
+                normals=None if fnormals is None else fnormals[in_part],
+                max_flat_angle=options.max_flat_angle)]
         cpos, cnrm, ctri, cvert, sizes = [], [], [], [], []
         for faces in chunks:
             used, local = np.unique(cl.triangles[faces].ravel(), return_inverse=True)

@@ -384,6 +384,38 @@ def test_charts_that_cannot_fit_are_one_error(tmp_path):
     assert "do not fit" in res.stderr
 
 
+@pytest.fixture(scope="module")
+def dense_sphere(tmp_path_factory):
+    """A clean 82k-triangle icosphere: neighbouring faces 0.7 degrees apart."""
+    path = tmp_path_factory.mktemp("dense") / "ico6.ply"
+    sphere(6).export(path)
+    return path
+
+
+def test_a_real_xatlas_crash_is_one_error(dense_sphere, tmp_path):
+    # In one piece, xatlas 0.0.11 segfaults on this sphere (3 of 3 runs here).
+    out = tmp_path / "out.glb"
+    res = run_nmbake("unwrap", dense_sphere, "-o", out, "--chunk-triangles", "0")
+    if res.returncode == 0:
+        pytest.skip("this xatlas build does not crash on the 82k icosphere")
+    assert res.returncode == 3 and "crashed (SIGSEGV)" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_dense_smooth_mesh_is_cut_into_charts(dense_sphere):
+    # xatlas merges faces under 0.81 degrees apart into one chart however far they turn; the
+    # clusters are cut until no such region bends more than 45 degrees.
+    mesh = read_mesh(dense_sphere)
+    res = unwrap(mesh.positions, mesh.triangles, mesh.normals,
+                 options=UnwrapOptions(resolution=512, padding=2))
+    r = res.report
+    assert r["chunks"] >= 8 and r["charts"] >= r["chunks"]
+    assert r["area_stretch_mean"] < 1.3 and r["area_stretch_worst"] < 4
+    assert r["angle_distortion_mean"] < 1.3
+    assert np.array_equal(res.vertex[res.triangles], mesh.triangles)
+
+
 def test_bad_options_are_usage_errors(ply, tmp_path):
     res = run_nmbake("unwrap", ply, "-o", tmp_path / "o.glb", "--resolution", "0")
     assert res.returncode == 2 and "texels-per-unit" in res.stderr
