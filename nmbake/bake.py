@@ -345,20 +345,21 @@ def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
     t_ray = time.perf_counter()
     r = j["scene"].run(org, drs, output=1)
     t_ray = time.perf_counter() - t_ray
-    prim, u, v, t = r["primID"], r["u"], r["v"], r["tfar"]
+    prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
     rays, stepped = b - a, 0
     if not j["backfaces"]:
         # Step through back faces of the high mesh (a few times), unless they are wanted.
+        # Embree's Ng is cross(v1 - v0, v2 - v0): outward for counter-clockwise triangles.
         for _ in range(4):
             hit = np.flatnonzero((prim >= 0) & (t <= tmax))
-            back = hit[(j["high_fn"][prim[hit]] * drs[hit]).sum(axis=1) > 0]
+            back = hit[np.einsum("ij,ij->i", ng[hit], drs[hit]) > 0]
             if not len(back):
                 break
             o2 = org[back] + (t[back] + j["eps"])[:, None] * drs[back]
             t_back = time.perf_counter()
             r2 = j["scene"].run(np.ascontiguousarray(o2, np.float32), drs[back], output=1)
             t_ray += time.perf_counter() - t_back
-            prim[back], u[back], v[back] = r2["primID"], r2["u"], r2["v"]
+            prim[back], u[back], v[back], ng[back] = r2["primID"], r2["u"], r2["v"], r2["Ng"]
             t[back] = np.where(r2["primID"] >= 0, t[back] + j["eps"] + r2["tfar"],
                                np.float32(np.inf))
             stepped += len(back)
@@ -535,7 +536,6 @@ def bake_normals(
         p = low.positions[low.triangles].astype(np.float64)
         face_n = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
     scene = _build_scene(high.positions, high.triangles)
-    hp = high.positions[high.triangles].astype(np.float64)
     hn = high.normals if high.normals is not None else smooth_normals(high.positions,
                                                                        high.triangles)
     n = len(texel)
@@ -550,9 +550,8 @@ def bake_normals(
         cage=cage is not None, tangent=o.space == "tangent", front=np.float32(front),
         rear=np.float32(rear), backfaces=o.backfaces,
         eps=np.float32(1e-5 * max(diag, 1e-12)),
-        high_tri=high.triangles, high_fn=np.cross(hp[:, 1] - hp[:, 0],
-                                                  hp[:, 2] - hp[:, 0]).astype(np.float32),
-        high_n=np.ascontiguousarray(hn, np.float32), out_vec=out_vec, out_hit=out_hit)
+        high_tri=high.triangles, high_n=np.ascontiguousarray(hn, np.float32),
+        out_vec=out_vec, out_hit=out_hit)
     timings["setup_seconds"] = time.perf_counter() - t1
     t3 = time.perf_counter()
     rays = stepped = 0

@@ -154,3 +154,21 @@ def test_cli_bake_in_a_chain(tmp_path, spheres):
                      "--bits", "8")
     assert res.returncode == 0, res.stderr
     assert read_image(out)[1].bits == 8
+
+
+def test_back_faces_are_stepped_through_unless_wanted(spheres):
+    low, _, high = spheres
+    # a shell between the cage and the surface whose faces point inward (flipped winding)
+    p, t, n = bumpy_sphere(3, amplitude=0.0)
+    shell = make_mesh(np.concatenate([high.positions, p * np.float32(1.03)]),
+                      np.concatenate([high.triangles, t[:, ::-1] + len(high.positions)]),
+                      normals=np.concatenate([high.normals, -n]))
+    opts = BakeOptions(width=64, height=32, padding=0)
+    plain = bake_normals(low, high, options=opts)
+    stepped = bake_normals(low, shell, options=opts)
+    assert stepped.report["backface_steps"] > 0
+    assert np.abs(stepped.normals - plain.normals).max() < 1e-5
+    hit_shell = bake_normals(low, shell, options=BakeOptions(width=64, height=32, padding=0,
+                                                            backfaces=True))
+    assert hit_shell.report["backface_steps"] == 0
+    assert np.abs(hit_shell.normals - plain.normals).max() > 0.01
