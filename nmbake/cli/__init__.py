@@ -169,7 +169,7 @@ def main() -> None:
 
 def _register() -> None:
     # Each command lives in its own module; importing it adds it to the group.
-    from nmbake.cli import bake, bench, height2normal, preview, tangents, unwrap, validate  # noqa: F401
+    from nmbake.cli import bake, batch, bench, height2normal, preview, tangents, unwrap, validate  # noqa: F401
 
 
 _register()
