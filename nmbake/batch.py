@@ -107,7 +107,7 @@ class Job:
 
     def payload(self, threads: int | None) -> dict[str, Any]:
         """The message a worker runs this job from."""
-        return {"id": self.index, "words": list(self.words), "cwd": self.cwd,
+        return {"id": self.index, "name": self.name, "words": list(self.words), "cwd": self.cwd,
                 "threads": threads, "timeout": self.timeout, "outputs": list(self.outputs)}
 
 
@@ -1010,6 +1010,8 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
     logs = log_dir or getattr(_local, "logs", None)
     if logs is None or not os.path.isdir(logs):
         logs = _local.logs = tempfile.mkdtemp(prefix="nmbake-worker-")
+    if log_dir:
+        os.makedirs(log_dir, exist_ok=True)
     slot: Slot | None = getattr(_local, "slot", None)
     if slot is None or slot.dead or slot.proc.poll() is not None:
         slot = _local.slot = Slot(logs)
@@ -1031,10 +1033,10 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
         if event.is_set():
             return {"status": "not_started", "code": 0, "reason": "interrupted"}
     threads = payload.get("threads") or max(1, default_jobs() // _dask_threads())
-    log = os.path.join(logs, f"job-{payload['id']:05d}.log")
-    job = Job(index=payload["id"], name=str(payload["id"]), words=tuple(payload["words"]),
-              cwd=payload["cwd"], outputs=tuple(payload.get("outputs", ())),
-              timeout=payload.get("timeout"))
+    job = Job(index=payload["id"], name=str(payload.get("name", payload["id"])),
+              words=tuple(payload["words"]), cwd=payload["cwd"],
+              outputs=tuple(payload.get("outputs", ())), timeout=payload.get("timeout"))
+    log = _log_path(logs, job)
     slot.send(job, threads, log)
     last_check = time.perf_counter()
     try:
@@ -1066,8 +1068,9 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
                 return {"status": "failed", "code": 3,
                         "reason": slot.kill_reason or _crash_reason(code, log)}
     finally:
-        with contextlib.suppress(OSError):
-            os.unlink(log)
+        if not log_dir:
+            with contextlib.suppress(OSError):
+                os.unlink(log)
 
 
 def _dask_threads() -> int:
@@ -1083,13 +1086,13 @@ def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
               state: State) -> int:
     """Submit ``todo`` to the Dask scheduler at ``address``; returns the cluster's worker count."""
     try:
-        from distributed import Client, Event, wait
+        from distributed import Client, Event, as_completed
     except ImportError:
         raise OptionError("--scheduler needs Dask: pip install 'nmbake[dask]'") from None
     import uuid
 
     try:
-        client = Client(address, timeout="10s", set_as_default=False)
+        client = Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:
         raise InputError(f"--scheduler {address}: cannot connect ({exc}); is "
                          "`dask scheduler` running there?") from None
@@ -1100,9 +1103,11 @@ def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
         futures = {}
         for job in todo:
             fut = client.submit(run_job_isolated, job.payload(threads), stop_name,
+                                logs if keep_logs else None,
                                 key=f"nmbake-job-{job.index}-{tag}", pure=False, retries=0)
             futures[fut] = job
         remaining = set(futures)
+        finished = as_completed(list(futures))
         last_flush = time.perf_counter()
         stopping_since: float | None = None
         while remaining:
@@ -1113,7 +1118,9 @@ def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
             if stopping_since is not None and (
                     stopper.hard or time.perf_counter() - stopping_since > 2 * GRACE_S + 5):
                 break
-            done, _ = wait(list(remaining), timeout=0.2, return_when="FIRST_COMPLETED")
+            done = finished.next_batch(block=False)
+            if not done:
+                time.sleep(0.1)
             for fut in done:
                 remaining.discard(fut)
                 job = futures[fut]
