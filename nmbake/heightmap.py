@@ -749,3 +749,35 @@ def height_to_normal(
     if o.scales:
         report["scales"] = [[s, w] for s, w in o.scales]
     return out, report
+
+
+def height_gradients(
+    height: npt.NDArray[Any],
+    *,
+    options: NormalOptions = NormalOptions(),  # noqa: B008 - frozen, never mutated
+    input_bits: int | None = None,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32],
+           dict[str, Any]]:
+    """Slopes ``dh/dcol``, ``dh/drow`` of the 0..1 heights, by the filter ``options`` choose,
+    and the 0..1 heights themselves (after ``invert``).
+
+    The slopes come out of :func:`height_to_normal` run at unit strength in float: from
+    ``n = (-gx, gy, 1) / |.|``, ``gx = -n.x / n.z`` and ``gy = n.y / n.z``, so every filter,
+    edge rule and band of the normal path applies unchanged.
+
+    >>> gx, gy, h, _ = height_gradients(np.tile(np.arange(8, dtype=np.float32) * 0.1, (4, 1)))
+    >>> round(float(gx[2, 3]), 6), round(float(gy[2, 3]), 6)
+    (0.1, 0.0)
+    """
+    o = dataclasses.replace(
+        options, bits=32, signed=True, strength=1.0, height_range=None, texture_size=None,
+        convention="opengl", flip_x=False, min_z=0.0, compat=None, dither=False)
+    n, report = height_to_normal(height, options=o, input_bits=input_bits)
+    gx = -n[..., 0] / n[..., 2]
+    gy = n[..., 1] / n[..., 2]
+    h = np.asarray(height)
+    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(h.dtype, 1.0)
+    h01 = h.astype(np.float32) * np.float32(unit)
+    if options.invert:
+        h01 = 1 - h01
+    return gx.astype(np.float32), gy.astype(np.float32), h01, report

@@ -172,3 +172,83 @@ def test_back_faces_are_stepped_through_unless_wanted(spheres):
                                                             backfaces=True))
     assert hit_shell.report["backface_steps"] == 0
     assert np.abs(hit_shell.normals - plain.normals).max() > 0.01
+
+
+def _wavy(u, v):
+    return 0.5 + 0.5 * np.sin(2 * np.pi * 2 * u) * np.sin(2 * np.pi * v)
+
+
+def _displaced(low, amplitude, k):
+    """The low mesh displaced by amplitude * _wavy(uv) along its unit interpolated normals,
+    each triangle split into k x k pieces (vertices welded by position)."""
+    i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+    keep = i + j <= k
+    b1, b2 = i[keep] / k, j[keep] / k
+    bary = np.stack([1 - b1 - b2, b1, b2], 1)
+    idx = -np.ones((k + 1, k + 1), int)
+    idx[keep] = np.arange(keep.sum())
+    sub = []
+    for a in range(k):
+        for b in range(k - a):
+            sub.append([idx[a, b], idx[a + 1, b], idx[a, b + 1]])
+            if a + b + 1 < k:
+                sub.append([idx[a + 1, b], idx[a + 1, b + 1], idx[a, b + 1]])
+    sub = np.array(sub)
+    corners = low.triangles
+    pos = np.einsum("fkc,vk->fvc", low.positions[corners], bary)
+    uvs = np.einsum("fkc,vk->fvc", low.uvs[corners], bary)
+    nrm = np.einsum("fkc,vk->fvc", low.normals[corners], bary)
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    disp = (pos + amplitude * _wavy(uvs[..., 0], uvs[..., 1])[..., None] * nrm).reshape(-1, 3)
+    tris = (sub[None] + len(bary) * np.arange(len(corners))[:, None, None]).reshape(-1, 3)
+    _, inv = np.unique(np.round(disp, 6), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    welded = np.zeros((inv.max() + 1, 3))
+    welded[inv] = disp
+    return make_mesh(welded, inv[tris])
+
+
+def test_displacement_normals_match_baking_the_displaced_surface():
+    from nmbake.bake import displacement_normals
+    from nmbake.heightmap import NormalOptions, height_gradients
+
+    p, t, n, uv = uv_sphere(8, 16)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    w, h, amp = 128, 64, 0.05
+    u = (np.arange(w) + 0.5) / w
+    v = 1 - (np.arange(h) + 0.5) / h
+    heights = _wavy(u[None, :], v[:, None]).astype(np.float32)
+    baked = bake_normals(low, _displaced(low, amp, 16),
+                         options=BakeOptions(width=w, height=h, padding=0))
+    gx, gy, h01, _ = height_gradients(heights, options=NormalOptions(filter="central4"))
+    mine = displacement_normals((gx, gy), h01, low, height_range=amp, padding=0)
+    flat_slopes = displacement_normals((gx * 0, gy * 0), h01, low, height_range=amp, padding=0)
+    # away from the pole rings, whose UV mapping degenerates at the poles
+    mid = baked.covered & mine.covered & ~baked.missed
+    mid[:8] = mid[-8:] = False
+    err = angle_deg(mine.normals[mid], baked.normals[mid])
+    tilt = angle_deg(np.tile([0.0, 0.0, 1.0], (int(mid.sum()), 1)), baked.normals[mid])
+    assert tilt.mean() > 3  # the displacement really tilts the map
+    assert err.mean() < 0.25, err.mean()
+    assert np.percentile(err, 90) < 0.5
+    # the slope terms matter: dropping them is far off
+    assert angle_deg(flat_slopes.normals[mid], baked.normals[mid]).mean() > 5 * err.mean()
+
+
+def test_height2normal_with_mesh_cli(tmp_path, spheres):
+    from nmbake.io.images import write_image
+
+    low = spheres[0]
+    lo = write_mesh(tmp_path / "low.obj", make_mesh(low.positions, low.triangles,
+                                                    normals=low.normals, uvs=low.uvs))
+    u = (np.arange(64) + 0.5) / 64
+    v = 1 - (np.arange(32) + 0.5) / 32
+    hm = write_image(tmp_path / "h.png", np.floor(_wavy(u[None, :], v[:, None]) * 65535 + 0.5)
+                     .astype(np.uint16)[..., None])
+    out = tmp_path / "n.png"
+    res = run_nmbake("height2normal", hm, "--mesh", lo, "--height-range", "0.05", "-o", out)
+    assert res.returncode == 0, res.stderr
+    px, info = read_image(out)
+    assert px.shape == (32, 64, 3) and info.bits == 16
+    bad = run_nmbake("height2normal", hm, "--mesh", lo, "-o", tmp_path / "m.png")
+    assert bad.returncode == 2 and "--height-range" in bad.stderr

@@ -80,6 +80,10 @@ Examples:
 @click.option("--compression", type=click.IntRange(0, 9), default=None,
               help="PNG zlib level (default 1: fast; 9: smallest). 0 also turns off TIFF/EXR zip.")
 @click.option("--threads", type=click.IntRange(1, 256), default=None, help="Worker threads.")
+@click.option("--mesh", "mesh_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None,
+              help="Displace this mesh (UVs) by the heights along its normals and write the "
+                   "normals of that surface in its frames (needs --height-range).")
 def height2normal_command(height: Path, output: Path, **kw: Any) -> Step:
     """Turn a height map into a tangent-space normal map (n = (-S dh/dx, S dh/dy, 1))."""
     scales = parse_scales(kw.pop("scales"))
@@ -91,7 +95,13 @@ def height2normal_command(height: Path, output: Path, **kw: Any) -> Step:
         signed=kw["signed"], dither=kw["dither"], compat=kw["compat"], threads=kw["threads"],
     )
 
+    mesh_path = kw["mesh_path"]
+
     def step(asset: Asset) -> Asset:
+        if mesh_path is not None:
+            return run_displacement(asset, height, output, mesh_path, options=options,
+                                    bits=bits, channel=kw["channel"],
+                                    compression=kw["compression"])
         return run_height2normal(
             asset, height, output, options=options, bits=bits, channel=kw["channel"],
             alpha=kw["alpha"], compression=kw["compression"],
@@ -165,3 +175,68 @@ def run_height2normal(
         f"filter {report['filter']}, {out_bits} bit, {report['convention']}, "
         f"max tilt {report['max_tilt_deg']:.1f} deg, {report['seconds']:.2f} s)")
     return asset.with_report(report, normal_map=nm)
+
+
+def run_displacement(
+    asset: Asset,
+    height_path: Path,
+    output: Path,
+    mesh_path: Path,
+    *,
+    options: dict[str, Any],
+    bits: int | None,
+    channel: str,
+    compression: int | None,
+) -> Asset:
+    """Heights displacing a mesh: the normals its displaced surface would bake to."""
+    import numpy as np
+
+    from nmbake.bake import displacement_normals
+    from nmbake.encoding import encode_normals
+    from nmbake.errors import InputError, OptionError
+    from nmbake.heightmap import height_gradients, select_height
+    from nmbake.io.images import check_image_output, output_bits, read_image, write_image
+    from nmbake.io.meshes import read_mesh
+    from nmbake.pipeline import NormalMap
+    from nmbake.tangents import mesh_with_tangents
+
+    t0 = time.perf_counter()
+    if options.get("height_range") is None or options.get("texture_size") is not None:
+        raise OptionError("with --mesh, give --height-range H (world units of the full height "
+                          "range) and no --texture-size: the mesh gives the texel size")
+    if options.get("compat"):
+        raise OptionError("--compat does not combine with --mesh")
+    pixels, info = read_image(height_path)
+    source_bits = 32 if info.is_float else info.bits
+    out_bits = output_bits(output, bits, source_bits)
+    check_image_output(output, out_bits)
+    mesh = read_mesh(mesh_path)
+    if mesh.uvs is None:
+        raise InputError(f"{mesh_path}: the mesh has no UVs; run `nmbake unwrap {mesh_path}` "
+                         "first")
+    if mesh.tangents is None:
+        mesh, _ = mesh_with_tangents(mesh)
+    h_range = float(options["height_range"])
+    opts = NormalOptions(**{**options, "height_range": None, "texture_size": None})
+    try:
+        gx, gy, h01, rep = height_gradients(select_height(pixels, channel=channel),
+                                            options=opts, input_bits=source_bits)
+    except InputError as exc:
+        raise InputError(f"{height_path}: {exc}") from None
+    result = displacement_normals((gx, gy), h01, mesh, height_range=h_range)
+    convention = options.get("convention") or "opengl"
+    ext = output.suffix.lower()
+    px = encode_normals(result.normals, bits=32 if ext == ".exr" else out_bits,
+                        convention=convention)
+    if ext == ".exr" and out_bits == 16:
+        px = px.astype(np.float16)
+    write_image(output, px, inputs=[height_path, mesh_path], compression=compression)
+    report = {"step": "height2normal", "mode": "displacement", "input": height_path,
+              "mesh": mesh_path, "output": output, "filter": rep["filter"],
+              "edges": rep["edges"], "convention": convention, "bits": out_bits,
+              **result.report, "seconds": round(time.perf_counter() - t0, 4)}
+    say(f"height2normal: {height_path} on {mesh_path} -> {output} (displacement "
+        f"{h_range:g} units, filter {rep['filter']}, {result.report['texels_covered']} "
+        f"texels, {report['seconds']:.2f} s)")
+    nm = NormalMap(pixels=px, bits=out_bits, convention=convention, path=output)
+    return asset.with_report(report, normal_map=nm, mesh=mesh, mesh_path=mesh_path)
