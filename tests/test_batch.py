@@ -1,0 +1,273 @@
+"""``nmbake batch``: skip logic, failure isolation, interruption, manifest errors, Dask."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import run_nmbake
+
+from nmbake import batch
+from nmbake.errors import InputError, OptionError
+from nmbake.io.images import read_image, write_image
+
+GLOB_WORDS = ["--", "height2normal", "{path}", "-o", "{dir}/{stem}_n.png"]
+
+
+def make_heights(folder: Path, names: list[str], size: int = 64) -> list[Path]:
+    rng = np.random.default_rng(len(names))
+    paths = []
+    for name in names:
+        p = folder / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write_image(p, (rng.random((size, size, 1)) * 255).astype(np.uint8))
+        paths.append(p)
+    return paths
+
+
+def summary_of(proc: subprocess.CompletedProcess[str]) -> dict:
+    return json.loads(proc.stdout)["steps"][0]
+
+
+def statuses(summary: dict) -> dict[str, str]:
+    return {r["name"]: r["status"] for r in summary["results"]}
+
+
+def temporaries(folder: Path) -> list[Path]:
+    return [p for p in folder.rglob(".*") if ".tmp" in p.name]
+
+
+def batch_env(**hooks: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop(batch.TEST_ENV, None)
+    if hooks:
+        env[batch.TEST_ENV] = ",".join(f"{k}={v}" for k, v in hooks.items())
+    return env
+
+
+def test_glob_skip_touch_force(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["a/one_h.png", "a/two_h.png", "b/three_h.png"])
+    args = ["--json", "batch", "--jobs", "2", "--glob", "**/*_h.png", *GLOB_WORDS]
+    first = run_nmbake(*args, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    s = summary_of(first)
+    assert (s["jobs"], s["done"], s["skipped"], s["failed"]) == (3, 3, 0, 0)
+    assert (tmp_path / "a" / "one_h_n.png").is_file()
+    assert (tmp_path / "a" / batch.STATE_NAME).is_file()
+
+    again = summary_of(run_nmbake(*args, cwd=tmp_path))
+    assert (again["done"], again["skipped"]) == (0, 3)  # the outputs are not matched as inputs
+
+    # Touch one input: only its job reruns.
+    os.utime(tmp_path / "a" / "two_h.png")  # now: after its output was written
+    touched = summary_of(run_nmbake(*args, cwd=tmp_path))
+    assert statuses(touched) == {"a/one_h.png": "skipped", "a/two_h.png": "done",
+                                 "b/three_h.png": "skipped"}
+
+    # A deleted output reruns its job; --force reruns all.
+    (tmp_path / "b" / "three_h_n.png").unlink()
+    assert statuses(summary_of(run_nmbake(*args, cwd=tmp_path)))["b/three_h.png"] == "done"
+    forced = summary_of(run_nmbake(*args[:2], "--force", *args[2:], cwd=tmp_path))
+    assert forced["done"] == 3
+
+
+def test_manifest_parameters_change_reruns(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["h1.png", "h2.png"])
+    manifest = tmp_path / "jobs.toml"
+
+    def write(strength: float) -> None:
+        manifest.write_text(
+            "[[jobs]]\n"
+            f'chain = "height2normal h1.png -o n1.png --strength {strength}"\n'
+            "[[jobs]]\n"
+            'name = "second"\n'
+            'chain = ["height2normal", "h2.png", "-o", "out/n2.png", "validate"]\n')
+
+    write(1.0)
+    # Run from another folder: paths are relative to the manifest.
+    first = run_nmbake("--json", "batch", manifest, "--jobs", "1", cwd=tmp_path.parent)
+    assert first.returncode == 0, first.stderr
+    assert summary_of(first)["done"] == 2
+    assert (tmp_path / "out" / "n2.png").is_file()  # the batch made the output folder
+    write(2.0)
+    second = summary_of(run_nmbake("--json", "batch", manifest, cwd=tmp_path))
+    assert statuses(second) == {"h1.png": "done", "second": "skipped"}
+
+
+def test_failure_isolation(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["g1_h.png", "g2_h.png", "crashme_h.png", "g3_h.png", "g4_h.png"])
+    (tmp_path / "corrupt_h.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
+    proc = subprocess.run(
+        [sys.executable, "-m", "nmbake", "--json", "batch", "--jobs", "2", "--glob", "*_h.png",
+         *GLOB_WORDS], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        env=batch_env(abort="crashme"))
+    assert proc.returncode == 3, proc.stderr
+    s = summary_of(proc)
+    assert (s["done"], s["failed"]) == (4, 2)
+    for name in ("g1", "g2", "g3", "g4"):
+        read_image(tmp_path / f"{name}_h_n.png")  # every good job finished, whole
+    reasons = {r["name"]: r.get("reason", "") for r in s["results"]}
+    assert "SIGABRT" in reasons["crashme_h.png"]
+    assert "not a readable image" in reasons["corrupt_h.png"]
+    assert not (tmp_path / "crashme_h_n.png").exists()
+    assert not temporaries(tmp_path)
+
+
+def test_timeout_fails_the_job_only(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["t_h.png"])
+    proc = subprocess.run(
+        [sys.executable, "-m", "nmbake", "batch", "--timeout", "0.5", "--glob", "*_h.png",
+         *GLOB_WORDS], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        env=batch_env(sleep="20"))
+    assert proc.returncode == 3
+    assert "timed out after 0.5 s" in proc.stdout
+    assert "1 failed" in proc.stdout
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupt_leaves_no_partial_files_and_rerun_finishes(tmp_path: Path,
+                                                              signum: int) -> None:
+    names = [f"i{k}_h.png" for k in range(6)]
+    make_heights(tmp_path, names)
+    cmd = [sys.executable, "-m", "nmbake", "--json", "batch", "--jobs", "2", "--glob", "*_h.png",
+           *GLOB_WORDS]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=batch_env(slow_write="1.5"))
+    try:
+        deadline = time.monotonic() + 30
+        while not temporaries(tmp_path):  # a job is midway through writing its output
+            assert time.monotonic() < deadline and proc.poll() is None, "no job started"
+            time.sleep(0.02)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 128 + signum, err
+    s = json.loads(out)["steps"][0]
+    assert s["interrupted"] >= 1 and s["done"] < 6
+    assert not temporaries(tmp_path)
+    written = sorted(tmp_path.glob("*_n.png"))
+    for p in written:
+        read_image(p)  # whatever exists is whole
+    rerun = run_nmbake("--json", "batch", "--jobs", "2", "--glob", "*_h.png", *GLOB_WORDS,
+                       cwd=tmp_path)
+    assert rerun.returncode == 0, rerun.stderr
+    r = summary_of(rerun)
+    assert r["done"] + r["skipped"] == 6 and r["skipped"] == s["done"]
+    assert len(list(tmp_path.glob("*_n.png"))) == 6
+
+
+def test_manifest_errors_before_any_job(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["ok.png"])
+    manifest = tmp_path / "jobs.toml"
+    manifest.write_text(
+        '[[jobs]]\nchain = "height2normal ok.png -o ok_n.png"\n'
+        '[[jobs]]\nchain = "heigth2normal ok.png -o typo_n.png"\n'
+        '[[jobs]]\nchain = "height2normal missing.png -o m_n.png"\n')
+    proc = run_nmbake("batch", manifest, cwd=tmp_path)
+    assert proc.returncode == 2
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1 and "before any job ran" in err
+    assert "job 2" in err and "heigth2normal" in err and "missing.png" in err
+    assert not (tmp_path / "ok_n.png").exists()  # nothing ran
+
+    manifest.write_text('[[jobs]]\nchain = "height2normal missing.png -o m_n.png"\n')
+    only_missing = run_nmbake("batch", manifest, cwd=tmp_path)
+    assert only_missing.returncode == 3
+    assert "input" in only_missing.stderr and "missing.png" in only_missing.stderr
+
+
+def test_plan_rules(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["a.png"])
+    cwd = str(tmp_path)
+    (job,) = batch.plan([{"chain": "height2normal a.png -o n.png validate n.png --heatmap x.png",
+                          "cwd": cwd}])
+    assert job.inputs == (str(tmp_path / "a.png"),)  # n.png is made by the chain itself
+    assert job.outputs == (str(tmp_path / "n.png"), str(tmp_path / "x.png"))
+    with pytest.raises(OptionError, match="as job 1 does"):
+        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd}] * 2)
+    with pytest.raises(OptionError, match="no chain"):
+        batch.plan([{"cwd": cwd}])
+    with pytest.raises(OptionError, match="unknown key"):
+        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd, "chian": 1}])
+    with pytest.raises(OptionError, match="--strength"):
+        batch.plan([{"chain": "height2normal a.png -o n.png --strength lots", "cwd": cwd}])
+    with pytest.raises(OptionError, match="unknown placeholder"):
+        batch.expand_template(["{path}", "{base}"], "x.png")
+    with pytest.raises(InputError, match="no file matches"):
+        batch.jobs_from_glob("*.exr", ["height2normal", "{path}"], cwd=tmp_path)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"jobs": [')
+    with pytest.raises(OptionError, match="not valid JSON"):
+        batch.load_manifest(bad)
+    bad.write_text('[{"chain": "validate a.png"}]')
+    assert batch.load_manifest(bad)[0]["cwd"] == str(tmp_path)
+
+
+def test_exit_codes() -> None:
+    job = batch.Job(0, "j", ("validate",), "/")
+    s = batch.Summary([batch.Outcome(job, "done"), batch.Outcome(job, "skipped")], 1.0)
+    assert s.exit_code == 0
+    s.outcomes.append(batch.Outcome(job, "validation_failed"))
+    assert s.exit_code == 1
+    s.outcomes.append(batch.Outcome(job, "failed"))
+    assert s.exit_code == 3
+    s.interrupted_by = int(signal.SIGTERM)
+    assert s.exit_code == 143
+
+
+def test_cli_usage(tmp_path: Path) -> None:
+    help_ = run_nmbake("batch", "--help")
+    assert help_.returncode == 0 and "--glob" in help_.stdout and "Examples" in help_.stdout
+    assert run_nmbake("batch", cwd=tmp_path).returncode == 2
+    make_heights(tmp_path, ["d_h.png"])
+    dry = run_nmbake("batch", "--dry-run", "--glob", "*_h.png", *GLOB_WORDS, cwd=tmp_path)
+    assert dry.returncode == 0 and dry.stdout.startswith("run ")
+    assert not (tmp_path / "d_h_n.png").exists()
+
+
+def test_in_process_api(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["p_h.png", "q_h.png"])
+    jobs = batch.plan(batch.jobs_from_glob("*_h.png", GLOB_WORDS[1:], cwd=tmp_path))
+    seen = []
+    s = batch.run_batch(jobs, workers=1, log_dir=str(tmp_path / "logs"),
+                        on_outcome=lambda o, k, n: seen.append((o.status, k, n)))
+    assert s.exit_code == 0 and s.count("done") == 2
+    assert seen == [("done", 1, 2), ("done", 2, 2)]
+    assert len(list((tmp_path / "logs").glob("*.log"))) >= 2
+    assert batch.run_batch(jobs).count("skipped") == 2
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+def test_dask_local_cluster(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    make_heights(tmp_path, ["d1_h.png", "d2_h.png", "crashme_h.png", "d3_h.png"])
+    monkeypatch.setenv(batch.TEST_ENV, "abort=crashme")  # the cluster's workers inherit it
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        args = ["--json", "batch", "--scheduler", cluster.scheduler_address, "--glob",
+                "*_h.png", *GLOB_WORDS]
+        env = batch_env()
+        first = subprocess.run([sys.executable, "-m", "nmbake", *args], cwd=tmp_path,
+                               capture_output=True, text=True, timeout=120, env=env)
+        assert first.returncode == 3, first.stderr
+        s = summary_of(first)
+        assert (s["done"], s["failed"], s["workers"]) == (3, 1, 2)
+        crash = next(r for r in s["results"] if r["name"] == "crashme_h.png")
+        assert "SIGABRT" in crash["reason"]
+        again = subprocess.run([sys.executable, "-m", "nmbake", *args], cwd=tmp_path,
+                               capture_output=True, text=True, timeout=120, env=env)
+        st = statuses(summary_of(again))
+        assert [st[f"d{k}_h.png"] for k in (1, 2, 3)] == ["skipped"] * 3
+        assert st["crashme_h.png"] == "failed"
+    assert not temporaries(tmp_path)
