@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -422,10 +423,25 @@ def test_bad_options_are_usage_errors(ply, tmp_path):
 
 
 def test_worker_is_not_left_running(ply, tmp_path, monkeypatch):
+    import tempfile
+
     monkeypatch.setenv(FAULT_ENV, "sleep")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     s = sphere(1)
     with pytest.raises(Exception, match="timeout"):
         unwrap(s.vertices, s.faces, options=UnwrapOptions(timeout=0.5))
-    # The killed worker has been waited for: no zombie child left.
-    with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ico.ply"]  # job folder removed
+    # The killed worker is gone (the code waits for it after the kill, so no zombie either).
+    proc = Path("/proc")
+    if not proc.is_dir():
+        pytest.skip("needs /proc")
+    workers = []
+    for stat in proc.glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmd = (stat.parent / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(fields[1]) == os.getpid() and b"nmbake._xatlas_worker" in cmd:
+            workers.append(stat.parent.name)
+    assert workers == []
