@@ -229,8 +229,9 @@ def markdown_height2normal(res: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def chart_height2normal(res: dict[str, Any], path: Path) -> Path | None:
-    """Time per megapixel against RMS error, one point per filter and input depth."""
+def _chart(path: Path, title: str, xlabel: str, ylabel: str,
+           draw: Callable[[Any], None]) -> Path | None:
+    """A log-log speed/accuracy chart: ``draw(ax)`` plots; None where matplotlib is absent."""
     try:
         import matplotlib
 
@@ -238,27 +239,38 @@ def chart_height2normal(res: dict[str, Any], path: Path) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    acc = [r for r in res["accuracy"] if r["filter"] != "auto"]
-    lam = 8 if any(r["wavelength"] == 8 for r in acc) else acc[0]["wavelength"]
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for bits, marker in ((8, "o"), (16, "s")):
-        pts = [r for r in acc if r["wavelength"] == lam and r["input_bits"] == bits]
-        ax.scatter([r["ms_per_mpx"] for r in pts], [max(r["rms_deg"], 1e-4) for r in pts],
-                   marker=marker, label=f"{bits}-bit heights")
-        for r in pts:
-            ax.annotate(r["filter"], (r["ms_per_mpx"], max(r["rms_deg"], 1e-4)),
-                        textcoords="offset points", xytext=(4, 3), fontsize=8)
+    draw(ax)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("time per megapixel (ms, 16-bit in, 8-bit out)")
-    ax.set_ylabel(f"RMS normal error (degrees), wavelengths >= {lam:g} texels")
-    ax.set_title("height2normal: speed against accuracy")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def chart_height2normal(res: dict[str, Any], path: Path) -> Path | None:
+    """Time per megapixel against RMS error, one point per filter and input depth."""
+    acc = [r for r in res["accuracy"] if r["filter"] != "auto"]
+    lam = 8 if any(r["wavelength"] == 8 for r in acc) else acc[0]["wavelength"]
+
+    def draw(ax: Any) -> None:
+        for bits, marker in ((8, "o"), (16, "s")):
+            pts = [r for r in acc if r["wavelength"] == lam and r["input_bits"] == bits]
+            ax.scatter([r["ms_per_mpx"] for r in pts], [max(r["rms_deg"], 1e-4) for r in pts],
+                       marker=marker, label=f"{bits}-bit heights")
+            for r in pts:
+                ax.annotate(r["filter"], (r["ms_per_mpx"], max(r["rms_deg"], 1e-4)),
+                            textcoords="offset points", xytext=(4, 3), fontsize=8)
+
+    return _chart(path, "height2normal: speed against accuracy",
+                  "time per megapixel (ms, 16-bit in, 8-bit out)",
+                  f"RMS normal error (degrees), wavelengths >= {lam:g} texels", draw)
 
 
 def _h2n_cell(fn: Callable[[], tuple[np.ndarray, dict[str, Any]]],
@@ -579,39 +591,27 @@ def markdown_tangents(res: dict[str, Any]) -> str:
 
 
 def chart_tangents(res: dict[str, Any], path: Path) -> Path | None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
+    """Time per million triangles against the RMS angle to the analytic dP/du."""
     acc = res["accuracy"]
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for m in dict.fromkeys(r["method"] for r in acc):
-        rs = [r for r in acc if r["method"] == m]
-        ax.plot([r["seconds_per_mtri"] for r in rs], [max(r["rms_deg"], 1e-5) for r in rs],
-                "o-", label=m)
-        for r in rs:
-            ax.annotate(f"{r['quads_around']}", (r["seconds_per_mtri"], max(r["rms_deg"], 1e-5)),
-                        textcoords="offset points", xytext=(4, 3), fontsize=7)
-    ref = res.get("reference") or []
-    for r in ref:
-        t = next(x["seconds_per_mtri"] for x in acc if x["method"] == r["method"])
-        ax.scatter([t], [max(r["mean_deg"], 1e-5)], marker="x", color="k")
-        ax.annotate(f"{r['method']} vs C reference (mean)", (t, max(r["mean_deg"], 1e-5)),
-                    textcoords="offset points", xytext=(4, -10), fontsize=7)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("seconds per million triangles (computation)")
-    ax.set_ylabel("RMS angle to the analytic dP/du (degrees); labels: quads around")
-    ax.set_title("tangents: speed against accuracy")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+
+    def draw(ax: Any) -> None:
+        for m in dict.fromkeys(r["method"] for r in acc):
+            rs = [r for r in acc if r["method"] == m]
+            ax.plot([r["seconds_per_mtri"] for r in rs], [max(r["rms_deg"], 1e-5) for r in rs],
+                    "o-", label=m)
+            for r in rs:
+                ax.annotate(f"{r['quads_around']}",
+                            (r["seconds_per_mtri"], max(r["rms_deg"], 1e-5)),
+                            textcoords="offset points", xytext=(4, 3), fontsize=7)
+        for r in res.get("reference") or []:
+            t = next(x["seconds_per_mtri"] for x in acc if x["method"] == r["method"])
+            ax.scatter([t], [max(r["mean_deg"], 1e-5)], marker="x", color="k")
+            ax.annotate(f"{r['method']} vs C reference (mean)", (t, max(r["mean_deg"], 1e-5)),
+                        textcoords="offset points", xytext=(4, -10), fontsize=7)
+
+    return _chart(path, "tangents: speed against accuracy",
+                  "seconds per million triangles (computation)",
+                  "RMS angle to the analytic dP/du (degrees); labels: quads around", draw)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -739,29 +739,15 @@ def markdown_bake(res: dict[str, Any]) -> str:
 
 
 def chart_bake(res: dict[str, Any], path: Path) -> Path | None:
-    try:
-        import matplotlib
+    """Bake time per megatexel against the mean angle to the analytic normal."""
+    def draw(ax: Any) -> None:
+        for proj in ("averaged", "hard"):
+            rs = [r for r in res["accuracy"] if r["projection"] == proj]
+            ax.plot([r["ms_per_mtexel"] for r in rs], [max(r["mean_deg"], 1e-5) for r in rs],
+                    "o-", label=f"{proj} projection")
+            for r in rs:
+                ax.annotate(f"{r['samples']} spp", (r["ms_per_mtexel"], max(r["mean_deg"], 1e-5)),
+                            textcoords="offset points", xytext=(4, 3), fontsize=8)
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for proj in ("averaged", "hard"):
-        rs = [r for r in res["accuracy"] if r["projection"] == proj]
-        ax.plot([r["ms_per_mtexel"] for r in rs], [max(r["mean_deg"], 1e-5) for r in rs], "o-",
-                label=f"{proj} projection")
-        for r in rs:
-            ax.annotate(f"{r['samples']} spp", (r["ms_per_mtexel"], max(r["mean_deg"], 1e-5)),
-                        textcoords="offset points", xytext=(4, 3), fontsize=8)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("bake time per megatexel (ms)")
-    ax.set_ylabel("mean angle to the analytic normal (degrees)")
-    ax.set_title("bake: speed against accuracy")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _chart(path, "bake: speed against accuracy", "bake time per megatexel (ms)",
+                  "mean angle to the analytic normal (degrees)", draw)

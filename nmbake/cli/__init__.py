@@ -60,6 +60,22 @@ def progress(label: str, total: int) -> Iterator[Callable[[int], None] | None]:
         yield bar.update
 
 
+def input_mesh(asset: Any, path: Any, command: str, usage: str) -> tuple[Any, Any]:
+    """The mesh a command works on: read from ``path``, else the chain's; and its name.
+
+    ``usage`` completes the error when there is neither (``nmbake tangents MESH -o OUT.glb``).
+    """
+    from nmbake.errors import InputError
+    from nmbake.io.meshes import read_mesh
+
+    if path is not None:
+        return read_mesh(path), path
+    if asset.mesh is not None:
+        return asset.mesh, asset.mesh_path
+    raise InputError(f"{command}: no mesh; give one ({usage}) or put a command that makes one "
+                     "before it")
+
+
 def say(message: str) -> None:
     """Print a human-readable line (to stdout), unless --quiet or --json."""
     s = settings()

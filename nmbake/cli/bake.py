@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from nmbake.cli import cli, progress, say
+from nmbake.cli import cli, input_mesh, progress, say
 from nmbake.pipeline import Asset, Step
 
 from nmbake.bake import PROJECTIONS, SPACES, BakeOptions  # noqa: E402  isort: skip
@@ -114,14 +114,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
     check_image_output(output, out_bits)
     if miss_mask is not None:
         check_image_output(miss_mask, 8)
-    if low_path is not None:
-        low = read_mesh(low_path)
-        low_name: Any = low_path
-    elif asset.mesh is not None:
-        low, low_name = asset.mesh, asset.mesh_path or "the chain's mesh"
-    else:
-        raise InputError("bake: no low mesh; give --low LOW or put `tangents` (or `unwrap`) "
-                         "before `bake` in the chain")
+    low, low_name = input_mesh(asset, low_path, "bake", "--low LOW")
+    low_name = low_name or "the chain's mesh"
     if low.uvs is None:
         raise InputError(f"{low_name}: the low mesh has no UVs; run `nmbake unwrap "
                          f"{low_name} tangents bake ...` first")

@@ -10,7 +10,14 @@ import click
 from nmbake.cli import cli, say
 from nmbake.pipeline import Asset, Step
 
-TASKS = ("height2normal", "tangents", "bake", "all")
+# task: (runner, markdown, chart, stability table), names in nmbake.bench
+TASK_TABLE = (
+    ("height2normal", "run_height2normal", "markdown_height2normal", "chart_height2normal",
+     "h2n_stability"),
+    ("tangents", "run_tangents", "markdown_tangents", "chart_tangents", "tan_stability"),
+    ("bake", "run_bake", "markdown_bake", "chart_bake", None),
+)
+TASKS = (*(t[0] for t in TASK_TABLE), "all")
 
 
 @cli.command(
@@ -42,33 +49,20 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
         md = ["# nmbake bench", "", f"Machine: {results['machine']}", ""]
         charts = []
         stability: list[str] = []
-        if task in ("height2normal", "all"):
-            res = bench.run_height2normal(quick=quick, size=size, progress=say)
-            results["height2normal"] = res
-            md.append(bench.markdown_height2normal(res))
-            chart = bench.chart_height2normal(res, outdir / "speed_accuracy_height2normal.png")
-            if chart:
-                charts.append(chart)
-            say("height2normal stability")
-            stability.append(bench.markdown_stability(
-                "height2normal (filter by failure case)", bench.h2n_stability()))
-        if task in ("tangents", "all"):
-            res = bench.run_tangents(quick=quick, progress=say)
-            results["tangents"] = res
-            md.append(bench.markdown_tangents(res))
-            chart = bench.chart_tangents(res, outdir / "speed_accuracy_tangents.png")
-            if chart:
-                charts.append(chart)
-            say("tangents stability")
-            stability.append(bench.markdown_stability(
-                "tangents (method by failure case)", bench.tan_stability()))
-        if task in ("bake", "all"):
-            res = bench.run_bake(quick=quick, progress=say)
-            results["bake"] = res
-            md.append(bench.markdown_bake(res))
-            chart = bench.chart_bake(res, outdir / "speed_accuracy_bake.png")
-            if chart:
-                charts.append(chart)
+        for name, run, markdown, chart, stable in TASK_TABLE:
+            if task not in (name, "all"):
+                continue
+            kw = {"size": size} if name == "height2normal" else {}
+            res = getattr(bench, run)(quick=quick, progress=say, **kw)
+            results[name] = res
+            md.append(getattr(bench, markdown)(res))
+            made = getattr(bench, chart)(res, outdir / f"speed_accuracy_{name}.png")
+            if made:
+                charts.append(made)
+            if stable:
+                say(f"{name} stability")
+                stability.append(bench.markdown_stability(
+                    f"{name} (method by failure case)", getattr(bench, stable)()))
         (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")
         (outdir / "results.md").write_text("\n".join(md))
         (outdir / "stability.md").write_text(

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from nmbake.cli import cli, say
+from nmbake.cli import cli, input_mesh, say
 from nmbake.pipeline import Asset, Step
 
 # Light constants only (the module itself imports numpy, which the CLI needs anyway).
@@ -47,7 +47,7 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
                  method: str) -> Asset:
     """Read (or take the chain's mesh), compute frames, write, report."""
     from nmbake.errors import InputError
-    from nmbake.io.meshes import read_mesh, write_mesh
+    from nmbake.io.meshes import write_mesh
     from nmbake.tangents import mesh_with_tangents
 
     t0 = time.perf_counter()
@@ -56,15 +56,7 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
 
         kind = output.suffix.lower()[1:].upper() or "a file without an extension"
         raise OutputError(f"{output}: {kind} cannot hold tangents; write .glb, .gltf or .npz")
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        source = mesh_path
-    elif asset.mesh is not None:
-        mesh = asset.mesh
-        source = asset.mesh_path
-    else:
-        raise InputError("tangents: no mesh; give one (nmbake tangents MESH -o OUT.glb) or "
-                         "put a command that makes one before it")
+    mesh, source = input_mesh(asset, mesh_path, "tangents", "nmbake tangents MESH -o OUT.glb")
     name = source if source is not None else "mesh"
     if mesh.uvs is None:
         raise InputError(f"{name}: the mesh has no UVs, so it has no tangent frames; run "
