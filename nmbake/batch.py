@@ -654,11 +654,14 @@ class Slot:
 
     def terminate(self, reason: str, grace: float = GRACE_S) -> None:
         """Ask the worker to stop (SIGTERM), and kill it after ``grace`` seconds."""
+        at = time.perf_counter() + grace
         if self.kill_at is None:
             self.kill_reason = reason
-            self.kill_at = time.perf_counter() + grace
+            self.kill_at = at
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(signal.SIGTERM)
+        else:  # a second, more urgent request (a second Ctrl-C) shortens the grace
+            self.kill_at = min(self.kill_at, at)
 
     def enforce(self) -> None:
         if self.kill_at is not None and time.perf_counter() >= self.kill_at and \
@@ -832,7 +835,8 @@ def run_batch(jobs: Sequence[Job], *, workers: int | None = None, force: bool = 
     """Run ``jobs`` (from :func:`plan`): skip the current ones, run the rest, summarise.
 
     ``workers`` defaults to all cores; ``threads`` (each job's share of the cores, given to
-    commands with a ``--threads``/``--processes`` option) to cores // workers. ``on_outcome`` is
+    commands with a ``--threads``/``--processes`` option) to cores // workers, and to 1 on a
+    Dask cluster (where each worker thread runs a job). ``on_outcome`` is
     called with each outcome and the counts finished and total, as they come.
     """
     t0 = time.perf_counter()
@@ -1017,6 +1021,8 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
         slot = _local.slot = Slot(logs)
     while not slot.ready:
         ready, _, _ = select.select([slot.fd], [], [], 1.0)
+        if not ready and time.perf_counter() - slot.started > 120:
+            slot.terminate("did not start", grace=0.0)
         if ready:
             for msg in slot.read():
                 slot.ready = slot.ready or bool(msg.get("ready"))
@@ -1032,7 +1038,7 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
         event = Event(stop_event)
         if event.is_set():
             return {"status": "not_started", "code": 0, "reason": "interrupted"}
-    threads = payload.get("threads") or max(1, default_jobs() // _dask_threads())
+    threads = payload.get("threads") or 1
     job = Job(index=payload["id"], name=str(payload.get("name", payload["id"])),
               words=tuple(payload["words"]), cwd=payload["cwd"],
               outputs=tuple(payload.get("outputs", ())), timeout=payload.get("timeout"))
@@ -1073,14 +1079,6 @@ def run_job_isolated(payload: dict[str, Any], stop_event: str | None = None,
                 os.unlink(log)
 
 
-def _dask_threads() -> int:
-    with contextlib.suppress(Exception):
-        from distributed import get_worker
-
-        return max(1, int(get_worker().state.nthreads))
-    return 1
-
-
 def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
               keep_logs: bool, finish: Callable[[Outcome], None], stopper: _Stopper,
               state: State) -> int:
@@ -1099,7 +1097,7 @@ def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
     tag = uuid.uuid4().hex[:12]
     stop_name = f"nmbake-batch-stop-{tag}"
     try:
-        n = len(client.scheduler_info().get("workers", {}))
+        n = len(client.nthreads())
         futures = {}
         for job in todo:
             fut = client.submit(run_job_isolated, job.payload(threads), stop_name,
