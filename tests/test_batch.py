@@ -271,3 +271,34 @@ def test_dask_local_cluster(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> 
         assert [st[f"d{k}_h.png"] for k in (1, 2, 3)] == ["skipped"] * 3
         assert st["crashme_h.png"] == "failed"
     assert not temporaries(tmp_path)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+def test_dask_interrupt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    make_heights(tmp_path, [f"s{k}_h.png" for k in range(4)])
+    monkeypatch.setenv(batch.TEST_ENV, "slow_write=1.5")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        cmd = [sys.executable, "-m", "nmbake", "--json", "batch", "--scheduler",
+               cluster.scheduler_address, "--glob", "*_h.png", *GLOB_WORDS]
+        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=batch_env())
+        try:
+            deadline = time.monotonic() + 30
+            while not temporaries(tmp_path):
+                assert time.monotonic() < deadline and proc.poll() is None, "no job started"
+                time.sleep(0.02)
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 143, err
+        s = json.loads(out)["steps"][0]
+        assert s["done"] < 4 and s["interrupted"] + s["not_started"] >= 1
+        assert not temporaries(tmp_path)
+    rerun = run_nmbake("--json", "batch", "--glob", "*_h.png", *GLOB_WORDS, cwd=tmp_path)
+    assert rerun.returncode == 0 and summary_of(rerun)["done"] == 4 - s["done"]
