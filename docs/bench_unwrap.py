@@ -89,6 +89,7 @@ def overhead(args: argparse.Namespace) -> None:
         direct_fixed = xatlas_direct(pos, tri, nrm, opts, tpu)
         direct_free = xatlas_direct(pos, tri, nrm, opts, 0.0)
         rows.append((full.report, fixed.report, direct_fixed, direct_free))
+    # Best of the repeats, each measurement on its own (the machine is shared).
     best = [min(rows, key=lambda r, k=k: r[k]["seconds"])[k] for k in range(4)]
     full, fixed, dfix, dfree = best
     print(json.dumps({
@@ -103,6 +104,15 @@ def overhead(args: argparse.Namespace) -> None:
         "wrapper_exact_repacks": full["fit_repacks"],
         "overhead_exact": round(full["seconds"] / dfree["seconds"] - 1, 4),
         "wrapper_size": [full["atlas_width"], full["atlas_height"]],
+        # Within one run (immune to the machine's load changing between runs): everything the
+        # wrapper does besides its first xatlas generate() (the call a direct user makes).
+        "in_run_first_generate_s": full["chart_seconds"],
+        "in_run_extra_s": round(full["seconds"] - full["chart_seconds"], 3),
+        "in_run_overhead_exact": round((full["seconds"] - full["chart_seconds"])
+                                       / full["chart_seconds"], 4),
+        "in_run_overhead_fixed_tpu": round((fixed["seconds"] - fixed["chart_seconds"])
+                                           / fixed["chart_seconds"], 4),
+        "repack_s": round(sum(t["seconds"] for t in full["fit_tries"]), 3),
         "breakdown_fixed": {k: fixed[k] for k in ("clean_seconds", "worker_seconds",
                                                   "xatlas_seconds", "map_seconds")},
     }), flush=True)
