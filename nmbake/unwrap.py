@@ -394,20 +394,6 @@ def _run_worker(proc: subprocess.Popen[bytes], folder: Path, timeout: float, dea
     return info, out
 
 
-def _chart_count(n_vertices: int, triangles: npt.NDArray[np.int64]) -> int:
-    """Connected components of faces linked by shared (output) vertices."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    if not len(triangles):
-        return 0
-    a = np.concatenate([triangles[:, 0], triangles[:, 1]])
-    b = np.concatenate([triangles[:, 1], triangles[:, 2]])
-    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n_vertices, n_vertices))
-    _, labels = connected_components(g, directed=False)
-    return int(len(np.unique(labels[triangles[:, 0]])))
-
-
 def distortion(positions: npt.ArrayLike, uvs: npt.ArrayLike, triangles: npt.ArrayLike
                ) -> dict[str, float | None]:
     """Area stretch and angle distortion of the uv map against the 3D surface.
@@ -617,7 +603,7 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "vertices_in": int(len(pos)), "vertices_out": int(len(out_vertex)),
         "removed": cl.removed,
         "chunks": len(chunks),
-        "charts": _chart_count(len(out_vertex), out_tri),
+        "charts": int(info["charts"]),
         "atlas_width": int(info["width"]), "atlas_height": int(info["height"]),
         "padding": options.padding,
         "texels_per_unit": round(float(info["texels_per_unit"]), 4),
@@ -632,6 +618,7 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "xatlas_first_size": [info["xatlas_width"], info["xatlas_height"]],
         **distortion(pos[out_vertex], uvs, out_tri),
         "clean_seconds": round(t_clean, 4),
+        "prepare_seconds": round(t_prep, 4),
         "xatlas_seconds": round(float(info["xatlas_seconds"]), 4),
         "worker_seconds": round(t_worker, 4),
     }
