@@ -302,3 +302,19 @@ def test_dask_interrupt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
         assert not temporaries(tmp_path)
     rerun = run_nmbake("--json", "batch", "--glob", "*_h.png", *GLOB_WORDS, cwd=tmp_path)
     assert rerun.returncode == 0 and summary_of(rerun)["done"] == 4 - s["done"]
+
+
+def test_validation_failure_exits_1_and_is_not_recorded(tmp_path: Path) -> None:
+    make_heights(tmp_path, ["v_h.png"])
+    noise = (np.random.default_rng(1).random((64, 64, 3)) * 255).astype(np.uint8)
+    write_image(tmp_path / "noise.png", noise)  # not a tangent-space normal map
+    manifest = tmp_path / "jobs.json"
+    manifest.write_text(json.dumps({"jobs": [
+        {"chain": "height2normal v_h.png -o v_n.png validate"},
+        {"name": "noise", "chain": "validate noise.png --heatmap noise_fail.png"}]}))
+    first = run_nmbake("--json", "batch", manifest, cwd=tmp_path)
+    assert first.returncode == 1, first.stderr
+    st = statuses(summary_of(first))
+    assert st == {"v_h.png": "done", "noise": "validation_failed"}
+    again = statuses(summary_of(run_nmbake("--json", "batch", manifest, cwd=tmp_path)))
+    assert again == {"v_h.png": "skipped", "noise": "validation_failed"}
