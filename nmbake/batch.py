@@ -292,6 +292,8 @@ def plan(raw_jobs: Iterable[dict[str, Any]], *, source: str = "batch") -> list[J
                 raise OptionError("no chain; give the words of a chain, e.g. "
                                   "chain = \"height2normal h.png -o n.png\"")
             words = shlex.split(chain) if isinstance(chain, str) else _strings(chain, "chain")
+            if "--help" in words or "-h" in words:
+                raise OptionError("--help in a job's words; run `nmbake COMMAND --help` alone")
             cwd = str(item.get("cwd") or os.getcwd())
             try:
                 inputs, outputs = chain_paths(words, cwd)
