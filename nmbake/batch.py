@@ -660,24 +660,33 @@ class Slot:
         if self.kill_at is None:
             self.kill_reason = reason
             self.kill_at = at
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(signal.SIGTERM)
+            self._signal_group(signal.SIGTERM)
         else:  # a second, more urgent request (a second Ctrl-C) shortens the grace
             self.kill_at = min(self.kill_at, at)
 
+    def _signal_group(self, signum: int) -> None:
+        """Signal the worker and the processes its job started (the worker's process group).
+
+        The group id outlives the worker while any member does (the kernel does not reuse a
+        pid that names a live group), so this also reaches a dead worker's leftover children.
+        """
+        try:
+            os.killpg(self.proc.pid, signum)
+        except (ProcessLookupError, PermissionError):
+            if self.proc.returncode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    self.proc.send_signal(signum)
+
     def enforce(self) -> None:
-        if self.kill_at is not None and time.perf_counter() >= self.kill_at and \
-                self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.kill()
+        if self.kill_at is not None and time.perf_counter() >= self.kill_at:
+            self._signal_group(signal.SIGKILL)
 
     def reap(self) -> int | None:
-        """Wait for the dead process; close its pipes; its return code."""
+        """Wait for the exiting worker, kill what its job left running, close its pipes."""
         with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.wait(timeout=GRACE_S)
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+            self.proc.wait(timeout=GRACE_S if self.kill_at is None else 0.5)
+        self._signal_group(signal.SIGKILL)
+        self.proc.wait()
         for f in (self.proc.stdin, self.proc.stdout):
             with contextlib.suppress(OSError):
                 if f is not None:
