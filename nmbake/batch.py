@@ -1109,6 +1109,9 @@ def _run_dask(todo: Sequence[Job], address: str, threads: int | None, logs: str,
     stop_name = f"nmbake-batch-stop-{tag}"
     try:
         n = len(client.nthreads())
+        if n == 0:
+            sys.stderr.write(f"nmbake: batch: {address} has no workers yet; the jobs wait "
+                             "until one joins (dask worker " + address + ")\n")
         futures = {}
         for job in todo:
             fut = client.submit(run_job_isolated, job.payload(threads), stop_name,
