@@ -85,10 +85,11 @@ class UnwrapOptions:
     # Chart-growing iterations; more can lower distortion, at a cost (xatlas default 1).
     bilinear: bool = True
     # Leave a texel around charts for bilinear filtering (xatlas default), on top of padding.
-    chunk_triangles: int = 40_000
+    chunk_triangles: int = 20_000
     # Parts with more faces are split into spatial clusters charted separately: xatlas's time
-    # grows faster than linearly (20k triangles: about 3 s; 80k: up to minutes) and it crashed
-    # on clean 82k- and 1.3M-triangle icospheres in one piece. 0 = never split.
+    # grows faster than linearly (a 300k-triangle scan: 85 s in 40k clusters, 48 s in 20k
+    # ones) and it crashed on clean 82k- and 1.3M-triangle icospheres in one piece.
+    # 0 = one xatlas call, never split.
     max_flat_angle: float = 45.0
     # Cut a cluster while a region of nearly coplanar neighbours (under 0.81 degrees, which
     # xatlas charts as one piece however far it turns) bends by more than this many degrees:
