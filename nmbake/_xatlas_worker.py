@@ -234,8 +234,26 @@ def run(folder: Path) -> dict[str, Any]:
     return info
 
 
+def _die_with_parent() -> None:
+    """On Linux, have the kernel kill this process when the parent dies (even by SIGKILL)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the call
+        os._exit(1)
+
+
 def main() -> int:
     """Wait for the job folder on stdin, run it, exit 0 (or 3 with ``error.txt``)."""
+    _die_with_parent()
     line = sys.stdin.readline().strip()
     if not line:
         return 2
