@@ -89,8 +89,10 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     t = chart_uv[tri]
     signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
               - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
-    per_chart = np.bincount(chart[tri[:, 0]], weights=signed, minlength=int(chart.max()) + 1)
-    flip = per_chart[chart] < 0
+    has = chart[tri[:, 0]] >= 0
+    per_chart = np.bincount(chart[tri[has, 0]], weights=signed[has],
+                            minlength=int(chart.max()) + 1)
+    flip = (chart >= 0) & (per_chart[np.maximum(chart, 0)] < 0)
     chart_uv[flip, 0] *= -1
     info["mirrored_charts_fixed"] = int((per_chart < 0).sum())
     chart_uv = chart_uv.astype(np.float32)
@@ -200,9 +202,11 @@ def run(folder: Path) -> dict[str, Any]:
     # Chart ids, unique over all meshes (xatlas numbers charts per mesh).
     charts, base = [], 0
     for i in range(len(job["chunks"])):
-        cid = atlas.get_mesh_vertex_assignment(i)[1].astype(np.int64) + base
+        raw = atlas.get_mesh_vertex_assignment(i)[1].astype(np.int64)
+        # Vertices of faces xatlas ignored (degenerate to its tolerance) have no chart (-1).
+        cid = np.where((raw >= 0) & (raw < 2**31), raw + base, -1)
         charts.append(cid)
-        base = int(cid.max()) + 1 if len(cid) else base
+        base = int(cid.max()) + 1 if (cid >= 0).any() else base
     job["_charts"] = charts
     info: dict[str, Any] = {"charts": int(atlas.chart_count), "mirrored_charts_fixed": 0,
                             "xatlas_width": int(atlas.width),

@@ -530,6 +530,12 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
             raise StepError(f"{name}: no face with a non-zero area is left after cleaning "
                             f"({cl.removed}); nothing to unwrap, check the file")
         vpos = pos[cl.vertex]
+        # xatlas works in float32 with absolute tolerances: a mesh far from the origin or very
+        # small or large loses faces to them (a 1e-6-sized sphere: every face ignored). It
+        # gets the mesh centred and scaled to a unit box; scales are converted back.
+        lo, hi = vpos.min(axis=0).astype(np.float64), vpos.max(axis=0).astype(np.float64)
+        extent = float((hi - lo).max()) or 1.0
+        xpos = ((vpos.astype(np.float64) - (lo + hi) / 2) / extent).astype(np.float32)
         face_part = _part_labels(len(tri_in), parts, 1)[cl.face]
         centroids = vpos[cl.triangles].astype(np.float64).mean(axis=1)
         split = options.chunk_triangles > 0
@@ -554,14 +560,17 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         for faces in chunks:
             used, local = np.unique(cl.triangles[faces].ravel(), return_inverse=True)
             cvert.append(used)
-            cpos.append(vpos[used])
+            cpos.append(xpos[used])
             cnrm.append(cl.normals[used])
             ctri.append(local.reshape(-1, 3).astype(np.uint32))
             sizes.append((len(used), len(faces)))
         np.save(tmp / "positions.npy", np.concatenate(cpos))
         np.save(tmp / "normals.npy", np.concatenate(cnrm))
         np.save(tmp / "triangles.npy", np.concatenate(ctri))
-        job = {"chunks": sizes, "options": dataclasses.asdict(options)}
+        unit = dataclasses.replace(options, texels_per_unit=options.texels_per_unit * extent,
+                                   max_chart_area=options.max_chart_area / extent**2,
+                                   max_boundary_length=options.max_boundary_length / extent)
+        job = {"chunks": sizes, "options": dataclasses.asdict(unit)}
         (tmp / "job.json").write_text(json.dumps(job))
         t_prep = time.perf_counter() - start
         info, (o_mesh, o_vert, o_uv, o_tri) = _run_worker(
@@ -607,7 +616,7 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "charts": int(info["charts"]),
         "atlas_width": int(info["width"]), "atlas_height": int(info["height"]),
         "padding": options.padding,
-        "texels_per_unit": round(float(info["texels_per_unit"]), 4),
+        "texels_per_unit": float(f"{float(info['texels_per_unit']) / extent:.6g}"),
         # Share of the atlas that charts cover (xatlas's own figure counts padding as used).
         "utilization": round(uv_area, 4),
         "xatlas_utilization": round(float(info["utilization"]), 4),

@@ -241,6 +241,22 @@ def test_parts_stay_separate_in_one_atlas():
     assert coverage_counts(res.uvs, res.triangles, 256).max() == 1
 
 
+@pytest.mark.parametrize("scale, offset", [(1e-6, 0.0), (1e6, 0.0), (1.0, 1e3)])
+def test_any_scale_and_place(scale, offset):
+    # xatlas alone ignores every face of the 1e-6 sphere (absolute tolerances): it gets the
+    # mesh in a unit box, and texels per unit are converted back.
+    s = sphere(2)
+    pos = (s.vertices * scale + offset).astype(np.float32)
+    res = unwrap(pos, s.faces, options=UnwrapOptions(resolution=128, padding=2))
+    r = res.report
+    assert r["triangles_out"] == 320 and r["area_stretch_mean"] < 1.2
+    assert coverage_counts(res.uvs, res.triangles, 256).max() == 1
+    fixed = unwrap(pos, s.faces, options=UnwrapOptions(resolution=0, padding=2,
+                                                       texels_per_unit=20 / scale))
+    assert fixed.report["texels_per_unit"] == pytest.approx(20 / scale)
+    assert 16 < fixed.report["atlas_width"] < 128  # a 2-unit sphere at 20 texels per unit
+
+
 def test_texels_per_unit_given():
     s = sphere(2)
     res = unwrap(s.vertices, s.faces, options=UnwrapOptions(resolution=0, texels_per_unit=20,
