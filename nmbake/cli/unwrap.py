@@ -54,11 +54,17 @@ Examples:
               help="Cost of long thin charts.")
 @click.option("--max-chart-area", type=click.FloatRange(min=0), default=DEFAULTS.max_chart_area,
               show_default=True, help="Largest chart area in surface units (0: no limit).")
+@click.option("--max-boundary-length", type=click.FloatRange(min=0),
+              default=DEFAULTS.max_boundary_length, show_default=True,
+              help="Longest chart border in surface units (0: no limit).")
 @click.option("--max-iterations", type=click.IntRange(min=1), default=DEFAULTS.max_iterations,
               show_default=True, help="Chart-growing iterations (more: less distortion, slower).")
 @click.option("--chunk-triangles", type=click.IntRange(min=0), default=DEFAULTS.chunk_triangles,
               show_default=True, help="Chart bigger parts as spatial clusters of this size "
                                       "(0: never split).")
+@click.option("--max-flat-angle", type=click.FloatRange(min=0), default=DEFAULTS.max_flat_angle,
+              show_default=True, help="Cut clusters where a near-flat region (which xatlas "
+                                      "charts as one piece) bends more (degrees; 0: never).")
 @click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.timeout,
               show_default=True, help="Seconds xatlas may run before it is stopped (exit 3).")
 @click.option("--force", is_flag=True, help="Replace UVs the mesh already has.")
