@@ -105,9 +105,9 @@ def test_failure_isolation(tmp_path: Path) -> None:
     make_heights(tmp_path, ["g1_h.png", "g2_h.png", "crashme_h.png", "g3_h.png", "g4_h.png"])
     (tmp_path / "corrupt_h.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
     proc = subprocess.run(
-        [sys.executable, "-m", "nmbake", "--json", "batch", "--jobs", "2", "--glob", "*_h.png",
-         *GLOB_WORDS], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-        env=batch_env(abort="crashme"))
+        [sys.executable, "-m", "nmbake", "--json", "batch", "--jobs", "2", "--log-dir", "logs",
+         "--glob", "*_h.png", *GLOB_WORDS], cwd=tmp_path, capture_output=True, text=True,
+        timeout=120, env=batch_env(abort="crashme"))
     assert proc.returncode == 3, proc.stderr
     s = summary_of(proc)
     assert (s["done"], s["failed"]) == (4, 2)
@@ -118,6 +118,8 @@ def test_failure_isolation(tmp_path: Path) -> None:
     assert "not a readable image" in reasons["corrupt_h.png"]
     assert not (tmp_path / "crashme_h_n.png").exists()
     assert not temporaries(tmp_path)
+    (crash_log,) = (tmp_path / "logs").glob("*crashme*.log")
+    assert "Fatal Python error: Aborted" in crash_log.read_text()
 
 
 def test_timeout_fails_the_job_only(tmp_path: Path) -> None:
