@@ -531,11 +531,18 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
                             f"({cl.removed}); nothing to unwrap, check the file")
         vpos = pos[cl.vertex]
         # xatlas works in float32 with absolute tolerances: a mesh far from the origin or very
-        # small or large loses faces to them (a 1e-6-sized sphere: every face ignored). It
-        # gets the mesh centred and scaled to a unit box; scales are converted back.
+        # small or large loses faces to them (a 1e-6-sized sphere: every face ignored). Such
+        # a mesh is moved to the origin and scaled by a power of two; scales are converted
+        # back. Others go as they are: xatlas's charts change with scale and place (a 20k
+        # scan in a unit box: area stretch 1.28 mean, as given: 1.06), so it sees what a
+        # direct caller would.
         lo, hi = vpos.min(axis=0).astype(np.float64), vpos.max(axis=0).astype(np.float64)
-        extent = float((hi - lo).max()) or 1.0
-        xpos = ((vpos.astype(np.float64) - (lo + hi) / 2) / extent).astype(np.float32)
+        size = float((hi - lo).max()) or 1.0
+        middle = (lo + hi) / 2
+        far = float(np.abs(middle).max()) > 100 * size
+        extent = 1.0 if 1e-2 <= size <= 1e4 else float(2.0 ** np.round(np.log2(size)))
+        xpos = vpos if not far and extent == 1.0 else (
+            (vpos.astype(np.float64) - (middle if far else 0.0)) / extent).astype(np.float32)
         face_part = _part_labels(len(tri_in), parts, 1)[cl.face]
         centroids = vpos[cl.triangles].astype(np.float64).mean(axis=1)
         split = options.chunk_triangles > 0
