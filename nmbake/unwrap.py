@@ -353,8 +353,9 @@ def _start_worker(stderr_path: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen(
             [sys.executable, "-m", "nmbake._xatlas_worker"],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err,
-            cwd=str(Path(__file__).resolve().parent.parent),
-            start_new_session=True)
+            # Same process group as nmbake: a batch runner that stops a job's group stops
+            # xatlas too (and the worker dies with its parent on Linux anyway).
+            cwd=str(Path(__file__).resolve().parent.parent))
 
 
 def _signal_name(rc: int) -> str:
