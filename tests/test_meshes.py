@@ -370,3 +370,16 @@ def test_make_mesh_checks() -> None:
         make_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], uvs=[[0, 0], [1, 0]])
     with pytest.raises(InputError, match="no faces"):
         make_mesh([[0, 0, 0]], np.zeros((0, 3), dtype=int))
+
+
+def test_gltf_tangents_round_trip(tmp_path: Path) -> None:
+    from nmbake.analytic import uv_sphere
+    from nmbake.tangents import mesh_with_tangents
+
+    p, t, n, uv = uv_sphere(6, 12)
+    mesh, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    out = write_mesh(tmp_path / "s.glb", mesh)
+    back = read_mesh(out)
+    assert back.tangents is not None
+    np.testing.assert_allclose(back.tangents, mesh.tangents, atol=1e-6)
+    np.testing.assert_allclose(back.uvs, mesh.uvs, atol=1e-6)

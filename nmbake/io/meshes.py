@@ -491,6 +491,7 @@ def _read_gltf(p: Path) -> Mesh:
     g = _load_gltf(p)
     name = str(p)
     positions, normals, uvs, tris, parts = [], [], [], [], []
+    tangents: list[npt.NDArray[np.float64] | None] = []
     generated = False
     any_lines = False
     for mi, mesh in enumerate(g.doc.get("meshes", [])):
@@ -534,9 +535,17 @@ def _read_gltf(p: Path) -> Mesh:
                     raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(uv)} uvs for "
                                      f"{nv} vertices; re-export the file")
                 uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF v' = 1 - v
+            tan = None
+            if "TANGENT" in attrs:
+                # Stored as nmbake (and Blender) write them: T and w for v up.
+                tan = g.accessor(attrs["TANGENT"]).astype(np.float64)
+                if tan.shape != (nv, 4):
+                    raise InputError(f"{name}: mesh {mi} primitive {pi} has TANGENT of shape "
+                                     f"{tan.shape} for {nv} vertices; re-export the file")
             positions.append(pos)
             normals.append(nrm)
             uvs.append(uv)
+            tangents.append(tan)
             tris.append(tri + sum(n for n, _ in parts))
             parts.append((nv, len(tri)))
             g.prims.append((mi, pi, nv))
@@ -545,8 +554,9 @@ def _read_gltf(p: Path) -> Mesh:
         raise InputError(f"{name}: the mesh has {what}; nmbake needs triangles, "
                          "export the surface")
     all_uv = None if any(u is None for u in uvs) else np.concatenate(uvs)
+    all_tan = None if any(t is None for t in tangents) else np.concatenate(tangents)
     mesh = make_mesh(np.concatenate(positions), np.concatenate(tris),
-                     normals=np.concatenate(normals), uvs=all_uv, name=name,
+                     normals=np.concatenate(normals), uvs=all_uv, tangents=all_tan, name=name,
                      parts=tuple(parts), source=g)
     return mesh.replace(normals_generated=generated)
 
