@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from nmbake.cli import cli, say
+from nmbake.cli import cli, input_mesh, say
 from nmbake.pipeline import Asset, Step
 
 # The options' defaults live in the core's dataclass (a light import: numpy only).
@@ -86,21 +86,12 @@ def unwrap_command(mesh: Path | None, output: Path | None, **flags: object) -> S
 def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
                options: UnwrapOptions) -> Asset:
     """Read (or take the chain's mesh), unwrap, write, report."""
-    from nmbake.errors import InputError
-    from nmbake.io.meshes import read_mesh, write_mesh
+    from nmbake.io.meshes import write_mesh
     from nmbake.unwrap import unwrap_mesh
 
     t0 = time.perf_counter()
     options.check()
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        source = mesh_path
-    elif asset.mesh is not None:
-        mesh = asset.mesh
-        source = asset.mesh_path
-    else:
-        raise InputError("unwrap: no mesh; give one (nmbake unwrap MESH -o OUT.glb) or put a "
-                         "command that makes one before it")
+    mesh, source = input_mesh(asset, mesh_path, "unwrap", "nmbake unwrap MESH -o OUT.glb")
     name = str(source) if source is not None else "mesh"
     t_read = time.perf_counter() - t0
     out_mesh, report = unwrap_mesh(mesh, options, name=name)
