@@ -266,7 +266,8 @@ def sample_points(
     Returns
     -------
     texel : (S,) int64
-        Flat index ``row * width + col`` of the texel each sample belongs to, ascending.
+        Flat index ``row * width + col`` of the texel each sample belongs to (sub-sample
+        raster order, then the conservative samples; with ``samples=1`` each texel once).
     triangle : (S,) int64
     bary : (S, 3) float32
     fine : Raster
@@ -279,16 +280,10 @@ def sample_points(
     covered = np.zeros(width * height, bool)
     covered[texel] = True
     t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
-    if n == 1:
-        # Both lists are sorted and disjoint: merge instead of sorting 4M samples.
-        at = np.searchsorted(texel, t_tex)
-        return (np.insert(texel, at, t_tex), np.insert(fine.triangle, at, t_tri),
-                np.insert(fine.bary, at, t_bary, axis=0), fine)
-    texel = np.concatenate([texel, t_tex])
-    tri = np.concatenate([fine.triangle, t_tri])
-    bary = np.concatenate([fine.bary, t_bary])
-    order = np.argsort(texel, kind="stable")
-    return texel[order], tri[order], bary[order], fine
+    # Not sorted by texel: the raster's row-major order keeps neighbouring rays together (the
+    # few conservative samples follow), and every consumer scatters by texel index.
+    return (np.concatenate([texel, t_tex]), np.concatenate([fine.triangle, t_tri]),
+            np.concatenate([fine.bary, t_bary]), fine)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -585,7 +580,7 @@ def bake_normals(
     hit_tex[texel[gi]] = True
     missed = covered & ~hit_tex
     acc = np.zeros((W * H, 3), np.float32)
-    one_each = bool(len(texel) < 2 or (texel[1:] != texel[:-1]).all())  # texel is sorted
+    one_each = o.samples == 1  # then sample_points gives each covered texel exactly once
     hit_texels = texel[gi]
     if one_each:
         for c in range(3):
@@ -599,10 +594,14 @@ def bake_normals(
         nrm = _interp32(table[:, 3:6], low.triangles, tri[miss], bary[miss])
         for c in range(3):
             acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
-    length = _norm32(acc)
+    cov_idx = np.flatnonzero(covered)
+    part = acc[cov_idx]
+    length = _norm32(part)
     empty = ~(length > 0)
-    acc /= np.where(empty, np.float32(1), length)[:, None]
-    acc[empty] = (0.0, 0.0, 1.0)
+    part /= np.where(empty, np.float32(1), length)[:, None]
+    part[empty] = (0.0, 0.0, 1.0)
+    acc[cov_idx] = part
+    acc[~covered] = (0.0, 0.0, 1.0)
     img = acc.reshape(H, W, 3)
     if o.padding:
         img = _pad(img, covered.reshape(H, W), o.padding)
@@ -634,9 +633,10 @@ def bake_normals(
                       missed=missed.reshape(H, W), report=report)
 
 
-def _pad(img: npt.NDArray[np.float64], covered: npt.NDArray[np.bool_],
-         padding: int) -> npt.NDArray[np.float64]:
-    """Fill gutter texels within ``padding`` of a chart from their nearest covered texel."""
+def _pad(img: npt.NDArray[np.float32], covered: npt.NDArray[np.bool_],
+         padding: int) -> npt.NDArray[np.float32]:
+    """Fill gutter texels within ``padding`` of a chart from their nearest covered texel, in
+    place."""
     if covered.all() or not covered.any():
         return img
     from scipy.ndimage import distance_transform_cdt
@@ -645,10 +645,10 @@ def _pad(img: npt.NDArray[np.float64], covered: npt.NDArray[np.bool_],
     # ~7x faster than the Euclidean one on a 2K map; each gutter texel copies its nearest
     # covered texel, so a texel between two charts takes the nearer one.
     dist, (ri, ci) = distance_transform_cdt(~covered, metric="chessboard", return_indices=True)
-    fill = (~covered) & (dist <= padding)
-    out = img.copy()
-    out[fill] = img[ri[fill], ci[fill]]
-    return out
+    fill = np.flatnonzero(((~covered) & (dist <= padding)).reshape(-1))
+    flat = img.reshape(-1, img.shape[-1])  # in place: the caller owns img
+    flat[fill] = img[ri.reshape(-1)[fill], ci.reshape(-1)[fill]]
+    return img
 
 
 # ---------------------------------------------------------------------------------------------
