@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from nmbake.cli import cli, say
+from nmbake.cli import cli, progress, say
 from nmbake.pipeline import Asset, Step
 
 # task: (runner, markdown, chart, stability table), names in nmbake.bench
@@ -49,20 +49,27 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
         md = ["# nmbake bench", "", f"Machine: {results['machine']}", ""]
         charts = []
         stability: list[str] = []
-        for name, run, markdown, chart, stable in TASK_TABLE:
-            if task not in (name, "all"):
-                continue
-            kw = {"size": size} if name == "height2normal" else {}
-            res = getattr(bench, run)(quick=quick, progress=say, **kw)
-            results[name] = res
-            md.append(getattr(bench, markdown)(res))
-            made = getattr(bench, chart)(res, outdir / f"speed_accuracy_{name}.png")
-            if made:
-                charts.append(made)
-            if stable:
-                say(f"{name} stability")
-                stability.append(bench.markdown_stability(
-                    f"{name} (method by failure case)", getattr(bench, stable)()))
+        chosen = [t for t in TASK_TABLE if task in (t[0], "all")]
+        # One bar over the phases (a task's measurements, then its stability table); the
+        # phase names go to stdout only when no bar is shown.
+        with progress("bench", sum(2 if t[4] else 1 for t in chosen)) as bar:
+            note = (lambda _m: None) if bar else say
+            for name, run, markdown, chart, stable in chosen:
+                kw = {"size": size} if name == "height2normal" else {}
+                res = getattr(bench, run)(quick=quick, progress=note, **kw)
+                results[name] = res
+                md.append(getattr(bench, markdown)(res))
+                made = getattr(bench, chart)(res, outdir / f"speed_accuracy_{name}.png")
+                if made:
+                    charts.append(made)
+                if bar:
+                    bar(1)
+                if stable:
+                    note(f"{name} stability")
+                    stability.append(bench.markdown_stability(
+                        f"{name} (method by failure case)", getattr(bench, stable)()))
+                    if bar:
+                        bar(1)
         (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")
         (outdir / "results.md").write_text("\n".join(md))
         (outdir / "stability.md").write_text(
