@@ -751,3 +751,73 @@ def chart_bake(res: dict[str, Any], path: Path) -> Path | None:
 
     return _chart(path, "bake: speed against accuracy", "bake time per megatexel (ms)",
                   "mean angle to the analytic normal (degrees)", draw)
+
+
+# ---------------------------------------------------------------------------------------------
+# unwrap
+
+
+def unwrap_accuracy(*, quads: int = 100, chunks: tuple[int, ...] = (2_000, 5_000, 20_000),
+                    resolution: int = 1024) -> list[dict[str, Any]]:
+    """xatlas through nmbake on a torus (``quads x quads/2``), one row per cluster size: time
+    per million triangles against area stretch and angle distortion, and the atlas it made."""
+    from nmbake.analytic import torus
+    from nmbake.unwrap import UnwrapOptions, unwrap
+
+    p, n, _, tri, _, _ = torus(quads, quads // 2)
+    rows = []
+    for chunk in chunks:
+        opts = UnwrapOptions(resolution=resolution, chunk_triangles=chunk)
+        t0 = time.perf_counter()
+        res = unwrap(p, tri, n, options=opts)
+        secs = time.perf_counter() - t0
+        r = res.report
+        rows.append({"chunk_triangles": chunk, "triangles": len(tri), "charts": r["charts"],
+                     "clusters": r["chunks"],
+                     "seconds_per_mtri": secs / (len(tri) / 1e6),
+                     "area_stretch_mean": r["area_stretch_mean"],
+                     "area_stretch_worst": r["area_stretch_worst"],
+                     "angle_distortion_mean": r["angle_distortion_mean"],
+                     "utilization": r["utilization"],
+                     "atlas": [r["atlas_width"], r["atlas_height"]]})
+    return rows
+
+
+def run_unwrap(*, quick: bool = False, progress: Callable[[str], None] | None = None
+               ) -> dict[str, Any]:
+    say = progress or (lambda _msg: None)
+    say("unwrap distortion and speed")
+    if quick:
+        return {"accuracy": unwrap_accuracy(quads=32, chunks=(256, 1_024), resolution=256)}
+    return {"accuracy": unwrap_accuracy()}
+
+
+def markdown_unwrap(res: dict[str, Any]) -> str:
+    lines = ["## unwrap", "",
+             "xatlas through nmbake on a torus, by cluster size (one xatlas call per cluster): "
+             "area stretch and angle distortion against the 3D surface (1 = none).", "",
+             "| cluster triangles | triangles | clusters | charts | s per M triangles | area "
+             "stretch mean / worst | angle distortion mean | atlas | used |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
+    for r in res["accuracy"]:
+        lines.append(f"| {r['chunk_triangles']} | {r['triangles']} | {r['clusters']} | "
+                     f"{r['charts']} | {r['seconds_per_mtri']:.1f} | "
+                     f"{r['area_stretch_mean']:.3f} / {r['area_stretch_worst']:.3f} | "
+                     f"{r['angle_distortion_mean']:.3f} | {r['atlas'][0]} x {r['atlas'][1]} | "
+                     f"{r['utilization']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def chart_unwrap(res: dict[str, Any], path: Path) -> Path | None:
+    """Time per million triangles against the mean area stretch above 1, per cluster size."""
+    def draw(ax: Any) -> None:
+        rs = res["accuracy"]
+        xs = [r["seconds_per_mtri"] for r in rs]
+        ys = [max(r["area_stretch_mean"] - 1, 1e-4) for r in rs]
+        ax.plot(xs, ys, "o-", label="xatlas via nmbake")
+        for r, x, y in zip(rs, xs, ys, strict=True):
+            ax.annotate(f"{r['chunk_triangles']} per cluster", (x, y),
+                        textcoords="offset points", xytext=(4, 3), fontsize=8)
+
+    return _chart(path, "unwrap: speed against distortion", "seconds per million triangles",
+                  "mean area stretch - 1", draw)

@@ -22,7 +22,7 @@ def quick_bench(tmp_path_factory):
 def test_bench_writes_tables_and_chart(quick_bench):
     out, results = quick_bench
     assert (out / "results.md").read_text().startswith("# nmbake bench")
-    for task in ("height2normal", "tangents", "bake"):
+    for task in ("height2normal", "tangents", "bake", "unwrap"):
         assert (out / f"speed_accuracy_{task}.png").stat().st_size > 1000
     assert results["machine"]["cpus"] >= 1 and results["quick"] is True
 
@@ -110,3 +110,15 @@ def test_tangent_stability_never_gives_an_invalid_frame():
         for case, cell in row.items():
             assert not cell.startswith("fails"), (method, case, cell)
         assert row["NaN in UVs"].startswith("refused (exit 3)")
+
+
+def test_unwrap_numbers_make_sense(quick_bench):
+    out, results = quick_bench
+    assert (out / "speed_accuracy_unwrap.png").stat().st_size > 1000
+    for r in results["unwrap"]["accuracy"]:
+        assert r["atlas"] == [256, 256]  # the resolution asked for, exactly
+        assert r["area_stretch_worst"] >= r["area_stretch_mean"] >= 1.0
+        assert r["angle_distortion_mean"] >= 1.0
+        assert 0 < r["utilization"] <= 1
+    rows = {r["chunk_triangles"]: r for r in results["unwrap"]["accuracy"]}
+    assert rows[256]["clusters"] > rows[1024]["clusters"] == 1

@@ -16,6 +16,7 @@ TASK_TABLE = (
      "h2n_stability"),
     ("tangents", "run_tangents", "markdown_tangents", "chart_tangents", "tan_stability"),
     ("bake", "run_bake", "markdown_bake", "chart_bake", None),
+    ("unwrap", "run_unwrap", "markdown_unwrap", "chart_unwrap", None),
 )
 TASKS = (*(t[0] for t in TASK_TABLE), "all")
 
