@@ -594,14 +594,10 @@ def bake_normals(
         nrm = _interp32(table[:, 3:6], low.triangles, tri[miss], bary[miss])
         for c in range(3):
             acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
-    cov_idx = np.flatnonzero(covered)
-    part = acc[cov_idx]
-    length = _norm32(part)
-    empty = ~(length > 0)
-    part /= np.where(empty, np.float32(1), length)[:, None]
-    part[empty] = (0.0, 0.0, 1.0)
-    acc[cov_idx] = part
-    acc[~covered] = (0.0, 0.0, 1.0)
+    length = _norm32(acc)
+    empty = ~(length > 0)  # gutter and misses: flat
+    acc /= np.where(empty, np.float32(1), length)[:, None]
+    acc[empty] = (0.0, 0.0, 1.0)
     img = acc.reshape(H, W, 3)
     if o.padding:
         img = _pad(img, covered.reshape(H, W), o.padding)
