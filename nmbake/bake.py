@@ -571,9 +571,8 @@ def bake_normals(
     timings["trace_seconds"] = time.perf_counter() - t3  # interpolate, cast, shade
 
     t4 = time.perf_counter()
-    good = np.array(out_hit)
-    gi = np.flatnonzero(good)
-    vec = np.array(out_vec[:, gi]) if len(gi) < n else np.array(out_vec)
+    gi = np.flatnonzero(out_hit)
+    vec = out_vec[:, gi] if len(gi) < n else out_vec  # the workers are done: read in place
     covered = np.zeros(W * H, bool)
     covered[texel] = True
     hit_tex = np.zeros(W * H, bool)
