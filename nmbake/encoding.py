@@ -47,9 +47,8 @@ def encode_component(
     *,
     bits: int,
     signed: bool = False,
-    noise: npt.NDArray[np.float32] | None = None,
 ) -> None:
-    """Encode one component of unit vectors into ``out`` (any strided view), in place.
+    """Encode components of unit vectors into ``out`` (any strided view), in place.
 
     Parameters
     ----------
@@ -61,8 +60,6 @@ def encode_component(
         8, 16 or 32.
     signed : bool
         Float only: store raw -1..1 instead of 0..1.
-    noise : (...) float32, optional
-        Integer only: per-texel offsets in [0, 1) replacing the rounding offset 0.5 (dither).
     """
     if bits == 32:
         if signed:
@@ -74,14 +71,9 @@ def encode_component(
         return
     half = np.float32((2**bits - 1) * 0.5)
     np.multiply(n, half, out=n)
-    if noise is None:
-        # (n*0.5 + 0.5)*M + 0.5 = n*M/2 + (M+1)/2. The cast truncates, which is floor here:
-        # for |n| <= 1 the value lies in [0.5, M + 0.5], so no clip is needed either.
-        np.add(n, half + np.float32(0.5), out=n)
-    else:
-        np.add(n, half, out=n)
-        np.add(n, noise, out=n)
-        np.clip(n, 0, 2**bits - 1, out=n)
+    # (n*0.5 + 0.5)*M + 0.5 = n*M/2 + (M+1)/2. The cast truncates, which is floor here: for
+    # |n| <= 1 the value lies in [0.5, M + 0.5], so no clip is needed either.
+    np.add(n, half + np.float32(0.5), out=n)
     out[...] = n
 
 

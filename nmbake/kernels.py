@@ -106,18 +106,3 @@ def gaussian_derivative(sigma: float) -> Kernel:
     d = k * g / (k * k * g).sum()
     s = g / g.sum()
     return Kernel(f"dog{sigma:g}", tuple(d.tolist()), tuple(s.tolist()))
-
-
-def kernel_table() -> list[dict[str, object]]:
-    """One row per filter: name, taps and measured gain (for docs and ``--json``)."""
-    rows: list[dict[str, object]] = []
-    for name, k in KERNELS.items():
-        rows.append(
-            {
-                "filter": name,
-                "derivative": [round(x, 6) for x in k.derivative],
-                "smoothing": [round(x, 6) for x in k.smoothing],
-                "gain": 1.0 if name == "fft" else round(k.gain(), 12),
-            }
-        )
-    return rows

@@ -71,6 +71,14 @@ def test_options_may_follow_or_precede_the_argument(tmp_path, height_png):
     assert out1.read_bytes() == out2.read_bytes()
 
 
+def test_no_progress_bar_when_stdout_is_not_a_terminal(tmp_path, height_png):
+    # CliRunner's stdout is not a tty: one summary line, no bar (on stdout or stderr)
+    res = run_nmbake("height2normal", height_png, "-o", tmp_path / "n.png")
+    assert res.returncode == 0
+    assert len(res.stdout.strip().splitlines()) == 1 and res.stderr == ""
+    assert "%" not in res.stdout
+
+
 def test_quiet_prints_nothing(tmp_path, height_png):
     res = invoke("--quiet", "height2normal", height_png, "-o", tmp_path / "n.png")
     assert res.exit_code == 0 and res.output == ""

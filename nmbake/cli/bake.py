@@ -104,7 +104,13 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
     from nmbake.bake import bake_normals
     from nmbake.encoding import encode_normals
     from nmbake.errors import InputError
-    from nmbake.io.images import check_image_output, output_bits, write_image
+    from nmbake.io.images import (
+        as_stored,
+        check_image_output,
+        compute_bits,
+        output_bits,
+        write_image,
+    )
     from nmbake.io.meshes import read_mesh
     from nmbake.pipeline import NormalMap
     from nmbake.tangents import mesh_with_tangents
@@ -130,10 +136,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
             result = bake_normals(low, high, options=options, cage=cage, progress=bar)
     except InputError as exc:
         raise InputError(f"{low_name}: {exc}") from None
-    pixels = encode_normals(result.normals, bits=32 if output.suffix.lower() == ".exr"
-                            else out_bits, convention=convention)
-    if output.suffix.lower() == ".exr" and out_bits == 16:
-        pixels = pixels.astype(np.float16)
+    pixels = as_stored(encode_normals(result.normals, bits=compute_bits(output, out_bits),
+                                      convention=convention), output, out_bits)
     inputs = [high_path, low_path, cage_path]
     write_image(output, pixels, inputs=inputs)
     if miss_mask is not None:

@@ -110,6 +110,18 @@ def height2normal_command(height: Path, output: Path, **kw: Any) -> Step:
     return step
 
 
+def open_height(height_path: Path, output: Path, bits: int | None) -> tuple[Any, Any, int, int]:
+    """Read the height map and settle the output depth, checking ``output`` before any work
+    (a bad -o leaves nothing behind). Returns pixels, info, the source depth and the depth."""
+    from nmbake.io.images import check_image_output, output_bits, read_image
+
+    pixels, info = read_image(height_path)
+    source_bits = 32 if info.is_float else info.bits
+    out_bits = output_bits(output, bits, source_bits)
+    check_image_output(output, out_bits)
+    return pixels, info, source_bits, out_bits
+
+
 def run_height2normal(
     asset: Asset,
     height_path: Path,
@@ -128,19 +140,15 @@ def run_height2normal(
     from nmbake.encoding import dtype_for_bits, to_depth
     from nmbake.errors import InputError
     from nmbake.heightmap import LUMA_709, height_to_normal, select_height
-    from nmbake.io.images import check_image_output, output_bits, read_image, write_image
+    from nmbake.io.images import as_stored, compute_bits, write_image
     from nmbake.pipeline import NormalMap
 
     t0 = time.perf_counter()
-    pixels, info = read_image(height_path)
-    source_bits = 32 if info.is_float else info.bits
     profile = PROFILES.get(options.get("compat") or "")
     if profile is not None and bits is None:
         bits = 8  # the tools nmbake reproduces write 8-bit maps
-    out_bits = output_bits(output, bits, source_bits)
-    ext = output.suffix.lower()
-    check_image_output(output, out_bits)  # before any work: a bad -o leaves nothing behind
-    core_bits = 32 if ext == ".exr" else out_bits  # EXR half: computed as float, cast at the end
+    pixels, info, source_bits, out_bits = open_height(height_path, output, bits)
+    core_bits = compute_bits(output, out_bits)
     weights = profile.height_weights if profile else LUMA_709
     try:
         if profile is not None and profile.height_reader is not None and channel == "auto":
@@ -162,8 +170,7 @@ def run_height2normal(
         raise InputError(f"{height_path}: {exc}") from None
     if nch == 4:
         out[..., 3] = to_depth(pixels[..., -1] if keep_alpha else h, core_bits)
-    if ext == ".exr" and out_bits == 16:
-        out = out.astype(np.float16)
+    out = as_stored(out, output, out_bits)
     write_image(output, out, inputs=[height_path], compression=compression,
                 attributes={"nmbake:convention": report["convention"]})
     nm = NormalMap(pixels=out, bits=out_bits, convention=report["convention"],
@@ -189,13 +196,12 @@ def run_displacement(
     compression: int | None,
 ) -> Asset:
     """Heights displacing a mesh: the normals its displaced surface would bake to."""
-    import numpy as np
 
     from nmbake.bake import displacement_normals
     from nmbake.encoding import encode_normals
     from nmbake.errors import InputError, OptionError
     from nmbake.heightmap import height_gradients, select_height
-    from nmbake.io.images import check_image_output, output_bits, read_image, write_image
+    from nmbake.io.images import as_stored, compute_bits, write_image
     from nmbake.io.meshes import read_mesh
     from nmbake.pipeline import NormalMap
     from nmbake.tangents import mesh_with_tangents
@@ -206,10 +212,7 @@ def run_displacement(
                           "range) and no --texture-size: the mesh gives the texel size")
     if options.get("compat"):
         raise OptionError("--compat does not combine with --mesh")
-    pixels, info = read_image(height_path)
-    source_bits = 32 if info.is_float else info.bits
-    out_bits = output_bits(output, bits, source_bits)
-    check_image_output(output, out_bits)
+    pixels, _, source_bits, out_bits = open_height(height_path, output, bits)
     mesh = read_mesh(mesh_path)
     if mesh.uvs is None:
         raise InputError(f"{mesh_path}: the mesh has no UVs; run `nmbake unwrap {mesh_path}` "
@@ -225,11 +228,8 @@ def run_displacement(
         raise InputError(f"{height_path}: {exc}") from None
     result = displacement_normals((gx, gy), h01, mesh, height_range=h_range)
     convention = options.get("convention") or "opengl"
-    ext = output.suffix.lower()
-    px = encode_normals(result.normals, bits=32 if ext == ".exr" else out_bits,
-                        convention=convention)
-    if ext == ".exr" and out_bits == 16:
-        px = px.astype(np.float16)
+    px = as_stored(encode_normals(result.normals, bits=compute_bits(output, out_bits),
+                                  convention=convention), output, out_bits)
     write_image(output, px, inputs=[height_path, mesh_path], compression=compression)
     report = {"step": "height2normal", "mode": "displacement", "input": height_path,
               "mesh": mesh_path, "output": output, "filter": rep["filter"],

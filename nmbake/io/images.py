@@ -166,6 +166,19 @@ def output_bits(path: str | Path, requested: int | None, input_bits: int) -> int
     return bits if bits in held else max(held)
 
 
+def compute_bits(path: str | Path, bits: int) -> int:
+    """The depth to compute in for ``bits`` at ``path``: EXR half is computed as float and
+    stored as half (:func:`as_stored`), every other depth as it is."""
+    return 32 if Path(path).suffix.lower() == ".exr" else bits
+
+
+def as_stored(pixels: npt.NDArray[Any], path: str | Path, bits: int) -> npt.NDArray[Any]:
+    """Pixels computed at :func:`compute_bits` in the dtype ``path`` stores ``bits`` as."""
+    if Path(path).suffix.lower() == ".exr" and bits == 16:
+        return pixels.astype(np.float16)
+    return pixels
+
+
 def check_image_output(path: str | Path, bits: int) -> None:
     """Raise :class:`OutputError` unless ``path``'s extension can hold ``bits``."""
     p = Path(path)
