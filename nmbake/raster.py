@@ -11,10 +11,9 @@ inside when the triangle would contain the centre moved by an infinitesimal step
 centre at most once, and a texel's coverage count above 1 means the UVs really overlap.
 Where they do, the lowest triangle index wins (or, with ``depth``, the nearest).
 
-The work is vectorised scan conversion: one segment per (triangle, row of its bounding box),
-whose exact column span comes from the three edge functions in integers; the spans are
-expanded to texels with ``np.repeat``. There is no Python loop over texels or triangles, only
-over batches of at most ``chunk`` texels.
+The scan conversion itself is a compiled loop (``nmbake/_raster_kernels.py``, numba): per
+triangle and row, the exact column span from the three edge functions in integers; a texel's
+weights are the edge functions at its centre divided by the triangle's area.
 """
 
 from __future__ import annotations
@@ -133,7 +132,6 @@ def rasterize(
     height: int,
     *,
     depth: npt.ArrayLike | None = None,
-    chunk: int = 1 << 21,
 ) -> Raster:
     """Rasterise UV triangles at texel centres.
 
@@ -148,12 +146,17 @@ def rasterize(
     depth : (V,) float, optional
         Per-vertex depth: where triangles overlap, the smallest interpolated depth wins (a
         z-buffer, for rendering) instead of the lowest triangle index.
-    chunk : int
-        Candidate texels per batch (memory is about 100 bytes per candidate).
 
     Returns
     -------
     Raster
+
+    Notes
+    -----
+    Scan conversion is a compiled loop (:mod:`nmbake.jit`): per triangle and row of its
+    bounding box, the exact column span from the three integer edge functions; a first pass
+    keeps the winning triangle and the coverage count per texel (6 bytes a texel, 14 with
+    ``depth``), a second gathers the covered texels in row-major order and their weights.
 
     Examples
     --------
@@ -166,141 +169,23 @@ def rasterize(
     W, H = int(width), int(height)
     if W <= 0 or H <= 0:
         raise ValueError(f"map size must be positive, got {W} x {H}")
-    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    from nmbake import _raster_kernels as k
+
+    tri = np.ascontiguousarray(np.asarray(triangles, dtype=np.int64).reshape(-1, 3))
     xy = np.clip(texel_coordinates(uvs, W, H), -_FAR, _FAR)
     fixed = np.rint(xy * _ONE).astype(np.int64)
-    px = fixed[:, 0][tri]  # (F, 3)
-    py = fixed[:, 1][tri]
-    area = (px[:, 1] - px[:, 0]) * (py[:, 2] - py[:, 0]) - (py[:, 1] - py[:, 0]) * (
-        px[:, 2] - px[:, 0])
-    flipped = area < 0
-    # Positive orientation for all: swap corners 1 and 2 of the others (swapped back below).
-    px[flipped] = px[flipped][:, [0, 2, 1]]
-    py[flipped] = py[flipped][:, [0, 2, 1]]
-    area = np.abs(area)
-
-    # Integer bounding boxes of texel centres (centres sit at multiples of _ONE).
-    c0 = np.maximum(-(-px.min(axis=1) // _ONE), 0)  # ceil
-    c1 = np.minimum(px.max(axis=1) // _ONE, W - 1)
-    r0 = np.maximum(-(-py.min(axis=1) // _ONE), 0)
-    r1 = np.minimum(py.max(axis=1) // _ONE, H - 1)
-    live = (area > 0) & (c1 >= c0) & (r1 >= r0)
-    ids = np.flatnonzero(live)
-    bh = (r1 - r0 + 1)[ids]
-
-    # Edge k runs from corner k+1 to corner k+2; its function is the weight of corner k:
-    # E_k(col, row) = a_k col + b_k row + c_k, >= 0 inside a positively oriented triangle.
-    ax_, ay_ = px[ids], py[ids]
-    coef = []
-    for s0, s1 in ((1, 2), (2, 0), (0, 1)):
-        x0, y0 = ax_[:, s0], ay_[:, s0]
-        dx, dy = ax_[:, s1] - x0, ay_[:, s1] - y0
-        # Top-left rule: a centre on the edge is inside iff the edge's direction is "up", or
-        # exactly horizontal and "right" (as if the centre were nudged right and down).
-        top_left = (dy < 0) | ((dy == 0) & (dx > 0))
-        coef.append((-dy * _ONE, dx * _ONE, dy * x0 - dx * y0, np.where(top_left, 0, 1)))
-
-    # One segment per (triangle, row) of its box; its exact column span from the three edges,
-    # in integers: a col + rest >= bias  <=>  col >= ceil((bias - rest) / a) for a > 0, and
-    # col <= floor((rest - bias) / -a) for a < 0; a = 0 keeps the row whole or drops it.
-    nseg = int(bh.sum())
-    seg = np.repeat(np.arange(len(ids)), bh)
-    row = r0[ids][seg] + (np.arange(nseg) - np.repeat(np.cumsum(bh) - bh, bh))
-    lo = c0[ids][seg].copy()
-    hi = c1[ids][seg].copy()
-    rest_lo = []
-    for a, b, c, bias in coef:
-        a_s = a[seg]
-        rest = b[seg] * row + c[seg]
-        need = bias[seg] - rest
-        pos, neg, flat = a_s > 0, a_s < 0, a_s == 0
-        lo[pos] = np.maximum(lo[pos], -(-need[pos] // a_s[pos]))
-        hi[neg] = np.minimum(hi[neg], (-need[neg]) // (-a_s[neg]))
-        hi[flat & (need > 0)] = -1
-        rest_lo.append(rest)
-    length = np.maximum(hi - lo + 1, 0)
-    keep_seg = np.flatnonzero(length)
-    # Row-major segment order: without overlaps the texels then come out sorted and unique.
-    keep_seg = keep_seg[np.argsort(row[keep_seg] * W + lo[keep_seg], kind="stable")]
-    seg, row, lo, length = seg[keep_seg], row[keep_seg], lo[keep_seg], length[keep_seg]
-    tri_seg = ids[seg]
-    # Weights of the triangle's own corners 1 and 2 (swapped back where it was flipped), as a
-    # value at the segment's first texel plus a step per texel, already divided by the area.
-    inv = 1.0 / area[tri_seg].astype(np.float64)
-    fl = flipped[tri_seg]
-    w_lo, w_step = [], []
-    for k in range(3):
-        a_s = coef[k][0][seg]
-        w_lo.append((a_s * lo + rest_lo[k][keep_seg]) * inv)
-        w_step.append(a_s * inv)
-    b0_lo, b0_step = w_lo[0], w_step[0]
-    b1_lo = np.where(fl, w_lo[2], w_lo[1])
-    b1_step = np.where(fl, w_step[2], w_step[1])
-    start_idx = row * W + lo
-    ends = np.cumsum(length)
-
-    n_hits = int(ends[-1]) if len(ends) else 0
-    texel = np.empty(n_hits, np.int64)
-    tri_id = np.empty(n_hits, np.int64)
-    b0 = np.empty(n_hits, np.float32)
-    b1 = np.empty(n_hits, np.float32)
-    first = 0
-    while first < len(seg):
-        base = int(ends[first - 1]) if first else 0
-        last = max(int(np.searchsorted(ends, base + chunk, side="right")), first + 1)
-        part = slice(first, last)
-        out = slice(base, int(ends[last - 1]))
-        first = last
-        cnt = length[part]
-        step = np.arange(len(texel[out]), dtype=np.int64)
-        step -= np.repeat(np.cumsum(cnt) - cnt, cnt)
-        texel[out] = np.repeat(start_idx[part], cnt) + step
-        tri_id[out] = np.repeat(tri_seg[part], cnt)
-        fstep = step.astype(np.float64)
-        b0[out] = np.repeat(b0_lo[part], cnt) + np.repeat(b0_step[part], cnt) * fstep
-        b1[out] = np.repeat(b1_lo[part], cnt) + np.repeat(b1_step[part], cnt) * fstep
-
-    if n_hits < 2 or bool((texel[1:] > texel[:-1]).all()):
-        # No overlaps (the usual atlas): texels are unique and already in row-major order.
-        coverage = np.zeros(W * H, np.uint16)
-        coverage[texel] = 1
-        return Raster(width=W, height=H, index=texel, triangle=tri_id,
-                      bary=_bary(b0, b1), coverage=coverage.reshape(H, W))
-
-    counts = np.bincount(texel, minlength=W * H)
-    coverage = np.minimum(counts, np.iinfo(np.uint16).max).astype(np.uint16).reshape(H, W)
-    # Winner per texel: the only hit, or among several the lowest index / the nearest depth.
-    multi = counts[texel] > 1
-    keep = ~multi
-    m = np.flatnonzero(multi)
-    if depth is not None:
-        d = np.asarray(depth, dtype=np.float64)[tri[tri_id[m]]]
-        bm0, bm1 = b0[m].astype(np.float64), b1[m].astype(np.float64)
-        z = d[:, 0] * bm0 + d[:, 1] * bm1 + d[:, 2] * (1.0 - bm0 - bm1)
-        order = np.lexsort((tri_id[m], z, texel[m]))
+    px = np.ascontiguousarray(fixed[:, 0][tri])  # (F, 3)
+    py = np.ascontiguousarray(fixed[:, 1][tri])
+    win = np.full(W * H, -1, np.int32 if len(tri) < 2**31 else np.int64)
+    coverage = np.zeros(W * H, np.uint16)
+    if depth is None:
+        k.scan(px, py, W, H, win, coverage)
     else:
-        order = np.lexsort((tri_id[m], texel[m]))
-    ms = m[order]
-    head = np.ones(len(ms), dtype=bool)
-    head[1:] = texel[ms][1:] != texel[ms][:-1]
-    keep[ms[head]] = True
-    sel = np.flatnonzero(keep)
-    texel, tri_id, b0, b1 = texel[sel], tri_id[sel], b0[sel], b1[sel]
-    # Row-major order: scatter into the grid (texels are unique now), gather back.
-    slot = np.full(W * H, -1, dtype=np.int64)
-    slot[texel] = np.arange(len(texel))
-    index = np.flatnonzero(slot >= 0)
-    pick = slot[index]
-    return Raster(width=W, height=H, index=index, triangle=tri_id[pick],
-                  bary=_bary(b0[pick], b1[pick]), coverage=coverage)
-
-
-def _bary(b0: npt.NDArray[np.float32], b1: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    bary = np.empty((len(b0), 3), dtype=np.float32)
-    bary[:, 0] = b0
-    bary[:, 1] = b1
-    bary[:, 2] = 1.0 - bary[:, 0] - bary[:, 1]
-    return bary
+        d = np.ascontiguousarray(np.asarray(depth, dtype=np.float64).reshape(-1)[tri])
+        k.scan_depth(px, py, d, W, H, win, coverage, np.full(W * H, np.inf))
+    index, tri_id, bary = k.gather(px, py, W, win)
+    return Raster(width=W, height=H, index=index, triangle=tri_id, bary=bary,
+                  coverage=coverage.reshape(H, W))
 
 
 def interpolate_frames(

@@ -80,16 +80,10 @@ def test_depth_picks_the_nearest():
     assert (r.triangle == 1).all()
 
 
-def test_degenerate_outside_and_chunked():
+def test_degenerate_and_outside():
     uv = [[0.2, 0.2], [0.4, 0.4], [0.6, 0.6], [1.5, 1.5], [2, 1.5], [1.5, 2]]
     r = rasterize(uv, [[0, 1, 2], [3, 4, 5]], 32, 32)
     assert r.n_covered == 0 and r.coverage.max() == 0
-    uv2, tri2 = grid_atlas(9, seed=4)
-    big = rasterize(uv2, tri2, 70, 70)
-    small = rasterize(uv2, tri2, 70, 70, chunk=37)
-    assert np.array_equal(big.index, small.index)
-    assert np.array_equal(big.triangle, small.triangle)
-    assert np.array_equal(big.bary, small.bary)
 
 
 def test_images_and_mask():
