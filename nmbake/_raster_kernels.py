@@ -43,16 +43,29 @@ def _edge(xa, ya, xb, yb):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _weights(px, py, f, col, row):  # type: ignore[no-untyped-def]
-    """Float32 weights of triangle ``f``'s own corners 0 and 1 at texel centre (col, row)."""
+def _weight_coefs(px, py, f, out):  # type: ignore[no-untyped-def]
+    """Into ``out`` (2, 3) float64: (a, b, c) / area of the edge functions that give triangle
+    ``f``'s own corner 0 and corner 1 weights (corner 1 is edge 1 or, flipped, edge 2)."""
     x0, x1, x2, y0, y1, y2, area, flipped = _corners(px, py, f)
     a0, b0, c0, _ = _edge(x1, y1, x2, y2)
-    a1, b1, c1, _ = _edge(x2, y2, x0, y0)
-    a2, b2, c2, _ = _edge(x0, y0, x1, y1)
+    if flipped:
+        a1, b1, c1, _ = _edge(x0, y0, x1, y1)
+    else:
+        a1, b1, c1, _ = _edge(x2, y2, x0, y0)
     inv = 1.0 / area
-    w0 = (a0 * col + b0 * row + c0) * inv
-    w_own1 = (a2 * col + b2 * row + c2) * inv if flipped else (a1 * col + b1 * row + c1) * inv
-    return np.float32(w0), np.float32(w_own1)
+    # The integer sums are exact; scale by 1/area once per texel, as (a col + b row + c) / area.
+    out[0, 0], out[0, 1], out[0, 2] = a0, b0, c0
+    out[1, 0], out[1, 1], out[1, 2] = a1, b1, c1
+    return inv
+
+
+@kernel
+def _weights(px, py, f, col, row):  # type: ignore[no-untyped-def]
+    """Float32 weights of triangle ``f``'s own corners 0 and 1 at texel centre (col, row)."""
+    e = np.empty((2, 3), np.int64)
+    inv = _weight_coefs(px, py, f, e)
+    return (np.float32((e[0, 0] * col + e[0, 1] * row + e[0, 2]) * inv),
+            np.float32((e[1, 0] * col + e[1, 1] * row + e[1, 2]) * inv))
 
 
 @kernel
@@ -142,11 +155,21 @@ def gather(px, py, W, win):  # type: ignore[no-untyped-def]
     index = np.empty(n, np.int64)
     tri = np.empty(n, np.int64)
     bary = np.empty((n, 3), np.float32)
+    e = np.empty((2, 3), np.int64)
+    last = -1
+    inv = 1.0
     i = 0
-    for t in range(win.shape[0]):
-        f = win[t]
-        if f >= 0:
-            b0, b1 = _weights(px, py, f, t % W, t // W)
+    for row in range(win.shape[0] // W):
+        for col in range(W):
+            t = row * W + col
+            f = win[t]
+            if f < 0:
+                continue
+            if f != last:  # neighbouring texels mostly share a triangle
+                inv = _weight_coefs(px, py, f, e)
+                last = f
+            b0 = np.float32((e[0, 0] * col + e[0, 1] * row + e[0, 2]) * inv)
+            b1 = np.float32((e[1, 0] * col + e[1, 1] * row + e[1, 2]) * inv)
             index[i] = t
             tri[i] = f
             bary[i, 0] = b0

@@ -275,8 +275,7 @@ def sample_points(
     """
     n = round(math.sqrt(samples))
     fine = rasterize(uvs, triangles, width * n, height * n)
-    rows, cols = fine.rows // n, fine.cols // n
-    texel = rows * width + cols
+    texel = fine.index if n == 1 else (fine.rows // n) * width + fine.cols // n
     covered = np.zeros(width * height, bool)
     covered[texel] = True
     t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
@@ -316,27 +315,16 @@ _JOB: dict[str, Any] = {}
 def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
     """Bake samples ``a..b`` of the job into ``out_vec`` / ``out_hit``; returns (rays cast,
     back faces stepped through, samples done, seconds inside Embree)."""
+    from nmbake import _bake_kernels as k
+
     a, b = span
     j = _JOB
     tri, bary = j["tri"][a:b], j["bary"][a:b]
-    vals = _interp32(j["table"], j["low_tri"], tri, bary)  # (C, n)
-    pos = vals[0:3]
-    if j["cage"]:
-        d = pos - vals[6:9]
-        dist = _length_soa(d)
-        dirs = d / np.maximum(dist, np.float32(1e-30))
-        origins = vals[6:9]
-        tmax = dist + j["rear"]
-    else:
-        if j["face_n"] is not None:
-            out_n = np.stack([np.take(j["face_n"][:, c], tri) for c in range(3)])
-        else:
-            out_n = vals[6:9] / np.maximum(_length_soa(vals[6:9]), np.float32(1e-30))
-        origins = pos + j["front"] * out_n
-        dirs = -out_n
-        tmax = np.full(b - a, j["front"] + j["rear"], np.float32)
-    org = np.ascontiguousarray(origins.T, np.float32)
-    drs = np.ascontiguousarray(dirs.T, np.float32)
+    org = np.empty((b - a, 3), np.float32)
+    drs = np.empty((b - a, 3), np.float32)
+    tmax = np.empty(b - a, np.float32)
+    k.ray_inputs(j["table"], j["low_tri"], tri, bary, j["mode"], j["front"], j["rear"],
+                 j["face_n"], org, drs, tmax)
     t_ray = time.perf_counter()
     r = j["scene"].run(org, drs, output=1)
     t_ray = time.perf_counter() - t_ray
@@ -346,8 +334,7 @@ def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
         # Step through back faces of the high mesh (a few times), unless they are wanted.
         # Embree's Ng is cross(v1 - v0, v2 - v0): outward for counter-clockwise triangles.
         for _ in range(4):
-            hit = np.flatnonzero((prim >= 0) & (t <= tmax))
-            back = hit[np.einsum("ij,ij->i", ng[hit], drs[hit]) > 0]
+            back = k.back_faces(prim, t, tmax, ng, drs)
             if not len(back):
                 break
             o2 = org[back] + (t[back] + j["eps"])[:, None] * drs[back]
@@ -359,20 +346,8 @@ def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
                                np.float32(np.inf))
             stepped += len(back)
             rays += len(back)
-    good = (prim >= 0) & (t <= tmax)
-    gi = np.flatnonzero(good)
-    hb = np.empty((len(gi), 3), np.float32)
-    hb[:, 1], hb[:, 2] = u[gi], v[gi]
-    hb[:, 0] = 1 - hb[:, 1] - hb[:, 2]
-    n_high = _interp32(j["high_n"], j["high_tri"], prim[gi], hb)
-    if j["tangent"]:
-        sel = vals if len(gi) == b - a else vals[:, gi]
-        k = sel.shape[0] - 4
-        vec = to_tangent_space(n_high, sel[k:k + 3], sel[k + 3], sel[3:6])
-    else:
-        vec = n_high / np.maximum(_length_soa(n_high), np.float32(1e-30))
-    j["out_hit"][a:b] = good
-    j["out_vec"][:, a + gi] = vec
+    k.shade(j["table"], j["low_tri"], tri, bary, j["high_n"], j["high_tri"], prim, u, v, t, tmax,
+            j["tangent"], j["out_vec"], j["out_hit"], a)
     return rays, stepped, b - a, t_ray
 
 
@@ -419,16 +394,6 @@ def _interp32(table: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64],
     return out
 
 
-def _norm32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    """Length of each row of an (N, 3) array."""
-    return np.sqrt(np.einsum("ij,ij->i", v, v))
-
-
-def _length_soa(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    """Length of each column of a (3, N) array."""
-    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-
-
 def _unit(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     length = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(length, 1e-300)
@@ -450,24 +415,12 @@ def to_tangent_space(n: npt.NDArray[np.float32], t: npt.NDArray[np.float32],
     >>> [round(float(x), 6) for x in r[:, 0]]
     [0.0, 0.6, 0.8]
     """
-    tx, ty, tz = t[0], t[1], t[2]
-    nx, ny, nz = nn[0], nn[1], nn[2]
-    s = np.where(w < 0, np.float32(-1), np.float32(1))
-    bx, by, bz = s * (ny * tz - nz * ty), s * (nz * tx - nx * tz), s * (nx * ty - ny * tx)
-    # Rows of M^-1 times det: b x nn, nn x t, t x b.
-    r0 = (by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx)
-    r1 = (ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx)
-    r2 = (ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx)
-    det = tx * r0[0] + ty * r0[1] + tz * r0[2]
-    out = np.empty((3, len(det)), np.float32)
-    for i, r in enumerate((r0, r1, r2)):
-        out[i] = r[0] * n[0] + r[1] * n[1] + r[2] * n[2]
-    # With B = s cross(N, T), det = s |T x N|^2: its sign is s, and dividing by |det| only
-    # rescales (the normalisation below restores unit length).
-    out *= np.sign(det)
-    bad = ~(np.abs(det) > 1e-20)
-    out[:, bad] = np.array([[0.0], [0.0], [1.0]], np.float32)
-    out /= np.maximum(_length_soa(out), np.float32(1e-30))
+    from nmbake import _bake_kernels as k
+
+    f32 = np.float32
+    out = np.empty((3, n.shape[1]), f32)
+    k.to_tangent(np.asarray(n, f32), np.asarray(t, f32), np.asarray(w, f32),
+                 np.asarray(nn, f32), out)
     return out
 
 
@@ -540,13 +493,20 @@ def bake_normals(
     alloc = _shared if parallel else (lambda k, dt: np.empty(k, dt))
     out_vec = alloc(3 * n, np.float32).reshape(3, n)
     out_hit = alloc(n, np.bool_)
+    from nmbake import _bake_kernels as k
+
+    mode = k.CAGE if cage is not None else k.HARD if face_n is not None else k.AVERAGED
     _JOB.update(
-        scene=scene, table=table, low_tri=low.triangles, tri=tri, bary=bary, face_n=face_n,
-        cage=cage is not None, tangent=o.space == "tangent", front=np.float32(front),
+        scene=scene, table=table, low_tri=np.ascontiguousarray(low.triangles, np.int64),
+        tri=tri, bary=bary, mode=mode,
+        face_n=face_n if face_n is not None else np.zeros((1, 3), np.float32),
+        tangent=o.space == "tangent", front=np.float32(front),
         rear=np.float32(rear), backfaces=o.backfaces,
         eps=np.float32(1e-5 * max(diag, 1e-12)),
-        high_tri=high.triangles, high_n=np.ascontiguousarray(hn, np.float32),
-        out_vec=out_vec, out_hit=out_hit)
+        high_tri=np.ascontiguousarray(high.triangles, np.int64),
+        high_n=np.ascontiguousarray(hn, np.float32), out_vec=out_vec, out_hit=out_hit)
+    if parallel:
+        _bake_chunk((0, 1))  # compile (or load) the kernels once, before the workers fork
     timings["setup_seconds"] = time.perf_counter() - t1
     t3 = time.perf_counter()
     rays = stepped = 0
@@ -571,32 +531,20 @@ def bake_normals(
     timings["trace_seconds"] = time.perf_counter() - t3  # interpolate, cast, shade
 
     t4 = time.perf_counter()
-    gi = np.flatnonzero(out_hit)
-    vec = out_vec[:, gi] if len(gi) < n else out_vec  # the workers are done: read in place
     covered = np.zeros(W * H, bool)
     covered[texel] = True
     hit_tex = np.zeros(W * H, bool)
-    hit_tex[texel[gi]] = True
+    hit_tex[texel[out_hit]] = True
     missed = covered & ~hit_tex
     acc = np.zeros((W * H, 3), np.float32)
-    one_each = o.samples == 1  # then sample_points gives each covered texel exactly once
-    hit_texels = texel[gi]
-    if one_each:
-        for c in range(3):
-            acc[hit_texels, c] = vec[c]  # one sample per texel: no sum needed
-    else:
-        for c in range(3):
-            acc[:, c] = np.bincount(hit_texels, weights=vec[c], minlength=W * H)
+    k.splat(texel, out_hit, out_vec, acc)  # the workers are done: read their output in place
     if o.space == "object" and missed.any():
         # An object-space miss keeps the low surface's own normal (tangent space: flat).
         miss = np.flatnonzero(missed[texel])
         nrm = _interp32(table[:, 3:6], low.triangles, tri[miss], bary[miss])
         for c in range(3):
             acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
-    length = _norm32(acc)
-    empty = ~(length > 0)  # gutter and misses: flat
-    acc /= np.where(empty, np.float32(1), length)[:, None]
-    acc[empty] = (0.0, 0.0, 1.0)
+    k.normalise_or_flat(acc)  # gutter and misses: flat
     img = acc.reshape(H, W, 3)
     if o.padding:
         img = _pad(img, covered.reshape(H, W), o.padding)
@@ -631,18 +579,16 @@ def bake_normals(
 def _pad(img: npt.NDArray[np.float32], covered: npt.NDArray[np.bool_],
          padding: int) -> npt.NDArray[np.float32]:
     """Fill gutter texels within ``padding`` of a chart from their nearest covered texel, in
-    place."""
+    place.
+
+    Chessboard distance: "padding texels" is a square reach. Each gutter texel copies a
+    covered texel at the least distance, so a texel between two charts takes the nearer one.
+    """
     if covered.all() or not covered.any():
         return img
-    from scipy.ndimage import distance_transform_cdt
+    from nmbake import _bake_kernels as k
 
-    # Chessboard distance: "padding texels" is a square reach, and the chamfer transform is
-    # ~7x faster than the Euclidean one on a 2K map; each gutter texel copies its nearest
-    # covered texel, so a texel between two charts takes the nearer one.
-    dist, (ri, ci) = distance_transform_cdt(~covered, metric="chessboard", return_indices=True)
-    fill = np.flatnonzero(((~covered) & (dist <= padding)).reshape(-1))
-    flat = img.reshape(-1, img.shape[-1])  # in place: the caller owns img
-    flat[fill] = img[ri.reshape(-1)[fill], ci.reshape(-1)[fill]]
+    k.pad_chessboard(img, np.ascontiguousarray(covered), padding)
     return img
 
 

@@ -109,6 +109,30 @@ def test_padding_fills_outward_without_bleeding(spheres):
         assert all(tuple(v) in vals for v in filled.round(6))
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_padding_copies_a_nearest_covered_texel(seed):
+    from scipy.ndimage import distance_transform_cdt
+
+    from nmbake.bake import _pad
+
+    rng = np.random.default_rng(seed)
+    H, W, reach = 40, 56, 4
+    covered = rng.random((H, W)) < 0.02  # scattered charts: many gutter texels between two
+    covered[5:9, 30:45] = True
+    ids = np.arange(H * W, dtype=np.float32).reshape(H, W)
+    img = np.stack([np.where(covered, ids, -1), np.zeros_like(ids), np.ones_like(ids)], -1)
+    out = _pad(img.copy(), covered, reach)
+    dist = distance_transform_cdt(~covered, metric="chessboard")
+    assert np.array_equal(out[covered], img[covered])
+    assert (out[(dist > reach)] == img[(dist > reach)]).all()  # beyond the reach: untouched
+    fill = ~covered & (dist <= reach)
+    src = out[fill][:, 0].astype(np.int64)
+    assert covered.reshape(-1)[src].all()  # every filled texel copies a covered texel
+    rr, cc = np.nonzero(fill)
+    chess = np.maximum(np.abs(rr - src // W), np.abs(cc - src % W))
+    assert np.array_equal(chess, dist[fill])  # ... at the least distance: the nearer chart
+
+
 def test_misses_are_flat_and_counted(spheres):
     low, _, high = spheres
     far = make_mesh(high.positions + np.float32(10), high.triangles, normals=high.normals)

@@ -1,0 +1,238 @@
+"""Compiled per-sample loops of :mod:`nmbake.bake`: ray set-up, shading, splatting, padding.
+
+Each sample is (low triangle, barycentrics). Per-vertex values come from one float32 ``table``
+(V, C) with columns position (0:3), normal (3:6), then the ray source (6:9: averaged normal or
+cage position; absent for hard projection) and the tangent (last 4: xyz, w) in tangent space.
+Interpolation is ``(c0 w0 + c1 w1) + c2 w2`` in float32, the order numpy's version used, so
+maps are unchanged to the last bit of the float32 arithmetic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nmbake.jit import kernel
+
+AVERAGED, HARD, CAGE = 0, 1, 2
+"""Ray modes of :func:`ray_inputs`."""
+
+
+@kernel
+def _lerp(table, c, i0, i1, i2, w0, w1, w2):  # type: ignore[no-untyped-def]
+    return (table[i0, c] * w0 + table[i1, c] * w1) + table[i2, c] * w2
+
+
+@kernel
+def ray_inputs(table, low_tri, tri, bary, mode, front, rear, face_n,  # type: ignore[no-untyped-def]
+               org, drs, tmax):
+    """Ray origins, unit directions and search lengths per sample, into ``org``/``drs`` (N, 3)
+    and ``tmax`` (N,) float32.
+
+    ``AVERAGED``/``HARD``: from ``front`` outside the surface along the averaged (column 6:9,
+    normalised) or face (``face_n`` (F, 3)) normal, inwards, over ``front + rear``.
+    ``CAGE``: from the cage point (column 6:9) towards the low surface point, over their
+    distance plus ``rear``.
+    """
+    tiny = np.float32(1e-30)
+    for i in range(tri.shape[0]):
+        f = tri[i]
+        i0, i1, i2 = low_tri[f, 0], low_tri[f, 1], low_tri[f, 2]
+        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        px = _lerp(table, 0, i0, i1, i2, w0, w1, w2)
+        py = _lerp(table, 1, i0, i1, i2, w0, w1, w2)
+        pz = _lerp(table, 2, i0, i1, i2, w0, w1, w2)
+        if mode == HARD:
+            nx, ny, nz = face_n[f, 0], face_n[f, 1], face_n[f, 2]
+        else:
+            sx = _lerp(table, 6, i0, i1, i2, w0, w1, w2)
+            sy = _lerp(table, 7, i0, i1, i2, w0, w1, w2)
+            sz = _lerp(table, 8, i0, i1, i2, w0, w1, w2)
+            if mode == CAGE:
+                dx, dy, dz = px - sx, py - sy, pz - sz
+                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                inv = max(dist, tiny)
+                org[i, 0], org[i, 1], org[i, 2] = sx, sy, sz
+                drs[i, 0], drs[i, 1], drs[i, 2] = dx / inv, dy / inv, dz / inv
+                tmax[i] = dist + rear
+                continue
+            length = max(np.sqrt(sx * sx + sy * sy + sz * sz), tiny)
+            nx, ny, nz = sx / length, sy / length, sz / length
+        org[i, 0], org[i, 1], org[i, 2] = px + front * nx, py + front * ny, pz + front * nz
+        drs[i, 0], drs[i, 1], drs[i, 2] = -nx, -ny, -nz
+        tmax[i] = front + rear
+
+
+@kernel
+def shade(table, low_tri, tri, bary, high_n, high_tri, prim, u, v, t,  # type: ignore[no-untyped-def]
+          tmax, tangent, out_vec, out_hit, offset):
+    """Per sample: the high mesh's interpolated normal at the hit, in the low mesh's shading
+    frame (``tangent``) or object space, into ``out_vec[:, offset + i]``; ``out_hit`` marks
+    samples whose ray hit within ``tmax``.
+
+    Tangent space is ``normalize(M^-1 n)`` with ``M = [T B N]`` interpolated and not
+    renormalised (:func:`_to_tangent`): the exact inverse of a MikkTSpace shader's
+    ``normalize(x T + y B + z N)``.
+    """
+    one = np.float32(1)
+    tiny = np.float32(1e-30)
+    k = table.shape[1] - 4
+    for i in range(tri.shape[0]):
+        j = offset + i
+        hit = prim[i] >= 0 and t[i] <= tmax[i]
+        out_hit[j] = hit
+        if not hit:
+            continue
+        g = prim[i]
+        h0, h1, h2 = high_tri[g, 0], high_tri[g, 1], high_tri[g, 2]
+        b1, b2 = u[i], v[i]
+        b0 = one - b1 - b2
+        hx = _lerp(high_n, 0, h0, h1, h2, b0, b1, b2)
+        hy = _lerp(high_n, 1, h0, h1, h2, b0, b1, b2)
+        hz = _lerp(high_n, 2, h0, h1, h2, b0, b1, b2)
+        if not tangent:
+            length = max(np.sqrt(hx * hx + hy * hy + hz * hz), tiny)
+            out_vec[0, j], out_vec[1, j], out_vec[2, j] = hx / length, hy / length, hz / length
+            continue
+        f = tri[i]
+        i0, i1, i2 = low_tri[f, 0], low_tri[f, 1], low_tri[f, 2]
+        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        nx = _lerp(table, 3, i0, i1, i2, w0, w1, w2)
+        ny = _lerp(table, 4, i0, i1, i2, w0, w1, w2)
+        nz = _lerp(table, 5, i0, i1, i2, w0, w1, w2)
+        tx = _lerp(table, k, i0, i1, i2, w0, w1, w2)
+        ty = _lerp(table, k + 1, i0, i1, i2, w0, w1, w2)
+        tz = _lerp(table, k + 2, i0, i1, i2, w0, w1, w2)
+        w = _lerp(table, k + 3, i0, i1, i2, w0, w1, w2)
+        x, y, z = _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz)
+        out_vec[0, j], out_vec[1, j], out_vec[2, j] = x, y, z
+
+
+@kernel
+def _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz):  # type: ignore[no-untyped-def]
+    """``normalize(M^-1 h)`` for ``M = [T B N]``, ``B = sign(w) cross(N, T)`` (float32);
+    (0, 0, 1) where M is singular. Rows of ``M^-1`` times its determinant are ``B x N``,
+    ``N x T`` and ``T x B``."""
+    one = np.float32(1)
+    s = -one if w < 0 else one
+    bx, by, bz = s * (ny * tz - nz * ty), s * (nz * tx - nx * tz), s * (nx * ty - ny * tx)
+    r00, r01, r02 = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
+    r10, r11, r12 = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+    r20, r21, r22 = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
+    det = tx * r00 + ty * r01 + tz * r02
+    if not abs(det) > np.float32(1e-20):
+        return np.float32(0), np.float32(0), one
+    # det = sign(w) |T x N|^2: dividing by |det| only rescales, the normalisation undoes it
+    sd = one if det > 0 else -one
+    x = (r00 * hx + r01 * hy + r02 * hz) * sd
+    y = (r10 * hx + r11 * hy + r12 * hz) * sd
+    z = (r20 * hx + r21 * hy + r22 * hz) * sd
+    length = max(np.sqrt(x * x + y * y + z * z), np.float32(1e-30))
+    return x / length, y / length, z / length
+
+
+@kernel
+def to_tangent(n, t, w, nn, out):  # type: ignore[no-untyped-def]
+    """:func:`_to_tangent` per column of ``n``, ``t``, ``nn`` (3, N) and ``w`` (N,), into
+    ``out`` (3, N)."""
+    for i in range(n.shape[1]):
+        out[0, i], out[1, i], out[2, i] = _to_tangent(n[0, i], n[1, i], n[2, i], t[0, i],
+                                                      t[1, i], t[2, i], w[i], nn[0, i],
+                                                      nn[1, i], nn[2, i])
+
+
+@kernel
+def back_faces(prim, t, tmax, ng, drs):  # type: ignore[no-untyped-def]
+    """Samples (int64) whose ray hit a back face (``Ng . dir > 0``) within ``tmax``."""
+    out = np.empty(prim.shape[0], np.int64)
+    n = 0
+    for i in range(prim.shape[0]):
+        if prim[i] >= 0 and t[i] <= tmax[i] and (
+                ng[i, 0] * drs[i, 0] + ng[i, 1] * drs[i, 1] + ng[i, 2] * drs[i, 2]) > 0:
+            out[n] = i
+            n += 1
+    return out[:n]
+
+
+@kernel
+def splat(texel, hit, vec, acc):  # type: ignore[no-untyped-def]
+    """Sum the hit samples' vectors ``vec`` (3, S) into their texels' rows of ``acc`` (T, 3)."""
+    for i in range(texel.shape[0]):
+        if hit[i]:
+            r = texel[i]
+            acc[r, 0] += vec[0, i]
+            acc[r, 1] += vec[1, i]
+            acc[r, 2] += vec[2, i]
+
+
+@kernel
+def normalise_or_flat(acc):  # type: ignore[no-untyped-def]
+    """Normalise rows of ``acc`` (T, 3) float32 in place; zero rows become (0, 0, 1)."""
+    for r in range(acc.shape[0]):
+        x, y, z = acc[r, 0], acc[r, 1], acc[r, 2]
+        length = np.sqrt(x * x + y * y + z * z)
+        if length > 0:
+            acc[r, 0], acc[r, 1], acc[r, 2] = x / length, y / length, z / length
+        else:
+            acc[r, 0], acc[r, 1], acc[r, 2] = 0, 0, 1
+
+
+@kernel
+def pad_chessboard(img, covered, padding):  # type: ignore[no-untyped-def]
+    """Copy into each gutter texel within ``padding`` (chessboard distance) of a covered texel
+    the value of a nearest covered texel, in place on ``img`` (H, W, C).
+
+    Two raster passes over the 8-neighbourhood give the exact chessboard distance (Rosenfeld
+    and Pfaltz) and carry the source texel along, so every filled texel copies a covered
+    texel at exactly that distance: the nearer chart wins, charts never bleed through each
+    other. Returns the number of texels filled.
+    """
+    H, W = covered.shape
+    far = np.int32(2**30)
+    dist = np.empty((H, W), np.int32)
+    src = np.empty((H, W), np.int32)
+    for r in range(H):
+        for c in range(W):
+            if covered[r, c]:
+                dist[r, c] = 0
+                src[r, c] = r * W + c
+            else:
+                dist[r, c] = far
+                src[r, c] = -1
+    for r in range(H):
+        for c in range(W):
+            d = dist[r, c]
+            if d == 0:
+                continue
+            best, s = d, src[r, c]
+            if r > 0:
+                for dc in (-1, 0, 1):
+                    cc = c + dc
+                    if 0 <= cc < W and dist[r - 1, cc] + 1 < best:
+                        best, s = dist[r - 1, cc] + 1, src[r - 1, cc]
+            if c > 0 and dist[r, c - 1] + 1 < best:
+                best, s = dist[r, c - 1] + 1, src[r, c - 1]
+            dist[r, c], src[r, c] = best, s
+    for r in range(H - 1, -1, -1):
+        for c in range(W - 1, -1, -1):
+            d = dist[r, c]
+            if d == 0:
+                continue
+            best, s = d, src[r, c]
+            if r < H - 1:
+                for dc in (1, 0, -1):
+                    cc = c + dc
+                    if 0 <= cc < W and dist[r + 1, cc] + 1 < best:
+                        best, s = dist[r + 1, cc] + 1, src[r + 1, cc]
+            if c < W - 1 and dist[r, c + 1] + 1 < best:
+                best, s = dist[r, c + 1] + 1, src[r, c + 1]
+            dist[r, c], src[r, c] = best, s
+    filled = 0
+    for r in range(H):
+        for c in range(W):
+            if 0 < dist[r, c] <= padding:
+                s = src[r, c]
+                sr, sc = s // W, s % W
+                for k in range(img.shape[2]):
+                    img[r, c, k] = img[sr, sc, k]
+                filled += 1
+    return filled
