@@ -695,17 +695,42 @@ def bake_accuracy(*, size: int = 512, subdivisions: int = 6) -> list[dict[str, A
 
 def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> dict[str, Any]:
     """The issue's case: a 2048 x 2048 map of a ~330k-triangle high mesh onto a ~1k-triangle
-    UV sphere, bake call only, with its phases."""
-    from nmbake.bake import BakeOptions, bake_normals
+    UV sphere, bake call only, with its phases; beside it, Embree alone on the same rays in
+    one thread (one call, no workers, no shading): the throughput the bake's rays could reach.
+    """
+    from nmbake import _bake_kernels as kern
+    from nmbake.bake import (
+        BakeOptions,
+        _build_scene,
+        averaged_normals,
+        bake_normals,
+        sample_points,
+    )
 
     low, high = bake_spheres(rings=rings, subdivisions=subdivisions)
     t0 = time.perf_counter()
     res = bake_normals(low, high, options=BakeOptions(width=size, height=size))
     secs = time.perf_counter() - t0
     rep = res.report
+    _, tri, bary, _ = sample_points(low.uvs, low.triangles, size, size)
+    table = np.ascontiguousarray(np.concatenate(
+        [low.positions, low.normals, averaged_normals(low.positions, low.normals)], axis=1),
+        np.float32)
+    org = np.empty((len(tri), 3), np.float32)
+    drs = np.empty_like(org)
+    tmax = np.empty(len(tri), np.float32)
+    kern.ray_inputs(table, low.triangles.astype(np.int64), tri, bary, kern.AVERAGED,
+                 np.float32(rep["max_front"]), np.float32(rep["max_rear"]),
+                 np.zeros((1, 3), np.float32), org, drs, tmax)
+    scene = _build_scene(high.positions, high.triangles)
+    scene.run(org[:1], drs[:1], output=1)  # Embree builds its BVH on the first call
+    t1 = time.perf_counter()
+    scene.run(org, drs, output=1)
+    alone = len(org) / (time.perf_counter() - t1)
     return {"size": size, "low_triangles": low.n_triangles, "high_triangles": high.n_triangles,
             "seconds": secs, **{k: rep[k] for k in rep if k.endswith("_seconds")},
-            "rays": rep["rays"], "rays_per_second_per_core": rep["rays_per_second_per_core"]}
+            "rays": rep["rays"], "rays_per_second_per_core": rep["rays_per_second_per_core"],
+            "embree_alone_rays_per_second": alone}
 
 
 def run_bake(*, quick: bool = False, progress: Callable[[str], None] | None = None
@@ -726,7 +751,8 @@ def markdown_bake(res: dict[str, Any]) -> str:
              f"(raster {sp['raster_seconds']:.2f}, setup and BVH {sp['setup_seconds']:.2f}, "
              f"trace {sp['trace_seconds']:.2f}, shade and pad {sp['shade_seconds']:.2f}); "
              f"{sp['rays']} rays, {sp['rays_per_second_per_core'] / 1e6:.2f} M rays/s per core "
-             "inside Embree.", "",
+             "inside Embree during the bake; Embree alone on the same rays in one thread: "
+             f"{sp['embree_alone_rays_per_second'] / 1e6:.2f} M rays/s.", "",
              "Accuracy against the analytic bumpy sphere (16-bit map, per texel, the shader's "
              "normal against the closed-form normal where the texel's centre ray meets the "
              "surface):", "",
