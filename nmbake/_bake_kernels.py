@@ -18,6 +18,80 @@ AVERAGED, HARD, CAGE = 0, 1, 2
 
 
 @kernel
+def _strip_extent(px, py, y0, y1, lo, hi):  # type: ignore[no-untyped-def]
+    """Update the x-extent (lo, hi) of a triangle (``px``, ``py`` its 3 corners) with its
+    part in the strip y0 <= y <= y1: corners inside it and edges crossing its two lines."""
+    for k in range(3):
+        if y0 <= py[k] <= y1:
+            lo, hi = min(lo, px[k]), max(hi, px[k])
+        lo, hi = _crossing(px[k], py[k], px[(k + 1) % 3], py[(k + 1) % 3], y0, lo, hi)
+        lo, hi = _crossing(px[k], py[k], px[(k + 1) % 3], py[(k + 1) % 3], y1, lo, hi)
+    return lo, hi
+
+
+@kernel
+def _crossing(ax, ay, bx, by, yk, lo, hi):  # type: ignore[no-untyped-def]
+    """Update (lo, hi) with x where the edge a-b meets the line y = yk, if it does."""
+    dy = by - ay
+    if dy != 0:
+        t = (yk - ay) / dy
+        if 0 <= t <= 1:
+            x = ax + t * (bx - ax)
+            lo, hi = min(lo, x), max(hi, x)
+    return lo, hi
+
+
+@kernel
+def touched_candidates(xy, tris, W, H, skip):  # type: ignore[no-untyped-def]
+    """(texel, triangle) pairs, both int64, where the triangle's area overlaps a texel square
+    but not its centre, among texels not in ``skip`` (W*H,) bool.
+
+    Per triangle and texel row: the columns whose squares overlap the triangle (its x-extent
+    within the row's strip) minus those whose centres lie strictly inside it (its extent on
+    the row's centre line), so the cost follows the charts' outlines. A pair may repeat.
+    """
+    inf = np.inf
+    px = np.empty(3)
+    py = np.empty(3)
+    out_t = np.empty(1024, np.int64)
+    out_f = np.empty(1024, np.int64)
+    n = 0
+    for f in range(tris.shape[0]):
+        for k in range(3):
+            px[k], py[k] = xy[tris[f, k], 0], xy[tris[f, k], 1]
+        area = (px[1] - px[0]) * (py[2] - py[0]) - (py[1] - py[0]) * (px[2] - px[0])
+        y_lo = max(np.ceil(py.min() - 0.5), 0)
+        y_hi = min(np.floor(py.max() + 0.5), H - 1)
+        if not abs(area) > 0 or y_hi < y_lo:
+            continue
+        for row in range(int(y_lo), int(y_hi) + 1):
+            x_min, x_max = _strip_extent(px, py, row - 0.5, row + 0.5, inf, -inf)
+            if x_min == inf:
+                continue
+            lo = max(np.ceil(x_min - 0.5), 0)
+            hi = min(np.floor(x_max + 0.5), W - 1)
+            c_min, c_max = inf, -inf
+            for k in range(3):
+                c_min, c_max = _crossing(px[k], py[k], px[(k + 1) % 3], py[(k + 1) % 3],
+                                         float(row), c_min, c_max)
+            if c_min != inf:  # centres strictly inside: floor(c_min) + 1 .. ceil(c_max) - 1
+                in_lo, in_hi = np.floor(c_min) + 1, np.ceil(c_max) - 1
+            else:
+                in_lo, in_hi = hi + 1, hi
+            for a, b in ((lo, min(hi, in_lo - 1)), (max(lo, in_hi + 1), hi)):
+                for col in range(int(a), int(b) + 1):
+                    t = row * W + col
+                    if skip[t]:
+                        continue
+                    if n == out_t.shape[0]:
+                        out_t = np.concatenate((out_t, np.empty_like(out_t)))
+                        out_f = np.concatenate((out_f, np.empty_like(out_f)))
+                    out_t[n], out_f[n] = t, f
+                    n += 1
+    return out_t[:n].copy(), out_f[:n].copy()
+
+
+@kernel
 def _lerp(table, c, i0, i1, i2, w0, w1, w2):  # type: ignore[no-untyped-def]
     return (table[i0, c] * w0 + table[i1, c] * w1) + table[i2, c] * w2
 

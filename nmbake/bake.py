@@ -17,7 +17,6 @@ import dataclasses
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -143,58 +142,12 @@ def _touched_texels(
 
     Returns flat texel index, triangle and barycentrics (N, 3), one row per texel.
     """
+    from nmbake import _bake_kernels as k
+
     xy = texel_coordinates(uvs, width, height)  # texel centres at integers
+    tex, fc = k.touched_candidates(xy, np.ascontiguousarray(triangles, np.int64), width,
+                                   height, skip)
     p = xy[triangles]  # (F, 3, 2)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    y_lo = np.maximum(np.ceil(p[:, :, 1].min(axis=1) - 0.5), 0)
-    y_hi = np.minimum(np.floor(p[:, :, 1].max(axis=1) + 0.5), height - 1)
-    live = np.flatnonzero((np.abs(area) > 0) & (y_hi >= y_lo))
-    nrows = (y_hi[live] - y_lo[live] + 1).astype(np.int64)
-    f = np.repeat(live, nrows)
-    row = (np.repeat(y_lo[live], nrows)
-           + (np.arange(int(nrows.sum())) - np.repeat(np.cumsum(nrows) - nrows, nrows)))
-    tp = p[f]  # (S, 3, 2)
-    vx, vy = tp[:, :, 0], tp[:, :, 1]
-    ax, ay = vx, vy
-    bx, by = np.roll(vx, -1, axis=1), np.roll(vy, -1, axis=1)  # edges 0-1, 1-2, 2-0
-
-    def crossings(yk: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """x where each edge meets the line y = yk (NaN where it does not)."""
-        dy = by - ay
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (yk[:, None] - ay) / dy
-        ok = (dy != 0) & (t >= 0) & (t <= 1)
-        return np.where(ok, ax + t * (bx - ax), np.nan)
-
-    y0, y1 = row - 0.5, row + 0.5
-    in_strip = (vy >= y0[:, None]) & (vy <= y1[:, None])
-    strip_x = np.concatenate([np.where(in_strip, vx, np.nan), crossings(y0), crossings(y1)],
-                             axis=1)
-    centre_x = crossings(row.astype(np.float64))
-    with warnings.catch_warnings():  # rows that miss the centre line are all-NaN: expected
-        warnings.simplefilter("ignore", RuntimeWarning)
-        x_min, x_max = np.nanmin(strip_x, axis=1), np.nanmax(strip_x, axis=1)
-        c_min, c_max = np.nanmin(centre_x, axis=1), np.nanmax(centre_x, axis=1)
-    ok = np.isfinite(x_min)
-    lo = np.maximum(np.ceil(x_min - 0.5), 0)
-    hi = np.minimum(np.floor(x_max + 0.5), width - 1)
-    has_c = np.isfinite(c_min)
-    # centres strictly inside: columns floor(c_min) + 1 .. ceil(c_max) - 1
-    in_lo = np.where(has_c, np.floor(c_min) + 1, hi + 1)
-    in_hi = np.where(has_c, np.ceil(c_max) - 1, hi)
-    runs = []
-    for a, b in ((lo, np.minimum(hi, in_lo - 1)), (np.maximum(lo, in_hi + 1), hi)):
-        cnt = np.where(ok & (b >= a), b - a + 1, 0).astype(np.int64)
-        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        runs.append((np.repeat(f, cnt), np.repeat(row, cnt).astype(np.int64),
-                     (np.repeat(a, cnt) + k).astype(np.int64)))
-    fc = np.concatenate([r[0] for r in runs])
-    rc = np.concatenate([r[1] for r in runs])
-    cc = np.concatenate([r[2] for r in runs])
-    tex = rc * width + cc
-    keep = ~skip[tex]
-    fc, tex = fc[keep], tex[keep]
     if not len(tex):
         e = np.empty(0, np.int64)
         return e, e.copy(), np.empty((0, 3), np.float32)
