@@ -3,6 +3,7 @@
 Usage::
 
     python docs/bench_bake_blender.py [--size 2048] [--blender-python PATH] [--out DIR]
+                                      [--repeat 3]
 
 The case: a 2048 x 2048 map of a ~330k-triangle bumpy sphere (``nmbake.analytic``) onto a
 ~1k-triangle UV sphere, tangent space, 1 sample per texel, the same extrusion (cage) for both.
@@ -10,7 +11,8 @@ It times ``nmbake bake`` end to end (a fresh process: start-up, reading both mes
 writing a 16-bit PNG) and Blender's ``bpy.ops.object.bake(type="NORMAL")`` call alone (in a
 Python that has the ``bpy`` module from PyPI, e.g. a venv made with ``pip install bpy``), then
 compares the two maps on texels both cover: the angle between the decoded tangent-space
-normals, and each one against the analytic normal.
+normals, and each one against the analytic normal. Each time is the best of ``--repeat`` runs,
+the two tools taking turns so that a change in the machine's load affects both.
 
 Blender is a peer for checking, never a dependency: without ``--blender-python`` (or when it
 cannot import bpy) only nmbake runs.
@@ -74,6 +76,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=2048)
     ap.add_argument("--blender-python", default=None, help="a Python with the bpy module")
     ap.add_argument("--out", type=Path, default=None, help="keep the maps in this folder")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each tool (best)")
     args = ap.parse_args()
 
     from nmbake.bench import (
@@ -97,15 +100,39 @@ def main() -> None:
     diag = float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
     extrusion = 0.02 * diag  # nmbake's default
     ours = work / "nmbake.png"
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "nmbake", "bake", "--high", str(high_file), "--low",
-                    str(low_file), "-o", str(ours), "--size", str(args.size), "--bits", "16"],
-                   check=True, capture_output=True)
-    t_ours = time.perf_counter() - t0
+
+    def run_ours() -> float:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "nmbake", "bake", "--high", str(high_file),
+                        "--low", str(low_file), "-o", str(ours), "--size", str(args.size),
+                        "--bits", "16"], check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+    run_ours()  # the first run after an install compiles nmbake's kernels: not timed
+    theirs = work / "blender.exr"
+    script = work / "blender_bake.py"
+    script.write_text(BLENDER_SCRIPT)
+
+    def run_blender() -> dict[str, float] | str:
+        done = subprocess.run([str(args.blender_python), str(script), str(low_file),
+                               str(high_file), str(theirs), str(args.size), str(extrusion)],
+                              capture_output=True, text=True)
+        line = next((x for x in done.stdout.splitlines() if x.startswith("NMBAKE_RESULT ")),
+                    None)
+        return (done.stderr or done.stdout)[-2000:] if line is None else json.loads(
+            line.split(" ", 1)[1])
+
+    ours_times, blender_runs = [], []
+    for _ in range(max(args.repeat, 1)):
+        ours_times.append(run_ours())
+        if args.blender_python:
+            blender_runs.append(run_blender())
+    t_ours = min(ours_times)
     result: dict[str, object] = {
         "size": args.size, "low_triangles": low.n_triangles,
         "high_triangles": high.n_triangles, "extrusion": extrusion,
         "nmbake_end_to_end_seconds": round(t_ours, 3),
+        "nmbake_end_to_end_runs": [round(t, 3) for t in ours_times],
         "bump": {"amplitude": BUMP_AMPLITUDE, "frequency": BUMP_FREQUENCY},
     }
     ours_px, _ = read_image(ours)
@@ -122,20 +149,15 @@ def main() -> None:
     result["nmbake_vs_analytic_mean_deg"] = float(np.nanmean(err_ours))
 
     if args.blender_python:
-        theirs = work / "blender.exr"
-        with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-            f.write(BLENDER_SCRIPT)
-        done = subprocess.run([args.blender_python, f.name, str(low_file), str(high_file),
-                               str(theirs), str(args.size), str(extrusion)],
-                              capture_output=True, text=True)
-        line = next((x for x in done.stdout.splitlines() if x.startswith("NMBAKE_RESULT ")),
-                    None)
-        if line is None:
-            result["blender_error"] = (done.stderr or done.stdout)[-2000:]
+        failed = [r for r in blender_runs if isinstance(r, str)]
+        if failed:
+            result["blender_error"] = failed[0]
         else:
-            info = json.loads(line.split(" ", 1)[1])
-            result["blender_bake_seconds"] = round(info["seconds"], 3)
-            result["speedup_vs_blender"] = round(info["seconds"] / t_ours, 2)
+            seconds = min(float(r["seconds"]) for r in blender_runs)  # type: ignore[index]
+            result["blender_bake_seconds"] = round(seconds, 3)
+            result["blender_bake_runs"] = [round(float(r["seconds"]), 3)  # type: ignore[index]
+                                           for r in blender_runs]
+            result["speedup_vs_blender"] = round(seconds / t_ours, 2)
             px, _ = read_image(theirs)
             n_theirs = decode_normals(px[..., :3], bits=32)
             flat = n_theirs.reshape(-1, 3)[cover.index]
