@@ -15,7 +15,7 @@ The default method follows the published description of MikkTSpace (Morten Mikke
 3. *Neighbours*: two triangles are paired across an edge when they traverse its welded
    end points in opposite directions.
 4. *Groups*: the corners around one welded vertex that are connected through paired edges of
-   triangles with the same UV orientation (connected components, scipy). A mirror seam
+   triangles with the same UV orientation (union-find over corner links). A mirror seam
    separates groups, so mirrored halves keep their own frames.
 5. *Sub-groups*: with the reference's default 180 degree threshold, members of a group whose
    projected u directions are exactly opposite (float32 cosine <= -1) get separate frames.
@@ -31,6 +31,10 @@ corners of degenerate triangles with nothing to copy, isolated zero-UV triangles
 fallback is used instead (see :func:`compute_corner_frames`) and counted, so the result is
 always a unit tangent orthogonal to the normal with ``w = +-1``.
 
+The hot loops (welding, edge pairing, groups, the per-corner terms and their sums) are
+compiled with numba (:mod:`nmbake.jit`); the rare paths (the group-with-any flood, sub-groups,
+fallbacks) stay in numpy and Python.
+
 Not reproduced from the reference: its sequential float32 summation order, its edge-sorting
 bug, and sub-group splits caused by opposite v directions alone. ``docs/tangents.md`` has the
 measured agreement.
@@ -38,11 +42,14 @@ measured agreement.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from nmbake.jit import kernel
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from nmbake.mesh import Mesh
@@ -107,30 +114,11 @@ def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
     """
     rows = np.concatenate([np.asarray(c, dtype=np.float32).reshape(len(c), -1)
                            for c in columns], axis=1)
-    rows = np.ascontiguousarray(rows + np.float32(0.0))  # -0 + 0 == +0: weld signed zeros
     if len(rows) == 0:
         return np.zeros(0, dtype=np.intp), 0
-    bits = rows.view(np.uint32)
-    # Fast path: sort a 64-bit hash of the rows, then check that rows with equal hashes are
-    # equal; on any collision between different rows, fall back to an exact sort of the rows.
-    h = np.zeros(len(rows), dtype=np.uint64)
-    for k in range(bits.shape[1]):
-        h ^= bits[:, k].astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15) + (h << np.uint64(6)) \
-            + (h >> np.uint64(2))
-        h *= np.uint64(0xBF58476D1CE4E5B9)
-    order = np.argsort(h)
-    hs = h[order]
-    same = hs[1:] == hs[:-1]
-    rs = bits[order]
-    if np.all(np.all(rs[1:] == rs[:-1], axis=1) | ~same):
-        start = np.r_[True, ~same]
-        ids = np.empty(len(rows), dtype=np.intp)
-        ids[order] = np.cumsum(start) - 1
-        return ids, int(start.sum())
-    void = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
-    _, ids = np.unique(void, return_inverse=True)
-    ids = ids.reshape(-1).astype(np.intp)
-    return ids, int(ids.max()) + 1
+    rows += np.float32(0.0)  # -0 + 0 == +0: weld signed zeros
+    ids, count = _weld_bits(rows.view(np.uint32))
+    return ids, int(count)
 
 
 def _fallback_axis(n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -158,53 +146,18 @@ def _unit_normals(normals: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], i
 # per-triangle quantities (float32, in the reference's order of operations)
 
 
-def _triangle_terms(pc: list[npt.NDArray[np.float32]], tc: list[npt.NDArray[np.float32]]
-                    ) -> dict[str, Any]:
-    """MikkTSpace's per-triangle terms from corner positions ``pc`` (x, y, z arrays, each
-    (F, 3)) and uvs ``tc`` (u, v arrays, each (F, 3)).
+def _triangle_terms(pos: npt.NDArray[np.float32], uv: npt.NDArray[np.float32],
+                    tri: npt.NDArray[np.intp]) -> dict[str, Any]:
+    """MikkTSpace's per-triangle terms from positions ``pos`` (V, 3) float32, uvs ``uv``
+    (V, 2) float32 and triangles ``tri`` (F, 3) intp (all C-contiguous).
 
     Returns a dict with ``area`` (F,) twice the signed UV area, ``vos``/``vot`` (F, 3) the
     normalised, orientation-signed UV derivative directions, ``orient`` (F,) bool (A > 0),
     ``good`` (F,) bool (both magnitudes non-zero), ``zero_area_3d`` and ``degenerate`` (two
     equal positions).
     """
-    f32 = np.float32
-    d1 = [c[:, 1] - c[:, 0] for c in pc]
-    d2 = [c[:, 2] - c[:, 0] for c in pc]
-    tu, tv = tc
-    t21x = tu[:, 1] - tu[:, 0]
-    t21y = tv[:, 1] - tv[:, 0]
-    t31x = tu[:, 2] - tu[:, 0]
-    t31y = tv[:, 2] - tv[:, 0]
-    area = t21x * t31y - t21y * t31x
-    vos = [t31y * d1[k] - t21y * d2[k] for k in range(3)]
-    vot = [(-t31x) * d1[k] + t21x * d2[k] for k in range(3)]
-    orient = area > 0
-    nz_area = np.abs(area) > _FLT_MIN
-    sign = np.where(orient, f32(1), f32(-1))
-    abs_area = np.abs(area)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        len_s = np.sqrt((vos[0] * vos[0] + vos[1] * vos[1]) + vos[2] * vos[2])
-        len_t = np.sqrt((vot[0] * vot[0] + vot[1] * vot[1]) + vot[2] * vot[2])
-        ok_s = nz_area & (len_s > _FLT_MIN)
-        ok_t = nz_area & (len_t > _FLT_MIN)
-        fs = np.where(ok_s, sign / np.where(ok_s, len_s, f32(1)), f32(1))
-        ft = np.where(ok_t, sign / np.where(ok_t, len_t, f32(1)), f32(1))
-        vos_a = np.stack([fs * c for c in vos], axis=1)
-        vot_a = np.stack([ft * c for c in vot], axis=1)
-        safe_area = np.where(nz_area, abs_area, f32(1))
-        mag_s = np.where(nz_area, len_s / safe_area, f32(0))
-        mag_t = np.where(nz_area, len_t / safe_area, f32(0))
-    good = nz_area & (np.abs(mag_s) > _FLT_MIN) & (np.abs(mag_t) > _FLT_MIN)
-    good &= np.isfinite(mag_s) & np.isfinite(mag_t)
-    zero_3d = ((d1[1] * d2[2] == d1[2] * d2[1]) & (d1[2] * d2[0] == d1[0] * d2[2])
-               & (d1[0] * d2[1] == d1[1] * d2[0]))
-    # two equal positions (a difference of floats is zero exactly when they are equal)
-    degenerate = ((d1[0] == 0) & (d1[1] == 0) & (d1[2] == 0)) \
-        | ((d2[0] == 0) & (d2[1] == 0) & (d2[2] == 0)) \
-        | ((pc[0][:, 2] == pc[0][:, 1]) & (pc[1][:, 2] == pc[1][:, 1])
-           & (pc[2][:, 2] == pc[2][:, 1]))
-    return {"area": area, "vos": vos_a, "vot": vot_a, "orient": orient, "good": good,
+    area, vos, vot, orient, good, zero_3d, degenerate = _triangle_kernel(pos, uv, tri)
+    return {"area": area, "vos": vos, "vot": vot, "orient": orient, "good": good,
             "zero_area_3d": zero_3d, "degenerate": degenerate}
 
 
@@ -221,121 +174,469 @@ def _normalize32(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
         return np.where(nz[:, None], v * inv[:, None], v)
 
 
-def _argsort_keys(key: npt.NDArray[np.int64], bound: int) -> tuple[
-        npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """(order, key[order]) for non-negative ``key < bound``, ties in index order.
 
-    Sorting values is several times faster than argsort in numpy, so where the key and the
-    index fit in 63 bits together, they are packed into one int64 and sorted as values.
+# --------------------------------------------------------------------------------------------
+# compiled kernels (nmbake.jit): one pass over the vertex, triangle or corner table each,
+# instead of many full-size numpy temporaries. Float32 expressions keep the reference's order
+# of operations; constants are float32 so that nothing is promoted to float64 by accident.
+
+_F0 = np.float32(0)
+_F1 = np.float32(1)
+_BUCKET_SCAN = 32
+# Edge buckets (edges by their lower welded end point) longer than this are sorted by the other
+# end point before pairing, so a vertex of very high valence (a fan) costs n log n, not n^2.
+
+
+@kernel
+def _weld_bits(bits: Any) -> tuple[Any, int]:
+    """Ids of equal rows of ``bits`` (V, k) uint32, numbered in order of first appearance.
+
+    An open-addressing hash table over the rows; rows in one slot chain are compared word for
+    word, so the result is exact whatever the hash. Returns (ids (V,) int64, count).
     """
-    n = len(key)
-    ibits = max(int(n - 1).bit_length(), 1)
-    if int(bound - 1).bit_length() + ibits <= 63:
-        packed = np.sort((key << np.int64(ibits)) | np.arange(n, dtype=np.int64))
-        return packed & np.int64((1 << ibits) - 1), packed >> np.int64(ibits)
-    order = np.argsort(key, kind="stable")
-    return order, key[order]
+    n, k = bits.shape
+    size = 2
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    table = np.full(size, -1, np.int64)
+    ids = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        h = np.int64(0)
+        for j in range(k):
+            h = (h ^ np.int64(bits[i, j])) * np.int64(-7046029254386353131)  # 2**64 / phi
+            h ^= h >> 29
+        slot = h & mask
+        while True:
+            r = table[slot]
+            if r < 0:
+                table[slot] = i
+                ids[i] = count
+                count += 1
+                break
+            same = True
+            for j in range(k):
+                if bits[r, j] != bits[i, j]:
+                    same = False
+                    break
+            if same:
+                ids[i] = ids[r]
+                break
+            slot = (slot + 1) & mask
+    return ids, count
 
 
-def _pair_edges(wtri: npt.NDArray[np.intp], live: npt.NDArray[np.bool_]) -> npt.NDArray[np.intp]:
-    """Pairs of directed edges (edge id = 3*f + e, from corner e to e+1) that traverse the same
-    welded edge in opposite directions, among triangles where ``live``.
+@kernel
+def _triangle_kernel(pos: Any, uv: Any, tri: Any) -> tuple[Any, ...]:
+    """MikkTSpace's per-triangle terms in float32 (see :func:`_triangle_terms`)."""
+    nf = tri.shape[0]
+    area = np.empty(nf, np.float32)
+    vos = np.empty((nf, 3), np.float32)
+    vot = np.empty((nf, 3), np.float32)
+    orient = np.empty(nf, np.bool_)
+    good = np.empty(nf, np.bool_)
+    zero_3d = np.empty(nf, np.bool_)
+    degenerate = np.empty(nf, np.bool_)
+    d1 = np.empty(3, np.float32)
+    d2 = np.empty(3, np.float32)
+    s = np.empty(3, np.float32)
+    t = np.empty(3, np.float32)
+    for f in range(nf):
+        i0, i1, i2 = tri[f, 0], tri[f, 1], tri[f, 2]
+        for k in range(3):
+            d1[k] = pos[i1, k] - pos[i0, k]
+            d2[k] = pos[i2, k] - pos[i0, k]
+        t21x = uv[i1, 0] - uv[i0, 0]
+        t21y = uv[i1, 1] - uv[i0, 1]
+        t31x = uv[i2, 0] - uv[i0, 0]
+        t31y = uv[i2, 1] - uv[i0, 1]
+        a = t21x * t31y - t21y * t31x
+        for k in range(3):
+            s[k] = t31y * d1[k] - t21y * d2[k]
+            t[k] = (-t31x) * d1[k] + t21x * d2[k]
+        o = a > _F0
+        nz_area = abs(a) > _FLT_MIN
+        sign = _F1 if o else np.float32(-1)
+        len_s = np.sqrt((s[0] * s[0] + s[1] * s[1]) + s[2] * s[2])
+        len_t = np.sqrt((t[0] * t[0] + t[1] * t[1]) + t[2] * t[2])
+        fs = sign / len_s if nz_area and len_s > _FLT_MIN else _F1
+        ft = sign / len_t if nz_area and len_t > _FLT_MIN else _F1
+        for k in range(3):
+            vos[f, k] = fs * s[k]
+            vot[f, k] = ft * t[k]
+        mag_s = len_s / abs(a) if nz_area else _F0
+        mag_t = len_t / abs(a) if nz_area else _F0
+        area[f] = a
+        orient[f] = o
+        good[f] = (nz_area and abs(mag_s) > _FLT_MIN and abs(mag_t) > _FLT_MIN
+                   and np.isfinite(mag_s) and np.isfinite(mag_t))
+        zero_3d[f] = (d1[1] * d2[2] == d1[2] * d2[1] and d1[2] * d2[0] == d1[0] * d2[2]
+                      and d1[0] * d2[1] == d1[1] * d2[0])
+        # two equal positions (a difference of floats is zero exactly when they are equal)
+        degenerate[f] = ((d1[0] == 0 and d1[1] == 0 and d1[2] == 0)
+                         or (d2[0] == 0 and d2[1] == 0 and d2[2] == 0)
+                         or (pos[i2, 0] == pos[i1, 0] and pos[i2, 1] == pos[i1, 1]
+                             and pos[i2, 2] == pos[i1, 2]))
+    return area, vos, vot, orient, good, zero_3d, degenerate
 
-    Returns (P, 2) edge ids. On an edge used by more than two triangles, each edge is paired
-    with the first later unpaired edge (in triangle order) that runs the other way, as the
-    reference does.
+
+@kernel
+def _pair_edges(wtri: Any, live: Any) -> Any:
+    """Pairs of directed edges that traverse one welded edge in opposite directions.
+
+    Parameters
+    ----------
+    wtri : (F, 3) int64
+        Welded vertex ids of each triangle's corners.
+    live : (F,) bool
+        Triangles that take part (the non-degenerate ones).
+
+    Returns
+    -------
+    pairs : (P, 2) int64
+        Edge ids (``3*f + e``, the edge from corner ``e`` to ``e+1``), the earlier one first.
+        An edge shared by more than two triangles is paired with the first later unpaired
+        edge (in triangle order) that runs the other way, as the reference does.
     """
-    f_live = np.flatnonzero(live)
-    a = wtri[f_live]
-    b = np.roll(a, -1, axis=1)
-    eid = (3 * f_live[:, None] + np.arange(3)[None, :]).ravel()
-    a = a.ravel().astype(np.int64)
-    b = b.ravel().astype(np.int64)
-    lo = np.minimum(a, b)
-    hi = np.maximum(a, b)
-    nw = int(max(hi.max(initial=0), 0)) + 1
-    key = lo * nw + hi
-    if len(key) == 0:
-        return np.zeros((0, 2), dtype=np.intp)
-    order, ks = _argsort_keys(key, nw * nw)
-    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    runlen = np.diff(np.r_[start, len(ks)])
-    pairs = []
-    two = start[runlen == 2]
-    e0 = order[two]
-    e1 = order[two + 1]
-    opposite = a[e0] == b[e1]
-    pairs.append(np.stack([eid[e0[opposite]], eid[e1[opposite]]], axis=1))
-    # Edges shared by three or more triangles (rare: non-manifold): greedy, like the reference.
-    for s, m in zip(start[runlen > 2], runlen[runlen > 2], strict=True):
-        idx = np.sort(order[s:s + m])  # in triangle order, as the reference sorts them
-        used = np.zeros(m, dtype=bool)
-        for i in range(m):
+    nf = wtri.shape[0]
+    nw = 0
+    for f in range(nf):
+        for e in range(3):
+            nw = max(nw, wtri[f, e] + 1)
+    # bucket the edges by their lower end point (a counting sort: edge order within a bucket)
+    start = np.zeros(nw + 1, np.int64)
+    for f in range(nf):
+        if live[f]:
+            for e in range(3):
+                start[min(wtri[f, e], wtri[f, (e + 1) % 3]) + 1] += 1
+    for v in range(nw):
+        start[v + 1] += start[v]
+    ne = start[nw]
+    fill = start[:nw].copy()
+    edges = np.empty(ne, np.int64)
+    for f in range(nf):
+        if live[f]:
+            for e in range(3):
+                lo = min(wtri[f, e], wtri[f, (e + 1) % 3])
+                edges[fill[lo]] = 3 * f + e
+                fill[lo] += 1
+    used = np.zeros(ne, np.bool_)
+    pairs = np.empty((ne // 2, 2), np.int64)
+    n_pairs = 0
+    for v in range(nw):
+        s, t = start[v], start[v + 1]
+        by_far = t - s > _BUCKET_SCAN
+        if by_far:  # stable: same-edge runs stay in triangle order
+            far = np.empty(t - s, np.int64)
+            for i in range(s, t):
+                f, e = edges[i] // 3, edges[i] % 3
+                far[i - s] = max(wtri[f, e], wtri[f, (e + 1) % 3])
+            edges[s:t] = edges[s:t][np.argsort(far, kind="mergesort")]
+        for i in range(s, t):
             if used[i]:
                 continue
-            for j in range(i + 1, m):
-                if not used[j] and a[idx[i]] == b[idx[j]] and b[idx[i]] == a[idx[j]]:
-                    used[i] = used[j] = True
-                    pairs.append(np.array([[eid[idx[i]], eid[idx[j]]]]))
+            fi, ei = edges[i] // 3, edges[i] % 3
+            ai, bi = wtri[fi, ei], wtri[fi, (ei + 1) % 3]
+            for j in range(i + 1, t):
+                fj, ej = edges[j] // 3, edges[j] % 3
+                aj, bj = wtri[fj, ej], wtri[fj, (ej + 1) % 3]
+                if by_far and max(aj, bj) != max(ai, bi):
+                    break  # the end of this edge's run
+                if not used[j] and ai == bj and bi == aj:
+                    used[i] = True
+                    used[j] = True
+                    pairs[n_pairs, 0] = edges[i]
+                    pairs[n_pairs, 1] = edges[j]
+                    n_pairs += 1
                     break
-    return np.concatenate(pairs, axis=0).astype(np.intp)
+    return pairs[:n_pairs]
 
 
-def _corner_links(pairs: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
-    """Corner pairs (L, 2) at the same welded vertex across paired edges."""
-    e = pairs[:, 0]
-    g = pairs[:, 1]
-    # edge e runs from corner e to the next corner of its triangle (a -> b); g runs b -> a
-    a_f = e
-    b_f = e - e % 3 + (e + 1) % 3
-    b_g = g
-    a_g = g - g % 3 + (g + 1) % 3
-    return np.concatenate([np.stack([a_f, a_g], 1), np.stack([b_f, b_g], 1)], axis=0)
+@kernel
+def _pair_links(e: int, g: int) -> tuple[int, int, int, int]:
+    """The two corner links of the edge pair (e, g): edge e runs from corner e to the next
+    corner of its triangle (a -> b) and g runs b -> a, so (a of e, a of g) and (b of e, b of g)
+    are corners at the same welded vertex."""
+    return e, g - g % 3 + (g + 1) % 3, e - e % 3 + (e + 1) % 3, g
 
 
-def _components(n: int, links: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+@kernel
+def _corner_links(pairs: Any) -> Any:
+    """Corner pairs (2P, 2) int64 at the same welded vertex across the paired edges ``pairs``
+    (P, 2): row p links the ``a`` corners of pair p, row P + p its ``b`` corners."""
+    n = pairs.shape[0]
+    links = np.empty((2 * n, 2), np.int64)
+    for p in range(n):
+        links[p, 0], links[p, 1], links[n + p, 0], links[n + p, 1] = _pair_links(
+            pairs[p, 0], pairs[p, 1])
+    return links
 
-    m = coo_matrix((np.ones(len(links), dtype=np.int8), (links[:, 0], links[:, 1])),
-                   shape=(n, n))
-    _, labels = connected_components(m, directed=False)
-    return labels.astype(np.intp)
+
+@kernel
+def _find(parent: Any, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
 
 
-def _groups(links: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp],
-            tri_orient: npt.NDArray[np.int8],
+@kernel
+def _union(parent: Any, i: int, j: int) -> None:
+    ri, rj = _find(parent, i), _find(parent, j)
+    if ri < rj:
+        parent[rj] = ri
+    elif rj < ri:
+        parent[ri] = rj
+
+
+@kernel
+def _dense_labels(parent: Any) -> tuple[Any, int]:
+    """Component labels (N,) int64 from a union-find forest, numbered in order of each
+    component's first element (so they do not depend on the order of the unions)."""
+    n = len(parent)
+    label = np.full(n, -1, np.int64)
+    out = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        r = _find(parent, i)
+        if label[r] < 0:
+            label[r] = count
+            count += 1
+        out[i] = label[r]
+    return out, count
+
+
+@kernel
+def _components(n: int, links: Any) -> tuple[Any, int]:
+    """Connected components of ``n`` nodes joined by ``links`` (L, 2) int64: (labels (n,)
+    int64 numbered by first node, count)."""
+    parent = np.arange(n)
+    for p in range(links.shape[0]):
+        _union(parent, links[p, 0], links[p, 1])
+    return _dense_labels(parent)
+
+
+@kernel
+def _corner_labels(pairs: Any, tri_orient: Any, nc: int) -> tuple[Any, bool]:
+    """Orientation groups before the group-with-any flood (see :func:`_groups`).
+
+    Corners are linked across pairs of edges whose triangles are both good (``tri_orient``
+    (F,) int8 >= 0) with the same orientation. Returns labels (3F,) int64, numbered by first
+    corner, and whether any pair touches a group-with-any triangle (``tri_orient < 0``: pairs
+    join non-degenerate triangles only, and those are group-with-any exactly when not good).
+    """
+    parent = np.arange(nc)
+    touch = False
+    for p in range(pairs.shape[0]):
+        e, g = pairs[p, 0], pairs[p, 1]
+        o_e, o_g = tri_orient[e // 3], tri_orient[g // 3]
+        if o_e < 0 or o_g < 0:
+            touch = True
+        elif o_e == o_g:
+            a_e, a_g, b_e, b_g = _pair_links(e, g)
+            _union(parent, a_e, a_g)
+            _union(parent, b_e, b_g)
+    labels, _ = _dense_labels(parent)
+    return labels, touch
+
+
+@kernel
+def _unit32(x: Any, y: Any, z: Any) -> tuple[Any, Any, Any]:
+    """Float32 ``v * (1/|v|)`` where a component is non-zero (|x| > FLT_MIN), else ``v``."""
+    inv = _F1
+    if abs(x) > _FLT_MIN or abs(y) > _FLT_MIN or abs(z) > _FLT_MIN:
+        inv = _F1 / np.sqrt((x * x + y * y) + z * z)
+    return x * inv, y * inv, z * inv
+
+
+@kernel
+def _proj_unit32(v0: Any, v1: Any, v2: Any, n0: Any, n1: Any, n2: Any
+                 ) -> tuple[Any, Any, Any]:
+    """Float32 ``v - (n . v) n``, normalised by :func:`_unit32` (``n`` as given, not unit)."""
+    d = (n0 * v0 + n1 * v1) + n2 * v2
+    return _unit32(v0 - d * n0, v1 - d * n1, v2 - d * n2)
+
+
+@kernel
+def _corner_term(pos: Any, nrm: Any, tri: Any, vec: Any, f: int, i: int
+                 ) -> tuple[Any, Any, Any, Any]:
+    """At corner ``i`` of triangle ``f``: ``vec[f]`` projected onto the plane of the corner
+    normal and normalised, and the corner angle in that plane (float32, the reference's
+    ``(float)acos((double)clamp(dot(v1, v2)))``)."""
+    c = tri[f, i]
+    cp, cn = tri[f, (i + 2) % 3], tri[f, (i + 1) % 3]
+    n0, n1, n2 = nrm[c, 0], nrm[c, 1], nrm[c, 2]
+    ps0, ps1, ps2 = _proj_unit32(vec[f, 0], vec[f, 1], vec[f, 2], n0, n1, n2)
+    # edges to the previous and the next corner, written as the reference's e = p_i - p_prev
+    # negated (the sign of a zero difference follows that form)
+    a0, a1, a2 = _proj_unit32(-(pos[c, 0] - pos[cp, 0]), -(pos[c, 1] - pos[cp, 1]),
+                              -(pos[c, 2] - pos[cp, 2]), n0, n1, n2)
+    b0, b1, b2 = _proj_unit32(pos[cn, 0] - pos[c, 0], pos[cn, 1] - pos[c, 1],
+                              pos[cn, 2] - pos[c, 2], n0, n1, n2)
+    cosang = (a0 * b0 + a1 * b1) + a2 * b2
+    if cosang < np.float32(-1):
+        cosang = np.float32(-1)
+    elif cosang > _F1:
+        cosang = _F1  # NaN passes, as through np.clip
+    return ps0, ps1, ps2, np.float32(math.acos(np.float64(cosang)))
+
+
+@kernel
+def _corner_sums(pos: Any, nrm: Any, tri: Any, vos: Any, good: Any, labels: Any, nl: int
+                 ) -> tuple[Any, Any, Any, Any]:
+    """Per group: the sum of ``angle * proj(vos)`` over its corners, and what
+    :func:`_subgroup_candidates` needs.
+
+    Each term is formed in float32 and added in float64 in corner order (exactly the sum
+    ``np.bincount`` forms); corners of triangles that are not ``good`` add ``0 * proj``.
+
+    Returns
+    -------
+    acc : (nl, 3) float64
+    members : (nl,) float64
+        Corners of good triangles per group.
+    s : (nl, 3) float64
+        Sum of ``proj(vos)`` over those corners.
+    rep : (nl,) int64
+        The vertex of the group's last corner.
+    """
+    acc = np.zeros((nl, 3))
+    members = np.zeros(nl)
+    s = np.zeros((nl, 3))
+    rep = np.zeros(nl, np.int64)
+    for f in range(tri.shape[0]):
+        g = 1.0 if good[f] else 0.0
+        for i in range(3):
+            ps0, ps1, ps2, angle = _corner_term(pos, nrm, tri, vos, f, i)
+            w = angle if good[f] else _F0
+            lab = labels[3 * f + i]
+            acc[lab, 0] += np.float64(w * ps0)
+            acc[lab, 1] += np.float64(w * ps1)
+            acc[lab, 2] += np.float64(w * ps2)
+            members[lab] += g
+            s[lab, 0] += np.float64(ps0) * g
+            s[lab, 1] += np.float64(ps1) * g
+            s[lab, 2] += np.float64(ps2) * g
+            rep[lab] = tri[f, i]
+    return acc, members, s, rep
+
+
+@kernel
+def _corner_terms(pos: Any, nrm: Any, tri: Any, vos: Any, vot: Any, good: Any
+                  ) -> tuple[Any, Any, Any]:
+    """Per corner (3F): proj(vos) (3F, 3) float32, its weight (the angle, 0 where the
+    triangle is not good) (3F,) float32, and proj(vot) (3F, 3) float32, for sub-groups."""
+    nc = 3 * tri.shape[0]
+    ps = np.empty((nc, 3), np.float32)
+    pt = np.empty((nc, 3), np.float32)
+    weight = np.empty(nc, np.float32)
+    for f in range(tri.shape[0]):
+        for i in range(3):
+            c = 3 * f + i
+            ps[c, 0], ps[c, 1], ps[c, 2], angle = _corner_term(pos, nrm, tri, vos, f, i)
+            pt[c, 0], pt[c, 1], pt[c, 2], _ = _corner_term(pos, nrm, tri, vot, f, i)
+            weight[c] = angle if good[f] else _F0
+    return ps, weight, pt
+
+
+@kernel
+def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any, live: Any,
+                  tri_orient: Any) -> tuple[Any, Any, Any]:
+    """Corner frames from the group sums.
+
+    Each group's sum (``acc`` (G, 3) float64, rounded to float32) is normalised in float32,
+    projected onto the unit normal (``n_unit_v`` (V, 3) float64) of the group's vertex
+    ``rep`` (G,) and normalised in float64. A corner's frame is valid when it is
+    ``in_group`` (3F,), its triangle is ``live`` (F,) and the group's sum and projection are
+    non-zero and finite. ``w`` is +1 where ``tri_orient`` (F,) is 1, else -1.
+
+    Returns t (3F, 3) float32, w (3F,) float64, valid (3F,) bool.
+    """
+    ng = acc.shape[0]
+    gt = np.empty((ng, 3), np.float32)
+    gok = np.empty(ng, np.bool_)
+    for lab in range(ng):
+        x, y, z = np.float32(acc[lab, 0]), np.float32(acc[lab, 1]), np.float32(acc[lab, 2])
+        ok = abs(x) > _FLT_MIN or abs(y) > _FLT_MIN or abs(z) > _FLT_MIN
+        x, y, z = _unit32(x, y, z)
+        n = n_unit_v[rep[lab]]
+        v0, v1, v2 = np.float64(x), np.float64(y), np.float64(z)
+        d = (v0 * n[0] + v1 * n[1]) + v2 * n[2]
+        p0, p1, p2 = v0 - d * n[0], v1 - d * n[1], v2 - d * n[2]
+        length = np.sqrt((p0 * p0 + p1 * p1) + p2 * p2)
+        if length > _EPS_DIR:
+            p0, p1, p2 = p0 / length, p1 / length, p2 / length
+        else:
+            ok = False
+        gok[lab] = ok and np.isfinite(p0) and np.isfinite(p1) and np.isfinite(p2)
+        gt[lab, 0], gt[lab, 1], gt[lab, 2] = np.float32(p0), np.float32(p1), np.float32(p2)
+    nc = labels.shape[0]
+    t = np.empty((nc, 3), np.float32)
+    w = np.empty(nc)
+    valid = np.empty(nc, np.bool_)
+    for c in range(nc):
+        lab = labels[c]
+        t[c, 0], t[c, 1], t[c, 2] = gt[lab, 0], gt[lab, 1], gt[lab, 2]
+        valid[c] = in_group[c] and gok[lab] and live[c // 3]
+        w[c] = 1.0 if tri_orient[c // 3] == 1 else -1.0
+    return t, w, valid
+
+
+@kernel
+def _first_corners(corner_v: Any, keys: Any, frames: Any, nv: int) -> tuple[Any, Any]:
+    """For :func:`compute_tangents`: each vertex's first corner (``nc`` where none), and the
+    corners whose frame differs from it (other key and other bits).
+
+    ``corner_v`` (C,) int64, ``keys`` (C,) int64, ``frames`` (C, 4) uint32 (the frames' bits).
+    Returns first (V,) int64 and split (C,) bool.
+    """
+    nc = corner_v.shape[0]
+    first = np.full(nv, nc, np.int64)
+    for c in range(nc):
+        if first[corner_v[c]] == nc:
+            first[corner_v[c]] = c
+    split = np.zeros(nc, np.bool_)
+    for c in range(nc):
+        r = first[corner_v[c]]
+        if keys[c] != keys[r]:
+            for k in range(4):
+                if frames[c, k] != frames[r, k]:
+                    split[c] = True
+                    break
+    return first, split
+
+
+def _groups(pairs: npt.NDArray[np.int64], tri_orient: npt.NDArray[np.int8],
             good: npt.NDArray[np.bool_], n_corners: int) -> tuple[
-                npt.NDArray[np.intp], npt.NDArray[np.bool_], npt.NDArray[np.int8]]:
+                npt.NDArray[np.int64], npt.NDArray[np.bool_], npt.NDArray[np.int8]]:
     """Orientation groups of corners.
 
-    ``links`` (L, 2) are corner pairs at one welded vertex across the paired edges ``pairs``
-    (P, 2), as :func:`_corner_links` makes them;
-    ``tri_orient`` (F,) is 1 / 0 for orientation preserving / mirrored good triangles and -1
-    for the others; ``good`` (F,) marks triangles with a usable UV derivative.
+    ``pairs`` (P, 2) int64 are the paired edges (:func:`_pair_edges`); ``tri_orient`` (F,)
+    int8 is 1 / 0 for orientation preserving / mirrored good triangles and -1 for the others;
+    ``good`` (F,) bool marks triangles with a usable UV derivative.
 
-    Good corners linked to good corners of the same orientation form the groups (connected
-    components). A *group with any* triangle (non-degenerate, not good) joins the first group,
-    in the reference's order of creation (its first good corner), whose flood around a vertex
-    reaches it, and takes that group's orientation; through it a group can reach and absorb
-    more good corners. That part is order dependent, so it runs sequentially, but only over the
-    groups that touch such triangles.
+    Good corners linked (:func:`_pair_links`) to good corners of the same orientation form the
+    groups (connected components). A *group with any* triangle (non-degenerate, not good)
+    joins the first group, in the reference's order of creation (its first good corner), whose
+    flood around a vertex reaches it, and takes that group's orientation; through it a group
+    can reach and absorb more good corners. That part is order dependent, so it runs
+    sequentially, but only over the groups that touch such triangles.
 
-    Returns labels (3F,), ``in_group`` (3F,) bool (the corner belongs to a group) and the final
-    ``tri_orient``.
+    Returns labels (3F,) int64, ``in_group`` (3F,) bool (the corner belongs to a group) and the
+    final ``tri_orient``.
     """
-    orient = tri_orient.copy()
+    labels, touch = _corner_labels(pairs, tri_orient, n_corners)
     corner_good = np.repeat(good, 3)
-    # links come from pairs, two per pair (see _corner_links): liveness per pair
+    if not touch:
+        return labels, corner_good, tri_orient
+    orient = tri_orient.copy()
+    in_group = corner_good.copy()
+    links = _corner_links(pairs)
     pf0 = pairs[:, 0] // 3
     pf1 = pairs[:, 1] // 3
-    plive = good[pf0] & good[pf1] & (orient[pf0] == orient[pf1])
-    labels = _components(n_corners, links[np.concatenate([plive, plive])])
-    in_group = corner_good.copy()
     tri_any = (orient < 0) & ~good
     ptouch = tri_any[pf0] | tri_any[pf1]
-    if not ptouch.any():
-        return labels, in_group, orient
     lk = links[np.concatenate([ptouch, ptouch])]
     lk = np.concatenate([lk, lk[:, ::-1]], axis=0)
     lk = lk[np.argsort(lk[:, 0], kind="stable")]
@@ -394,21 +695,20 @@ def _groups(links: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp],
     return labels, in_group, orient
 
 
-def _subgroup_candidates(labels: Any, in_group: Any, corner_good: Any, proj_s: list[Any],
-                         nl: int) -> npt.NDArray[np.bool_] | None:
+def _subgroup_candidates(members: npt.NDArray[np.float64], s: npt.NDArray[np.float64]
+                         ) -> npt.NDArray[np.bool_] | None:
     """Groups that may hold a pair of exactly opposite projected u directions, or None.
 
-    A pair with float32 cosine <= -1 needs ``|sum of the unit directions|`` <= (members - 2)
-    plus a little, which smooth groups are far from. (An opposite v direction with a matching u
-    direction would mean a fold inside one orientation group; it is not looked for.)
+    ``members`` (G,) counts each group's corners of good triangles and ``s`` (G, 3) sums their
+    projected unit u directions (:func:`_corner_sums`). A pair with float32 cosine <= -1 needs
+    ``|s|`` <= (members - 2) plus a little, which smooth groups are far from. (An opposite v
+    direction with a matching u direction would mean a fold inside one orientation group; it
+    is not looked for.)
     """
-    g = (corner_good & in_group).astype(np.float64)
-    m = np.bincount(labels, weights=g, minlength=nl)
-    s2 = np.zeros(nl)
+    s2 = np.zeros(len(members))
     for k in range(3):
-        sk = np.bincount(labels, weights=proj_s[k] * g, minlength=nl)
-        s2 += sk * sk
-    cand = (np.sqrt(s2) <= m - 2 + 1e-3) & (m >= 2)
+        s2 += s[:, k] * s[:, k]
+    cand = (np.sqrt(s2) <= members - 2 + 1e-3) & (members >= 2)
     return cand if cand.any() else None
 
 
@@ -517,31 +817,31 @@ def compute_corner_frames(
     """
     if method not in METHODS:
         raise ValueError(f"unknown tangent method {method!r}; choose one of {', '.join(METHODS)}")
-    pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
-    nrm = np.asarray(normals, dtype=np.float32).reshape(-1, 3)
-    uv = np.asarray(uvs, dtype=np.float32).reshape(-1, 2)
-    tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
+    # C-contiguous float32 / intp: the layout and types the kernels are compiled for
+    pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).reshape(-1, 3))
+    nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float32).reshape(-1, 3))
+    uv = np.ascontiguousarray(np.asarray(uvs, dtype=np.float32).reshape(-1, 2))
+    tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3).astype(np.intp, copy=False))
     nf = len(tri)
     nc = 3 * nf
     corner_v = tri.ravel()
 
     n_unit_v, zero_normals = _unit_normals(nrm)
 
-    # corner positions and uvs as one contiguous (F, 3) array per component
-    pcs = [np.ascontiguousarray(pos[:, k])[tri] for k in range(3)]
-    terms = _triangle_terms(pcs, [np.ascontiguousarray(uv[:, k])[tri] for k in range(2)])
+    terms = _triangle_terms(pos, uv, tri)
     area, vos, orient_tri = terms["area"], terms["vos"], terms["orient"]
     degenerate_pos = terms["degenerate"]
     good = terms["good"] & ~degenerate_pos
     zero_area_3d = terms["zero_area_3d"]
     zero_area_uv = ~(np.abs(area) > _FLT_MIN)
     wid, n_weld = weld_vertices(pos, nrm, uv)
-    wcorner = wid[corner_v]
+    wtri = wid[tri]
+    wcorner = wtri.ravel()
 
     charts = None
     if method == "mikktspace":
-        t, w, valid, keys, charts = _mikktspace(pcs, nrm, n_unit_v, corner_v, wid, wcorner,
-                                                n_weld, tri, terms, good, degenerate_pos)
+        t, w, valid, keys, charts = _mikktspace(pos, nrm, n_unit_v, corner_v, wtri, n_weld,
+                                                tri, terms, good, degenerate_pos)
     else:
         n_c = n_unit_v[corner_v]
         vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
@@ -551,8 +851,7 @@ def compute_corner_frames(
             valid = ok & np.repeat(good, 3)
             keys = np.arange(nc, dtype=np.intp)
         else:
-            t, w, valid = _lengyel(np.stack(pcs, axis=2), uv, tri, area, zero_area_uv,
-                                   n_unit_v)
+            t, w, valid = _lengyel(pos[tri], uv, tri, area, zero_area_uv, n_unit_v)
             keys = corner_v.copy()
         t, _ = _normalize64(_project(t, n_c), eps=0.0)
         t = t.astype(np.float32)
@@ -610,81 +909,37 @@ def _lengyel(p_c32: Any, uv: Any, tri: Any, area: Any, zero_area_uv: Any,
     return tv[corner_v], wv[corner_v], okv[corner_v]
 
 
-def _soa_project(v: list[Any], n: list[Any]) -> list[Any]:
-    d = (n[0] * v[0] + n[1] * v[1]) + n[2] * v[2]
-    return [v[0] - d * n[0], v[1] - d * n[1], v[2] - d * n[2]]
+def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wtri: Any, n_weld: int,
+                tri: Any, terms: dict[str, Any], good: Any, degenerate_pos: Any
+                ) -> tuple[Any, Any, Any, Any, int]:
+    """MikkTSpace frames per corner: (t (3F, 3) float32, w (3F,), valid (3F,), keys (3F,),
+    charts).
 
-
-def _soa_normalize(v: list[Any]) -> list[Any]:
-    """Float32 ``v * (1/|v|)`` where a component is non-zero (|x| > FLT_MIN), else ``v``."""
-    nz = (np.abs(v[0]) > _FLT_MIN) | (np.abs(v[1]) > _FLT_MIN) | (np.abs(v[2]) > _FLT_MIN)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = np.float32(1) / np.sqrt((v[0] * v[0] + v[1] * v[1]) + v[2] * v[2])
-    inv = np.where(nz, inv, np.float32(1))
-    return [v[0] * inv, v[1] * inv, v[2] * inv]
-
-
-def _mikktspace(pcs: list[Any], nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, wcorner: Any,
-                n_weld: int, tri: Any, terms: dict[str, Any], good: Any,
-                degenerate_pos: Any) -> tuple[Any, Any, Any, Any]:
-    """MikkTSpace frames per corner: (t (3F, 3) float32, w (3F,), valid (3F,), keys (3F,)).
-
-    The per-corner terms are formed in float32 in the reference's order of operations, as
-    structure-of-arrays (one contiguous array per component) for speed.
+    ``wtri`` (F, 3) int64 holds the welded vertex of every corner; the per-corner terms are
+    formed in float32 in the reference's order of operations (:func:`_corner_term`).
     """
     nf = len(tri)
     nc = 3 * nf
     live = ~degenerate_pos
-    pairs = _pair_edges(wid[tri], live)
-    links = _corner_links(pairs)
+    pairs = _pair_edges(wtri, live)
     tri_orient = np.where(good, terms["orient"].astype(np.int8), np.int8(-1))
-    labels, in_group, tri_orient = _groups(links, pairs, tri_orient, good, nc)
-    good_c = np.repeat(good, 3)
-
-    n = [np.ascontiguousarray(nrm[:, k])[corner_v] for k in range(3)]
-    vos = terms["vos"]
-    ps = _soa_normalize(_soa_project([np.repeat(vos[:, k], 3) for k in range(3)], n))
-    # corner i: edges to the previous and the next corner (exactly p_prev - p_i, p_next - p_i)
-    comp = pcs
-    e01 = [c[:, 1] - c[:, 0] for c in comp]
-    e12 = [c[:, 2] - c[:, 1] for c in comp]
-    e20 = [c[:, 0] - c[:, 2] for c in comp]
-    to_prev = [np.stack([-e20[k], -e01[k], -e12[k]], axis=1).ravel() for k in range(3)]
-    to_next = [np.stack([e01[k], e12[k], e20[k]], axis=1).ravel() for k in range(3)]
-    v1 = _soa_normalize(_soa_project(to_prev, n))
-    v2 = _soa_normalize(_soa_project(to_next, n))
-    cosang = np.clip((v1[0] * v2[0] + v1[1] * v2[1]) + v1[2] * v2[2], np.float32(-1),
-                     np.float32(1))
-    angle = np.arccos(cosang.astype(np.float64)).astype(np.float32)
-    weight = np.where(good_c, angle, np.float32(0))
+    labels, in_group, tri_orient = _groups(pairs, tri_orient, good, nc)
     nl = int(labels.max(initial=-1)) + 1
-    # float32 terms as the reference forms them, summed exactly (float64), then rounded
-    acc = np.stack([np.bincount(labels, weights=weight * ps[k], minlength=nl)
-                    for k in range(3)], axis=1).astype(np.float32)
-    gok = np.any(np.abs(acc) > _FLT_MIN, axis=1)
-    gt = _normalize32(acc)
-    # Project each group's tangent onto its (unit) normal: all its corners share one.
-    rep = np.zeros(nl, dtype=np.intp)
-    rep[labels] = corner_v
-    gn = n_unit_v[rep]
-    g64, ok64 = _normalize64(_project(gt.astype(np.float64), gn))
-    gok &= ok64 & np.isfinite(g64).all(axis=1)
-    t = g64.astype(np.float32)[labels]
-    valid = in_group & gok[labels] & np.repeat(live, 3)
-    keys = labels.copy()
-    cand = _subgroup_candidates(labels, in_group, good_c, ps, nl)
+    vos = terms["vos"]
+    acc, members, s, rep = _corner_sums(pos, nrm, tri, vos, good, labels, nl)
+    t, w, valid = _group_frames(acc, rep, n_unit_v, labels, in_group, live, tri_orient)
+    keys = labels
+    cand = _subgroup_candidates(members, s)
     if cand is not None:
-        ps_arr = np.stack(ps, axis=1)
-        vot = terms["vot"]
-        pt = np.stack(_soa_normalize(_soa_project([np.repeat(vot[:, k], 3) for k in range(3)],
-                                                  n)), axis=1)
-        _subgroups(labels, in_group, good_c, ps_arr, weight, pt, t, valid, keys, n_unit_v,
-                   corner_v, cand)
-    w = np.where(np.repeat(tri_orient, 3) == 1, 1.0, -1.0)
+        ps, weight, pt = _corner_terms(pos, nrm, tri, vos, terms["vot"], good)
+        keys = labels.copy()
+        _subgroups(labels, in_group, np.repeat(good, 3), ps, weight, pt, t, valid, keys,
+                   n_unit_v, corner_v, cand)
     # Degenerate triangles copy the frame of the earliest corner of a non-degenerate
     # triangle at the same welded vertex (the reference's rule).
     deg_c = np.repeat(degenerate_pos, 3)
     if deg_c.any():
+        wcorner = wtri.ravel()
         first = np.full(n_weld, nc, dtype=np.intp)
         live_c = np.flatnonzero(~deg_c)
         np.minimum.at(first, wcorner[live_c], live_c)
@@ -695,8 +950,9 @@ def _mikktspace(pcs: list[Any], nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any
         t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
     # UV charts: non-degenerate triangles connected through paired edges (end points with the
     # same position, normal and uv; a hard edge inside a chart therefore also separates).
-    tri_lab = _components(nf, pairs // 3)
-    charts = int(np.count_nonzero(np.bincount(tri_lab[live], minlength=1)))
+    # Degenerate triangles pair with nothing: each is a component of its own.
+    _, n_comp = _components(nf, pairs // 3)
+    charts = int(n_comp) - int(np.count_nonzero(degenerate_pos))
     return t, w, valid, keys, charts
 
 
@@ -786,29 +1042,24 @@ def compute_tangents(
     >>> tang.tolist()[2], rep["seams_split"]
     ([1.0, 0.0, 0.0, 1.0], 0)
     """
-    pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
     frames, keys, report = compute_corner_frames(positions, normals, uvs, triangles,
                                                  method=method)
-    tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
-    nv = len(pos)
-    cv = tri.ravel()
-    k = keys.ravel().astype(np.int64)
+    nv = len(np.asarray(positions).reshape(-1, 3))
+    cv = np.ascontiguousarray(np.asarray(triangles).reshape(-1).astype(np.intp, copy=False))
     fr = frames.reshape(-1, 4)
+    bits = fr.view(np.uint32)
     # A vertex keeps the frame of its first corner; corners whose frame differs (bit for bit)
     # get one new vertex per distinct frame.
-    rep = np.full(nv, len(cv), dtype=np.intp)
-    np.minimum.at(rep, cv, np.arange(len(cv)))
-    bits = fr.view(np.uint32)
-    split = k != k[rep[cv]]
-    sc0 = np.flatnonzero(split)
-    split[sc0] = np.any(bits[sc0] != bits[rep[cv[sc0]]], axis=1)
+    first, split = _first_corners(cv, np.ascontiguousarray(keys.reshape(-1), dtype=np.int64),
+                                  bits, nv)
     new_tri = cv.copy()
     src_extra = np.zeros(0, dtype=np.intp)
     tangents = np.zeros((nv, 4), dtype=np.float32)
     tangents[:, 0] = 1.0  # unreferenced vertices: replaced below
     tangents[:, 3] = 1.0
-    used = rep < len(cv)
-    tangents[used] = fr[rep[used]]
+    unused = first == len(cv)
+    used = ~unused
+    tangents[used] = fr[first[used]]
     if split.any():
         sc = np.flatnonzero(split)
         rows = np.ascontiguousarray(np.column_stack([cv[sc].astype(np.uint32), bits[sc]]))
@@ -817,8 +1068,6 @@ def compute_tangents(
         new_tri[sc] = nv + inv.reshape(-1)
         src_extra = cv[sc[first_idx]]
         tangents = np.concatenate([tangents, fr[sc[first_idx]]], axis=0)
-    unused = np.ones(nv, dtype=bool)
-    unused[cv] = False
     if unused.any():
         n_u, _ = _unit_normals(np.asarray(normals, dtype=np.float32).reshape(-1, 3)[unused])
         tangents[np.flatnonzero(unused), :3] = _fallback_axis(n_u)
@@ -902,9 +1151,5 @@ def count_uv_charts(positions: npt.ArrayLike, uvs: npt.ArrayLike,
     same = np.flatnonzero(ks[1:] == ks[:-1])
     fa = order[same] // 3
     fb = order[same + 1] // 3
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    m = coo_matrix((np.ones(len(fa), dtype=np.int8), (fa, fb)), shape=(len(tri), len(tri)))
-    n, _ = connected_components(m, directed=False)
+    _, n = _components(len(tri), np.stack([fa, fb], axis=1).astype(np.int64))
     return int(n)
