@@ -123,7 +123,9 @@ def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, cou
               ) -> npt.NDArray[np.float32] | None:
     if value is None:
         return None
-    arr = np.asarray(value, dtype=np.float64)
+    arr = np.asarray(value)
+    if arr.dtype != np.float32:  # float32 is checked as it is: widening it changes nothing
+        arr = np.asarray(arr, dtype=np.float64)
     if arr.size == 0 and count == 0:
         return np.zeros((0, width), dtype=np.float32)
     if arr.ndim != 2 or arr.shape[1] != width:
@@ -136,6 +138,8 @@ def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, cou
     if bad.any():
         raise InputError(f"{name}: {int(bad.sum())} {what} are NaN or infinite (vertices "
                          f"{_where(bad)}); fix them in the source file")
+    if arr.dtype == np.float32:
+        return arr.copy()
     with np.errstate(over="ignore"):
         out = arr.astype(np.float32)
     bad = ~np.isfinite(out).all(axis=1)
@@ -185,7 +189,9 @@ def make_mesh(
     >>> m.normals.tolist(), m.normals_generated
     ([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]], True)
     """
-    pos = np.asarray(positions, dtype=np.float64)
+    pos = np.asarray(positions)
+    if pos.dtype != np.float32:
+        pos = np.asarray(pos, dtype=np.float64)
     if pos.size == 0:
         raise InputError(f"{name}: the mesh has no vertices; export a mesh with faces")
     pos32 = _as_float(name, "positions", pos.reshape(len(pos), -1) if pos.ndim == 2 else pos,
@@ -199,8 +205,8 @@ def make_mesh(
     if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
         raise InputError(f"{name}: triangles must be (F, 3) integers, got shape {tri.shape}")
     tri = tri.astype(np.int64)
-    out = (tri < 0) | (tri >= nv)
-    if out.any():
+    if tri.min() < 0 or tri.max() >= nv:
+        out = (tri < 0) | (tri >= nv)
         rows = out.any(axis=1)
         raise InputError(f"{name}: {int(rows.sum())} faces use vertex indices outside 0..{nv - 1}"
                          f" (faces {_where(rows)}); the file is corrupt, re-export it")

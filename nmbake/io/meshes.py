@@ -406,13 +406,16 @@ def _read_ply(p: Path) -> Mesh:
 class _Gltf:
     """The parsed document, its binary buffers and where each triangle primitive sits."""
 
-    def __init__(self, doc: dict[str, Any], buffers: list[bytes], path: Path):
+    def __init__(self, doc: dict[str, Any], buffers: list[bytes | memoryview], path: Path):
         self.doc = doc
         self.buffers = buffers
         self.path = path
         self.prims: list[tuple[int, int, int]] = []  # (mesh, primitive, vertex count)
 
-    def accessor(self, index: int, *, normalize: bool = True) -> npt.NDArray[Any]:
+    def accessor(self, index: int, *, normalize: bool = True, copy: bool = True
+                 ) -> npt.NDArray[Any]:
+        """Accessor ``index`` as a (count, width) array; ``copy=False`` may return a read-only
+        view of the buffer (for a caller that converts it anyway)."""
         acc = self.doc["accessors"][index]
         if "sparse" in acc:
             raise InputError(f"{self.path}: accessor {index} is sparse, which nmbake does not "
@@ -432,7 +435,9 @@ class _Gltf:
                 raise InputError(f"{self.path}: accessor {index} reads past the end of its "
                                  "buffer; the file is truncated or corrupt")
             out = np.ndarray((count, width), dtype=dtype, buffer=buf, offset=start,
-                             strides=(stride, dtype.itemsize)).copy()
+                             strides=(stride, dtype.itemsize))
+            if copy:
+                out = out.copy()
         if normalize and acc.get("normalized") and dtype.kind in "iu":
             info = np.iinfo(dtype)
             out = np.maximum(out.astype(np.float64) / info.max, -1.0)
@@ -441,7 +446,7 @@ class _Gltf:
 
 def _load_gltf(p: Path) -> _Gltf:
     data = p.read_bytes()
-    buffers: list[bytes] = []
+    buffers: list[bytes | memoryview] = []
     if p.suffix.lower() == ".glb" or data[:4] == b"glTF":
         if len(data) < 20:
             raise InputError(f"{p}: too short for a GLB file; the file is truncated")
@@ -452,14 +457,15 @@ def _load_gltf(p: Path) -> _Gltf:
             raise InputError(f"{p}: glTF version {version}; nmbake reads glTF 2.0")
         off = 12
         doc = None
-        bin_chunk = b""
+        bin_chunk: bytes | memoryview = b""
+        view = memoryview(data)  # chunks without copying them
         while off + 8 <= min(length, len(data)):
             clen, ctype = struct.unpack_from("<II", data, off)
-            chunk = data[off + 8:off + 8 + clen]
+            chunk = view[off + 8:off + 8 + clen]
             if len(chunk) < clen:
                 raise InputError(f"{p}: GLB chunk runs past the end; the file is truncated")
             if ctype == _CHUNK_JSON:
-                doc = json.loads(chunk.decode("utf-8"))
+                doc = json.loads(bytes(chunk).decode("utf-8"))
             elif ctype == _CHUNK_BIN:
                 bin_chunk = chunk
             off += 8 + clen
@@ -487,6 +493,17 @@ def _load_gltf(p: Path) -> _Gltf:
     return _Gltf(doc, buffers, p)
 
 
+def _floats(a: npt.NDArray[Any]) -> npt.NDArray[np.floating[Any]]:
+    """``a`` (a fresh accessor copy) as floats: float32 and float64 as they are, integers as
+    float64 (:func:`~nmbake.mesh.make_mesh` checks and rounds them to float32 once)."""
+    return a if a.dtype.kind == "f" else a.astype(np.float64)
+
+
+def _cat(arrays: list[npt.NDArray[Any]]) -> npt.NDArray[Any]:
+    """``np.concatenate``, without the copy for a single part."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+
+
 def _read_gltf(p: Path) -> Mesh:
     g = _load_gltf(p)
     name = str(p)
@@ -506,10 +523,11 @@ def _read_gltf(p: Path) -> Mesh:
             attrs = prim.get("attributes", {})
             if "POSITION" not in attrs:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has no POSITION")
-            pos = g.accessor(attrs["POSITION"]).astype(np.float64)
+            pos = _floats(g.accessor(attrs["POSITION"]))
             nv = len(pos)
             if "indices" in prim:
-                idx = g.accessor(prim["indices"], normalize=False).reshape(-1).astype(np.int64)
+                idx = g.accessor(prim["indices"], normalize=False,
+                                 copy=False).reshape(-1).astype(np.int64)
             else:
                 idx = np.arange(nv, dtype=np.int64)
             if len(idx) % 3:
@@ -521,7 +539,7 @@ def _read_gltf(p: Path) -> Mesh:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has indices beyond its "
                                  f"{nv} vertices; the file is corrupt")
             tri = idx.reshape(-1, 3)
-            nrm = g.accessor(attrs["NORMAL"]).astype(np.float64) if "NORMAL" in attrs else None
+            nrm = _floats(g.accessor(attrs["NORMAL"])) if "NORMAL" in attrs else None
             if nrm is not None and len(nrm) != nv:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(nrm)} normals for "
                                  f"{nv} vertices; re-export the file")
@@ -530,15 +548,15 @@ def _read_gltf(p: Path) -> Mesh:
                 nrm = smooth_normals(pos, tri).astype(np.float64)
             uv = None
             if "TEXCOORD_0" in attrs:
-                uv = g.accessor(attrs["TEXCOORD_0"]).astype(np.float64)
+                uv = _floats(g.accessor(attrs["TEXCOORD_0"]))[:, :2]
                 if len(uv) != nv:
                     raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(uv)} uvs for "
                                      f"{nv} vertices; re-export the file")
-                uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF v' = 1 - v
+                uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
             tan = None
             if "TANGENT" in attrs:
                 # Stored as nmbake (and Blender) write them: T and w for v up.
-                tan = g.accessor(attrs["TANGENT"]).astype(np.float64)
+                tan = _floats(g.accessor(attrs["TANGENT"]))
                 if tan.shape != (nv, 4):
                     raise InputError(f"{name}: mesh {mi} primitive {pi} has TANGENT of shape "
                                      f"{tan.shape} for {nv} vertices; re-export the file")
@@ -546,29 +564,32 @@ def _read_gltf(p: Path) -> Mesh:
             normals.append(nrm)
             uvs.append(uv)
             tangents.append(tan)
-            tris.append(tri + sum(n for n, _ in parts))
+            offset = sum(n for n, _ in parts)
+            tris.append(tri + offset if offset else tri)
             parts.append((nv, len(tri)))
             g.prims.append((mi, pi, nv))
     if not parts:
         what = "only points or lines" if any_lines else "no faces"
         raise InputError(f"{name}: the mesh has {what}; nmbake needs triangles, "
                          "export the surface")
-    all_uv = None if any(u is None for u in uvs) else np.concatenate(uvs)
-    all_tan = None if any(t is None for t in tangents) else np.concatenate(tangents)
-    mesh = make_mesh(np.concatenate(positions), np.concatenate(tris),
-                     normals=np.concatenate(normals), uvs=all_uv, tangents=all_tan, name=name,
-                     parts=tuple(parts), source=g)
+    all_uv = None if any(u is None for u in uvs) else _cat(uvs)
+    all_tan = None if any(t is None for t in tangents) else _cat(tangents)
+    mesh = make_mesh(_cat(positions), _cat(tris), normals=_cat(normals), uvs=all_uv,
+                     tangents=all_tan, name=name, parts=tuple(parts), source=g)
     return mesh.replace(normals_generated=generated)
 
 
 class _BinWriter:
+    """The binary buffer being assembled: chunks are kept as given (bytes, or views of the
+    arrays) and written out once, not joined into one copy first."""
+
     def __init__(self) -> None:
-        self.chunks: list[bytes] = []
+        self.chunks: list[bytes | memoryview] = []
         self.size = 0
         self.views: list[dict[str, Any]] = []
         self.accessors: list[dict[str, Any]] = []
 
-    def add_bytes(self, data: bytes) -> int:
+    def add_bytes(self, data: bytes | memoryview) -> int:
         pad = (-self.size) % 8
         if pad:
             self.chunks.append(b"\0" * pad)
@@ -583,7 +604,9 @@ class _BinWriter:
         arr = np.ascontiguousarray(arr)
         inv = {np.dtype(v): k for k, v in _COMPONENT.items()}
         ctype = inv[arr.dtype]
-        off = self.add_bytes(arr.astype(arr.dtype.newbyteorder("<")).tobytes())
+        # a little-endian contiguous array is used in place (its bytes are written at the end)
+        stored = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+        off = self.add_bytes(memoryview(stored.reshape(-1)).cast("B"))
         view: dict[str, Any] = {"buffer": 0, "byteOffset": off, "byteLength": arr.nbytes}
         if target is not None:
             view["target"] = target
@@ -602,15 +625,27 @@ class _BinWriter:
         self.accessors.append(acc)
         return acc
 
+    @property
+    def padded_size(self) -> int:
+        """Bytes in the buffer, padded to a multiple of 4 as glTF requires."""
+        return self.size + (-self.size) % 4
+
     def data(self) -> bytes:
         blob = b"".join(self.chunks)
-        return blob + b"\0" * ((-len(blob)) % 4)
+        return blob + b"\0" * (self.padded_size - len(blob))
+
+    def write_to(self, fh: Any) -> None:
+        for chunk in self.chunks:
+            fh.write(chunk)
+        fh.write(b"\0" * (self.padded_size - self.size))
 
 
 def _unit_rows(a: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    n = np.linalg.norm(a.astype(np.float64), axis=1, keepdims=True)
-    out = np.where(n > 0, a / np.where(n > 0, n, 1.0), a)
-    return out.astype(np.float32)
+    """Rows of ``a`` (N, k) scaled to unit length in float64 (zero rows kept), as float32."""
+    x = a.astype(np.float64)
+    n = np.sqrt(np.add.reduce(x * x, axis=1, keepdims=True))  # what np.linalg.norm computes
+    np.divide(x, n, out=x, where=n > 0)
+    return x.astype(np.float32)
 
 
 def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
@@ -642,18 +677,18 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
         old_attrs = dict(prim.get("attributes", {}))
         attrs: dict[str, Any] = {}
         start_acc = len(w.accessors)
-        attrs["POSITION"] = w.add_accessor(mesh.positions[sl].astype(np.float32), "VEC3",
-                                           target=34962, minmax=True)
+        attrs["POSITION"] = w.add_accessor(np.asarray(mesh.positions[sl], dtype=np.float32),
+                                           "VEC3", target=34962, minmax=True)
         if mesh.normals is not None:
             attrs["NORMAL"] = w.add_accessor(_unit_rows(mesh.normals[sl]), "VEC3", target=34962)
         if mesh.tangents is not None:
-            tan = mesh.tangents[sl].astype(np.float32).copy()
+            tan = np.array(mesh.tangents[sl], dtype=np.float32)
             tan[:, :3] = _unit_rows(tan[:, :3])
             tan[:, 3] = np.where(tan[:, 3] < 0, -1.0, 1.0)
             attrs["TANGENT"] = w.add_accessor(tan, "VEC4", target=34962)
         if mesh.uvs is not None:
-            uv = mesh.uvs[sl].astype(np.float64)
-            uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)
+            uv = np.array(mesh.uvs[sl], dtype=np.float32)
+            uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
             attrs["TEXCOORD_0"] = w.add_accessor(uv, "VEC2", target=34962)
         if src is not None:
             # Attributes nmbake does not model follow the vertices they belong to.
@@ -678,7 +713,9 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
                                                   normalized=bool(old.get("normalized")))
                     new_targets.append(nt_)
                 prim["targets"] = new_targets
-        tri = mesh.triangles[t0:t0 + nt] - v0
+        tri = mesh.triangles[t0:t0 + nt]
+        if v0:
+            tri = tri - v0
         itype = np.uint16 if nv < 65535 else np.uint32
         ind = w.add_accessor(tri.reshape(-1).astype(itype), "SCALAR", target=34963)
         prim["attributes"] = attrs
@@ -700,24 +737,24 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
                                 for k, a in t.items()} for t in prim["targets"]]
     doc.setdefault("accessors", []).extend(w.accessors)
     doc.setdefault("bufferViews", []).extend(w.views)
-    blob = w.data()
+    size = w.padded_size
     if binary:
-        doc["buffers"] = [{"byteLength": len(blob)}]
+        doc["buffers"] = [{"byteLength": size}]
     else:
-        doc["buffers"] = [{"byteLength": len(blob), "uri": "data:application/octet-stream;"
-                           "base64," + base64.b64encode(blob).decode("ascii")}]
+        doc["buffers"] = [{"byteLength": size, "uri": "data:application/octet-stream;"
+                           "base64," + base64.b64encode(w.data()).decode("ascii")}]
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     if not binary:
         path.write_bytes(text)
         return
     text += b" " * ((-len(text)) % 4)
-    total = 12 + 8 + len(text) + 8 + len(blob)
+    total = 12 + 8 + len(text) + 8 + size
     with open(path, "wb") as fh:
         fh.write(struct.pack("<III", _GLB_MAGIC, 2, total))
         fh.write(struct.pack("<II", len(text), _CHUNK_JSON))
         fh.write(text)
-        fh.write(struct.pack("<II", len(blob), _CHUNK_BIN))
-        fh.write(blob)
+        fh.write(struct.pack("<II", size, _CHUNK_BIN))
+        w.write_to(fh)
 
 
 # --------------------------------------------------------------------------------------------
