@@ -9,6 +9,8 @@ maps are unchanged to the last bit of the float32 arithmetic.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from nmbake.jit import kernel
@@ -18,7 +20,7 @@ AVERAGED, HARD, CAGE = 0, 1, 2
 
 
 @kernel
-def _strip_extent(px, py, y0, y1, lo, hi):  # type: ignore[no-untyped-def]
+def _strip_extent(px: Any, py: Any, y0: Any, y1: Any, lo: Any, hi: Any) -> Any:
     """Update the x-extent (lo, hi) of a triangle (``px``, ``py`` its 3 corners) with its
     part in the strip y0 <= y <= y1: corners inside it and edges crossing its two lines."""
     for k in range(3):
@@ -30,7 +32,7 @@ def _strip_extent(px, py, y0, y1, lo, hi):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _crossing(ax, ay, bx, by, yk, lo, hi):  # type: ignore[no-untyped-def]
+def _crossing(ax: Any, ay: Any, bx: Any, by: Any, yk: Any, lo: Any, hi: Any) -> Any:
     """Update (lo, hi) with x where the edge a-b meets the line y = yk, if it does."""
     dy = by - ay
     if dy != 0:
@@ -42,7 +44,7 @@ def _crossing(ax, ay, bx, by, yk, lo, hi):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def touched_candidates(xy, tris, W, H, skip):  # type: ignore[no-untyped-def]
+def touched_candidates(xy: Any, tris: Any, W: Any, H: Any, skip: Any) -> Any:
     """(texel, triangle) pairs, both int64, where the triangle's area overlaps a texel square
     but not its centre, among texels not in ``skip`` (W*H,) bool.
 
@@ -92,13 +94,15 @@ def touched_candidates(xy, tris, W, H, skip):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _lerp(table, c, i0, i1, i2, w0, w1, w2):  # type: ignore[no-untyped-def]
+def _lerp(table: Any, c: Any, i0: Any, i1: Any, i2: Any, w0: Any, w1: Any, w2: Any) -> Any:
     return (table[i0, c] * w0 + table[i1, c] * w1) + table[i2, c] * w2
 
 
 @kernel
-def ray_inputs(table, low_tri, tri, bary, mode, front, rear, face_n,  # type: ignore[no-untyped-def]
-               org, drs, tmax):
+def ray_inputs(
+    table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any, front: Any, rear: Any, face_n: Any,
+    org: Any, drs: Any, tmax: Any,
+) -> Any:
     """Ray origins, unit directions and search lengths per sample, into ``org``/``drs`` (N, 3)
     and ``tmax`` (N,) float32.
 
@@ -137,8 +141,10 @@ def ray_inputs(table, low_tri, tri, bary, mode, front, rear, face_n,  # type: ig
 
 
 @kernel
-def shade(table, low_tri, tri, bary, high_n, high_tri, prim, u, v, t,  # type: ignore[no-untyped-def]
-          tmax, tangent, out_vec, out_hit, offset):
+def shade(
+    table: Any, low_tri: Any, tri: Any, bary: Any, high_n: Any, high_tri: Any, prim: Any, u: Any,
+    v: Any, t: Any, tmax: Any, tangent: Any, out_vec: Any, out_hit: Any, offset: Any,
+) -> Any:
     """Per sample: the high mesh's interpolated normal at the hit, in the low mesh's shading
     frame (``tangent``) or object space, into ``out_vec[:, offset + i]``; ``out_hit`` marks
     samples whose ray hit within ``tmax``.
@@ -182,7 +188,9 @@ def shade(table, low_tri, tri, bary, high_n, high_tri, prim, u, v, t,  # type: i
 
 
 @kernel
-def _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz):  # type: ignore[no-untyped-def]
+def _to_tangent(
+    hx: Any, hy: Any, hz: Any, tx: Any, ty: Any, tz: Any, w: Any, nx: Any, ny: Any, nz: Any,
+) -> Any:
     """``normalize(M^-1 h)`` for ``M = [T B N]``, ``B = sign(w) cross(N, T)`` (float32);
     (0, 0, 1) where M is singular. Rows of ``M^-1`` times its determinant are ``B x N``,
     ``N x T`` and ``T x B``."""
@@ -205,7 +213,7 @@ def _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz):  # type: ignore[no-untyp
 
 
 @kernel
-def to_tangent(n, t, w, nn, out):  # type: ignore[no-untyped-def]
+def to_tangent(n: Any, t: Any, w: Any, nn: Any, out: Any) -> Any:
     """:func:`_to_tangent` per column of ``n``, ``t``, ``nn`` (3, N) and ``w`` (N,), into
     ``out`` (3, N)."""
     for i in range(n.shape[1]):
@@ -215,7 +223,7 @@ def to_tangent(n, t, w, nn, out):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def back_faces(prim, t, tmax, ng, drs):  # type: ignore[no-untyped-def]
+def back_faces(prim: Any, t: Any, tmax: Any, ng: Any, drs: Any) -> Any:
     """Samples (int64) whose ray hit a back face (``Ng . dir > 0``) within ``tmax``."""
     out = np.empty(prim.shape[0], np.int64)
     n = 0
@@ -228,7 +236,7 @@ def back_faces(prim, t, tmax, ng, drs):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def splat(texel, hit, vec, acc):  # type: ignore[no-untyped-def]
+def splat(texel: Any, hit: Any, vec: Any, acc: Any) -> Any:
     """Sum the hit samples' vectors ``vec`` (3, S) into their texels' rows of ``acc`` (T, 3)."""
     for i in range(texel.shape[0]):
         if hit[i]:
@@ -239,7 +247,7 @@ def splat(texel, hit, vec, acc):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def normalise_or_flat(acc):  # type: ignore[no-untyped-def]
+def normalise_or_flat(acc: Any) -> Any:
     """Normalise rows of ``acc`` (T, 3) float32 in place; zero rows become (0, 0, 1)."""
     for r in range(acc.shape[0]):
         x, y, z = acc[r, 0], acc[r, 1], acc[r, 2]
@@ -251,7 +259,7 @@ def normalise_or_flat(acc):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def pad_chessboard(img, covered, padding):  # type: ignore[no-untyped-def]
+def pad_chessboard(img: Any, covered: Any, padding: Any) -> Any:
     """Copy into each gutter texel within ``padding`` (chessboard distance) of a covered texel
     the value of a nearest covered texel, in place on ``img`` (H, W, C).
 

@@ -8,6 +8,8 @@ oriented triangle (corners 1 and 2 swapped where the UV winding is clockwise), a
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from nmbake.jit import kernel
@@ -17,7 +19,7 @@ ONE = 1 << SUBPIXEL_BITS
 
 
 @kernel
-def _corners(px, py, f):  # type: ignore[no-untyped-def]
+def _corners(px: Any, py: Any, f: Any) -> Any:
     """Positively oriented corners of triangle ``f``, twice its area, and whether it flipped."""
     x0, x1, x2 = px[f, 0], px[f, 1], px[f, 2]
     y0, y1, y2 = py[f, 0], py[f, 1], py[f, 2]
@@ -31,7 +33,7 @@ def _corners(px, py, f):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _edge(xa, ya, xb, yb):  # type: ignore[no-untyped-def]
+def _edge(xa: Any, ya: Any, xb: Any, yb: Any) -> Any:
     """Coefficients (a, b, c) of the edge from (xa, ya) to (xb, yb), and its top-left bias.
 
     Top-left rule: a centre exactly on the edge is inside iff the edge runs "up", or exactly
@@ -43,7 +45,7 @@ def _edge(xa, ya, xb, yb):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _weight_coefs(px, py, f, out):  # type: ignore[no-untyped-def]
+def _weight_coefs(px: Any, py: Any, f: Any, out: Any) -> Any:
     """Into ``out`` (2, 3) float64: (a, b, c) / area of the edge functions that give triangle
     ``f``'s own corner 0 and corner 1 weights (corner 1 is edge 1 or, flipped, edge 2)."""
     x0, x1, x2, y0, y1, y2, area, flipped = _corners(px, py, f)
@@ -60,7 +62,7 @@ def _weight_coefs(px, py, f, out):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _weights(px, py, f, col, row):  # type: ignore[no-untyped-def]
+def _weights(px: Any, py: Any, f: Any, col: Any, row: Any) -> Any:
     """Float32 weights of triangle ``f``'s own corners 0 and 1 at texel centre (col, row)."""
     e = np.empty((2, 3), np.int64)
     inv = _weight_coefs(px, py, f, e)
@@ -69,7 +71,7 @@ def _weights(px, py, f, col, row):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _span(px, py, f, W, H, out):  # type: ignore[no-untyped-def]
+def _span(px: Any, py: Any, f: Any, W: Any, H: Any, out: Any) -> Any:
     """Bounding rows of triangle ``f`` and its edge coefficients into ``out`` (3, 4) int64;
     returns (r0, r1, c0, c1), with r1 < r0 when it covers no centre."""
     x0, x1, x2, y0, y1, y2, area, _ = _corners(px, py, f)
@@ -88,7 +90,7 @@ def _span(px, py, f, W, H, out):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _row_span(e, row, c0, c1):  # type: ignore[no-untyped-def]
+def _row_span(e: Any, row: Any, c0: Any, c1: Any) -> Any:
     """Exact column span [lo, hi] of a row: a col + rest >= bias for the three edges, i.e.
     col >= ceil((bias - rest) / a) for a > 0 and col <= floor((rest - bias) / -a) for a < 0."""
     lo, hi = c0, c1
@@ -105,7 +107,7 @@ def _row_span(e, row, c0, c1):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def scan(px, py, W, H, win, coverage):  # type: ignore[no-untyped-def]
+def scan(px: Any, py: Any, W: Any, H: Any, win: Any, coverage: Any) -> Any:
     """Coverage counts (saturating uint16) and the lowest covering triangle per texel, in
     place on ``win`` (W*H,) (-1 where none) and ``coverage`` (W*H,)."""
     e = np.empty((3, 4), np.int64)
@@ -123,7 +125,9 @@ def scan(px, py, W, H, win, coverage):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def scan_depth(px, py, depth, W, H, win, coverage, zbuf):  # type: ignore[no-untyped-def]
+def scan_depth(
+    px: Any, py: Any, depth: Any, W: Any, H: Any, win: Any, coverage: Any, zbuf: Any,
+) -> Any:
     """As :func:`scan`, but the smallest interpolated ``depth`` (F, 3) wins (ties: the lowest
     triangle); ``zbuf`` (W*H,) float64 starts at +inf."""
     e = np.empty((3, 4), np.int64)
@@ -145,7 +149,7 @@ def scan_depth(px, py, depth, W, H, win, coverage, zbuf):  # type: ignore[no-unt
 
 
 @kernel
-def gather(px, py, W, win):  # type: ignore[no-untyped-def]
+def gather(px: Any, py: Any, W: Any, win: Any) -> Any:
     """Covered texels in row-major order: (index (N,) int64, triangle (N,) int64, bary (N, 3)
     float32, the third weight ``1 - b0 - b1`` in float32 so the three sum to one)."""
     n = 0
