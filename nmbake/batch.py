@@ -548,7 +548,9 @@ def _worker_main() -> None:
     hooks = _test_hooks()
     try:
         # Import once what the commands' steps import lazily: jobs then start in milliseconds.
-        import nmbake.cli  # noqa: F401
+        import nmbake.cli
+
+        nmbake.cli.load_commands()
         for name in ("numpy", "nmbake.io.images", "nmbake.heightmap", "nmbake.encoding",
                      "nmbake.compat", "nmbake.validate"):
             with contextlib.suppress(ImportError):

@@ -282,13 +282,32 @@ def _triangle_kernel(pos: Any, uv: Any, tri: Any) -> tuple[Any, ...]:
 
 
 @kernel
-def _pair_edges(wtri: Any, live: Any) -> Any:
+def _find(parent: Any, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@kernel
+def _union(parent: Any, i: int, j: int) -> None:
+    ri, rj = _find(parent, i), _find(parent, j)
+    if ri < rj:
+        parent[rj] = ri
+    elif rj < ri:
+        parent[ri] = rj
+
+
+@kernel
+def _pair_edges(wid: Any, tri: Any, live: Any) -> tuple[Any, int]:
     """Pairs of directed edges that traverse one welded edge in opposite directions.
 
     Parameters
     ----------
-    wtri : (F, 3) int64
-        Welded vertex ids of each triangle's corners.
+    wid : (V,) int64
+        Welded vertex id of each vertex.
+    tri : (F, 3) intp
+        Triangles.
     live : (F,) bool
         Triangles that take part (the non-degenerate ones).
 
@@ -298,49 +317,51 @@ def _pair_edges(wtri: Any, live: Any) -> Any:
         Edge ids (``3*f + e``, the edge from corner ``e`` to ``e+1``), the earlier one first.
         An edge shared by more than two triangles is paired with the first later unpaired
         edge (in triangle order) that runs the other way, as the reference does.
+    components : int
+        Connected components of the F triangles joined by the pairs (UV charts, each
+        triangle that is not live counting as one).
     """
-    nf = wtri.shape[0]
+    nf = tri.shape[0]
     nw = 0
-    for f in range(nf):
-        for e in range(3):
-            nw = max(nw, wtri[f, e] + 1)
+    for v in range(wid.shape[0]):
+        nw = max(nw, wid[v] + 1)
     # bucket the edges by their lower end point (a counting sort: edge order within a bucket)
     start = np.zeros(nw + 1, np.int64)
     for f in range(nf):
         if live[f]:
             for e in range(3):
-                start[min(wtri[f, e], wtri[f, (e + 1) % 3]) + 1] += 1
+                start[min(wid[tri[f, e]], wid[tri[f, (e + 1) % 3]]) + 1] += 1
     for v in range(nw):
         start[v + 1] += start[v]
     ne = start[nw]
     fill = start[:nw].copy()
     edges = np.empty(ne, np.int64)
+    ends = np.empty((ne, 2), np.int64)  # welded (from, to) of each bucketed edge
     for f in range(nf):
         if live[f]:
             for e in range(3):
-                lo = min(wtri[f, e], wtri[f, (e + 1) % 3])
-                edges[fill[lo]] = 3 * f + e
-                fill[lo] += 1
+                a, b = wid[tri[f, e]], wid[tri[f, (e + 1) % 3]]
+                slot = fill[min(a, b)]
+                edges[slot] = 3 * f + e
+                ends[slot, 0], ends[slot, 1] = a, b
+                fill[min(a, b)] += 1
     used = np.zeros(ne, np.bool_)
     pairs = np.empty((ne // 2, 2), np.int64)
     n_pairs = 0
+    parent = np.arange(nf)
     for v in range(nw):
         s, t = start[v], start[v + 1]
         by_far = t - s > _BUCKET_SCAN
         if by_far:  # stable: same-edge runs stay in triangle order
-            far = np.empty(t - s, np.int64)
-            for i in range(s, t):
-                f, e = edges[i] // 3, edges[i] % 3
-                far[i - s] = max(wtri[f, e], wtri[f, (e + 1) % 3])
-            edges[s:t] = edges[s:t][np.argsort(far, kind="mergesort")]
+            order = s + np.argsort(np.maximum(ends[s:t, 0], ends[s:t, 1]), kind="mergesort")
+            edges[s:t] = edges[order]
+            ends[s:t] = ends[order]
         for i in range(s, t):
             if used[i]:
                 continue
-            fi, ei = edges[i] // 3, edges[i] % 3
-            ai, bi = wtri[fi, ei], wtri[fi, (ei + 1) % 3]
+            ai, bi = ends[i, 0], ends[i, 1]
             for j in range(i + 1, t):
-                fj, ej = edges[j] // 3, edges[j] % 3
-                aj, bj = wtri[fj, ej], wtri[fj, (ej + 1) % 3]
+                aj, bj = ends[j, 0], ends[j, 1]
                 if by_far and max(aj, bj) != max(ai, bi):
                     break  # the end of this edge's run
                 if not used[j] and ai == bj and bi == aj:
@@ -349,8 +370,13 @@ def _pair_edges(wtri: Any, live: Any) -> Any:
                     pairs[n_pairs, 0] = edges[i]
                     pairs[n_pairs, 1] = edges[j]
                     n_pairs += 1
+                    _union(parent, edges[i] // 3, edges[j] // 3)
                     break
-    return pairs[:n_pairs]
+    components = 0
+    for f in range(nf):
+        if _find(parent, f) == f:
+            components += 1
+    return pairs[:n_pairs], components
 
 
 @kernel
@@ -371,23 +397,6 @@ def _corner_links(pairs: Any) -> Any:
         links[p, 0], links[p, 1], links[n + p, 0], links[n + p, 1] = _pair_links(
             pairs[p, 0], pairs[p, 1])
     return links
-
-
-@kernel
-def _find(parent: Any, i: int) -> int:
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]  # path halving
-        i = parent[i]
-    return i
-
-
-@kernel
-def _union(parent: Any, i: int, j: int) -> None:
-    ri, rj = _find(parent, i), _find(parent, j)
-    if ri < rj:
-        parent[rj] = ri
-    elif rj < ri:
-        parent[ri] = rj
 
 
 @kernel
@@ -541,6 +550,14 @@ def _corner_terms(pos: Any, nrm: Any, tri: Any, vos: Any, vot: Any, good: Any
 
 
 @kernel
+def _dot64(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
+    """Float64 dot product, summed as ``np.einsum("ij,ij->i")`` sums rows of three on
+    x86-64 (``((0 + x0) + x2) + x1``), so frames stay bit-identical with the numpy
+    implementation this replaced (tiny components would otherwise differ by an ulp)."""
+    return ((0.0 + a0 * b0) + a2 * b2) + a1 * b1
+
+
+@kernel
 def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any, live: Any,
                   tri_orient: Any) -> tuple[Any, Any, Any]:
     """Corner frames from the group sums.
@@ -551,7 +568,7 @@ def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any,
     ``in_group`` (3F,), its triangle is ``live`` (F,) and the group's sum and projection are
     non-zero and finite. ``w`` is +1 where ``tri_orient`` (F,) is 1, else -1.
 
-    Returns t (3F, 3) float32, w (3F,) float64, valid (3F,) bool.
+    Returns frames (3F, 4) float32 ``(Tx, Ty, Tz, w)`` and valid (3F,) bool.
     """
     ng = acc.shape[0]
     gt = np.empty((ng, 3), np.float32)
@@ -562,9 +579,9 @@ def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any,
         x, y, z = _unit32(x, y, z)
         n = n_unit_v[rep[lab]]
         v0, v1, v2 = np.float64(x), np.float64(y), np.float64(z)
-        d = (v0 * n[0] + v1 * n[1]) + v2 * n[2]
+        d = _dot64(v0, v1, v2, n[0], n[1], n[2])
         p0, p1, p2 = v0 - d * n[0], v1 - d * n[1], v2 - d * n[2]
-        length = np.sqrt((p0 * p0 + p1 * p1) + p2 * p2)
+        length = np.sqrt(_dot64(p0, p1, p2, p0, p1, p2))
         if length > _EPS_DIR:
             p0, p1, p2 = p0 / length, p1 / length, p2 / length
         else:
@@ -572,15 +589,14 @@ def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any,
         gok[lab] = ok and np.isfinite(p0) and np.isfinite(p1) and np.isfinite(p2)
         gt[lab, 0], gt[lab, 1], gt[lab, 2] = np.float32(p0), np.float32(p1), np.float32(p2)
     nc = labels.shape[0]
-    t = np.empty((nc, 3), np.float32)
-    w = np.empty(nc)
+    frames = np.empty((nc, 4), np.float32)
     valid = np.empty(nc, np.bool_)
     for c in range(nc):
         lab = labels[c]
-        t[c, 0], t[c, 1], t[c, 2] = gt[lab, 0], gt[lab, 1], gt[lab, 2]
+        frames[c, 0], frames[c, 1], frames[c, 2] = gt[lab, 0], gt[lab, 1], gt[lab, 2]
+        frames[c, 3] = _F1 if tri_orient[c // 3] == 1 else np.float32(-1)
         valid[c] = in_group[c] and gok[lab] and live[c // 3]
-        w[c] = 1.0 if tri_orient[c // 3] == 1 else -1.0
-    return t, w, valid
+    return frames, valid
 
 
 @kernel
@@ -835,13 +851,11 @@ def compute_corner_frames(
     zero_area_3d = terms["zero_area_3d"]
     zero_area_uv = ~(np.abs(area) > _FLT_MIN)
     wid, n_weld = weld_vertices(pos, nrm, uv)
-    wtri = wid[tri]
-    wcorner = wtri.ravel()
 
     charts = None
     if method == "mikktspace":
-        t, w, valid, keys, charts = _mikktspace(pos, nrm, n_unit_v, corner_v, wtri, n_weld,
-                                                tri, terms, good, degenerate_pos)
+        frames, valid, keys, charts = _mikktspace(pos, nrm, n_unit_v, corner_v, wid, n_weld,
+                                                  tri, terms, good, degenerate_pos)
     else:
         n_c = n_unit_v[corner_v]
         vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
@@ -856,15 +870,15 @@ def compute_corner_frames(
         t, _ = _normalize64(_project(t, n_c), eps=0.0)
         t = t.astype(np.float32)
         valid &= np.isfinite(t).all(axis=1)
+        frames = _frames(t, w)
     n_fallback = int(nc - valid.sum())
     from_neigh = 0
     from_axes = 0
     if n_fallback:
         t, w, keys, from_neigh, from_axes = _fallback(
-            t, w, keys, valid, n_unit_v, corner_v, wcorner, n_weld, vos, area, nf)
-    frames = np.empty((nc, 4), dtype=np.float32)
-    frames[:, :3] = t
-    frames[:, 3] = w
+            frames[:, :3], frames[:, 3], keys, valid, n_unit_v, corner_v, wid[corner_v],
+            n_weld, vos, area, nf)
+        frames = _frames(t, w)
     report = {
         "method": method,
         "triangles": nf,
@@ -909,25 +923,25 @@ def _lengyel(p_c32: Any, uv: Any, tri: Any, area: Any, zero_area_uv: Any,
     return tv[corner_v], wv[corner_v], okv[corner_v]
 
 
-def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wtri: Any, n_weld: int,
+def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, n_weld: int,
                 tri: Any, terms: dict[str, Any], good: Any, degenerate_pos: Any
-                ) -> tuple[Any, Any, Any, Any, int]:
-    """MikkTSpace frames per corner: (t (3F, 3) float32, w (3F,), valid (3F,), keys (3F,),
-    charts).
+                ) -> tuple[Any, Any, Any, int]:
+    """MikkTSpace frames per corner: (frames (3F, 4) float32, valid (3F,), keys (3F,), charts).
 
-    ``wtri`` (F, 3) int64 holds the welded vertex of every corner; the per-corner terms are
-    formed in float32 in the reference's order of operations (:func:`_corner_term`).
+    ``wid`` (V,) int64 is the welded vertex of each vertex; the per-corner terms are formed in
+    float32 in the reference's order of operations (:func:`_corner_term`).
     """
     nf = len(tri)
     nc = 3 * nf
     live = ~degenerate_pos
-    pairs = _pair_edges(wtri, live)
+    pairs, n_comp = _pair_edges(wid, tri, live)
     tri_orient = np.where(good, terms["orient"].astype(np.int8), np.int8(-1))
     labels, in_group, tri_orient = _groups(pairs, tri_orient, good, nc)
     nl = int(labels.max(initial=-1)) + 1
     vos = terms["vos"]
     acc, members, s, rep = _corner_sums(pos, nrm, tri, vos, good, labels, nl)
-    t, w, valid = _group_frames(acc, rep, n_unit_v, labels, in_group, live, tri_orient)
+    frames, valid = _group_frames(acc, rep, n_unit_v, labels, in_group, live, tri_orient)
+    t, w = frames[:, :3], frames[:, 3]  # views: the steps below change frames in place
     keys = labels
     cand = _subgroup_candidates(members, s)
     if cand is not None:
@@ -939,7 +953,7 @@ def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wtri: Any, n_w
     # triangle at the same welded vertex (the reference's rule).
     deg_c = np.repeat(degenerate_pos, 3)
     if deg_c.any():
-        wcorner = wtri.ravel()
+        wcorner = wid[corner_v]
         first = np.full(n_weld, nc, dtype=np.intp)
         live_c = np.flatnonzero(~deg_c)
         np.minimum.at(first, wcorner[live_c], live_c)
@@ -951,9 +965,16 @@ def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wtri: Any, n_w
     # UV charts: non-degenerate triangles connected through paired edges (end points with the
     # same position, normal and uv; a hard edge inside a chart therefore also separates).
     # Degenerate triangles pair with nothing: each is a component of its own.
-    _, n_comp = _components(nf, pairs // 3)
     charts = int(n_comp) - int(np.count_nonzero(degenerate_pos))
-    return t, w, valid, keys, charts
+    return frames, valid, keys, charts
+
+
+def _frames(t: Any, w: Any) -> npt.NDArray[np.float32]:
+    """Frames (C, 4) float32 from tangents ``t`` (C, 3) and signs ``w`` (C,)."""
+    frames = np.empty((len(t), 4), dtype=np.float32)
+    frames[:, :3] = t
+    frames[:, 3] = w
+    return frames
 
 
 def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: Any,

@@ -4,13 +4,16 @@ Each command turns its flags into keyword options, and returns a :data:`~nmbake.
 the group runs the steps in order on one :class:`~nmbake.pipeline.Asset`. Core errors are
 translated here, once: one line on stderr and the exit code the error carries.
 
-Commands import the heavy modules (numpy work, OpenImageIO, trimesh) inside their steps, so
-``nmbake --help`` and start-up stay fast.
+Each command's module is imported only when that command runs (or ``--help`` lists it), and
+commands import the heavy modules (numpy work, OpenImageIO, trimesh, numba) inside their steps,
+so start-up stays fast.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
+import importlib
 import json
 import sys
 import traceback
@@ -93,7 +96,7 @@ class ChainCommand(click.Command):
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         group = ctx.parent.command if ctx.parent is not None else None
-        names = set(group.commands) if isinstance(group, click.Group) else set()
+        names = set(group.list_commands(ctx)) if isinstance(group, click.Group) else set()
         valued = {
             opt
             for p in self.params
@@ -123,8 +126,32 @@ class ChainCommand(click.Command):
         return ctx.args
 
 
+COMMAND_MODULES = {
+    "bake": "nmbake.cli.bake",
+    "batch": "nmbake.cli.batch",
+    "bench": "nmbake.cli.bench",
+    "height2normal": "nmbake.cli.height2normal",
+    "preview": "nmbake.cli.preview",
+    "tangents": "nmbake.cli.tangents",
+    "unwrap": "nmbake.cli.unwrap",
+    "validate": "nmbake.cli.validate",
+}
+"""The module of each command; importing it adds the command to the group. Importing them all
+at start-up cost about 60 ms that a run of one command does not need."""
+
+
 class ChainGroup(click.Group):
+    """The chaining group, whose commands are imported when first looked up."""
+
     command_class = ChainCommand
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(self.commands) | set(COMMAND_MODULES))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.commands and cmd_name in COMMAND_MODULES:
+            importlib.import_module(COMMAND_MODULES[cmd_name])
+        return super().get_command(ctx, cmd_name)
 
 
 EPILOG = """\b
@@ -180,12 +207,16 @@ def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
 
 def main() -> None:
     """Entry point of the ``nmbake`` script."""
-    cli(prog_name="nmbake")
+    try:
+        cli(prog_name="nmbake")
+    finally:
+        # The interpreter's collections at exit walk every object alive, and numba leaves
+        # hundreds of thousands (about 0.1 s); frozen objects are skipped. Exit handlers and
+        # flushing still run.
+        gc.freeze()
 
 
-def _register() -> None:
-    # Each command lives in its own module; importing it adds it to the group.
-    from nmbake.cli import bake, batch, bench, height2normal, preview, tangents, unwrap, validate  # noqa: F401
-
-
-_register()
+def load_commands() -> None:
+    """Import every command's module (for a process that will run many different commands)."""
+    for module in COMMAND_MODULES.values():
+        importlib.import_module(module)
