@@ -210,10 +210,12 @@ def main() -> None:
     try:
         cli(prog_name="nmbake")
     finally:
-        # The interpreter's collections at exit walk every object alive, and numba leaves
-        # hundreds of thousands (about 0.1 s); frozen objects are skipped. Exit handlers and
-        # flushing still run.
-        gc.freeze()
+        # At exit the interpreter frees every object the garbage collector tracks; once numba
+        # is loaded those are hundreds of thousands (about 0.1 s). Frozen ones are left to the
+        # OS (exit handlers and flushing still run). Not with OpenImageIO loaded: nanobind
+        # reports its objects that are never freed as leaks, on stderr.
+        if "numba" in sys.modules and "OpenImageIO" not in sys.modules:
+            gc.freeze()
 
 
 def load_commands() -> None:
