@@ -2,8 +2,10 @@
 
 Hot paths that numpy can only express as many full-array passes (welding, edge pairing,
 per-sample interpolation and shading in ``bake``) are written as plain loops and compiled here.
-Import this module only where a kernel is used: loading numba costs about 0.3 s, which the
-commands that need no kernel (``height2normal``, ``--version``) should not pay.
+Define kernels only in modules that need them: numba is imported by the first
+:func:`kernel` (about 0.15 s, and about 0.3 s more at the first kernel call of a process), which
+the commands that need no kernel (``height2normal``, ``--version``) should not pay; importing
+this module alone costs nothing, so :func:`preload` can start all of that in a thread.
 
 Settings, and why:
 
@@ -19,14 +21,40 @@ Settings, and why:
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
-
-import numba
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def kernel(fn: F) -> F:
     """Compile ``fn`` with nmbake's numba settings (lazily, on its first call)."""
+    import numba
+
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[no-any-return]
+
+
+def _nothing() -> int:
+    return 0
+
+
+def preload() -> threading.Thread:
+    """Start loading numba's compiler runtime in a thread, and return the thread.
+
+    The first kernel call of a process spends about 0.3 s importing numba's implementations
+    (and scipy.linalg, for numba's BLAS check). A command that reads its input first can have
+    that done meanwhile: reading files and converting arrays release the GIL. Kernel calls
+    wait for it by themselves (numba's compiler lock); join the thread only to be sure it is
+    over. Errors are left for the first real kernel call to report.
+    """
+
+    def load() -> None:
+        try:
+            kernel(_nothing)()
+        except Exception:  # noqa: S110  (reported by the caller's own kernel call)
+            pass
+
+    thread = threading.Thread(target=load, name="nmbake-numba-preload")
+    thread.start()
+    return thread

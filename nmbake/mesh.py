@@ -100,12 +100,18 @@ class Mesh:
         """
         idx = np.asarray(index, dtype=np.int64)
         src = idx if self.source_vertex is None else self.source_vertex[idx]
+        # every vertex once, in order (nothing split): the arrays are shared, not copied
+        same = len(idx) == self.n_vertices and bool((idx == np.arange(len(idx))).all())
+
+        def take(a: npt.NDArray[Any] | None) -> npt.NDArray[Any] | None:
+            return None if a is None else a if same else a[idx]
+
         return dataclasses.replace(
             self,
-            positions=self.positions[idx],
+            positions=take(self.positions),
             triangles=np.asarray(triangles, dtype=np.int64).reshape(-1, 3),
-            normals=None if self.normals is None else self.normals[idx],
-            uvs=None if self.uvs is None else self.uvs[idx],
+            normals=take(self.normals),
+            uvs=take(self.uvs),
             tangents=(None if tangents is None
                       else np.asarray(tangents, dtype=np.float32).reshape(-1, 4)),
             source_vertex=src,

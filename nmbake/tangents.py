@@ -336,14 +336,15 @@ def _pair_edges(wid: Any, tri: Any, live: Any) -> tuple[Any, int]:
     ne = start[nw]
     fill = start[:nw].copy()
     edges = np.empty(ne, np.int64)
-    ends = np.empty((ne, 2), np.int64)  # welded (from, to) of each bucketed edge
+    # per bucketed edge: 2 * (its other end point) + 1 if it runs down (from > to)
+    code = np.empty(ne, np.int64)
     for f in range(nf):
         if live[f]:
             for e in range(3):
                 a, b = wid[tri[f, e]], wid[tri[f, (e + 1) % 3]]
                 slot = fill[min(a, b)]
                 edges[slot] = 3 * f + e
-                ends[slot, 0], ends[slot, 1] = a, b
+                code[slot] = 2 * max(a, b) + (1 if a > b else 0)
                 fill[min(a, b)] += 1
     used = np.zeros(ne, np.bool_)
     pairs = np.empty((ne // 2, 2), np.int64)
@@ -353,18 +354,19 @@ def _pair_edges(wid: Any, tri: Any, live: Any) -> tuple[Any, int]:
         s, t = start[v], start[v + 1]
         by_far = t - s > _BUCKET_SCAN
         if by_far:  # stable: same-edge runs stay in triangle order
-            order = s + np.argsort(np.maximum(ends[s:t, 0], ends[s:t, 1]), kind="mergesort")
+            order = s + np.argsort(code[s:t] >> 1, kind="mergesort")
             edges[s:t] = edges[order]
-            ends[s:t] = ends[order]
+            code[s:t] = code[order]
         for i in range(s, t):
             if used[i]:
                 continue
-            ai, bi = ends[i, 0], ends[i, 1]
+            # the edge back: same end points, other direction; an edge from v to v (possible
+            # only where NaN positions weld) pairs with another such edge
+            back = code[i] if code[i] >> 1 == v else code[i] ^ 1
             for j in range(i + 1, t):
-                aj, bj = ends[j, 0], ends[j, 1]
-                if by_far and max(aj, bj) != max(ai, bi):
+                if by_far and code[j] >> 1 != code[i] >> 1:
                     break  # the end of this edge's run
-                if not used[j] and ai == bj and bi == aj:
+                if not used[j] and code[j] == back:
                     used[i] = True
                     used[j] = True
                     pairs[n_pairs, 0] = edges[i]
@@ -401,19 +403,19 @@ def _corner_links(pairs: Any) -> Any:
 
 @kernel
 def _dense_labels(parent: Any) -> tuple[Any, int]:
-    """Component labels (N,) int64 from a union-find forest, numbered in order of each
-    component's first element (so they do not depend on the order of the unions)."""
-    n = len(parent)
-    label = np.full(n, -1, np.int64)
-    out = np.empty(n, np.int64)
+    """Component labels from a union-find forest whose roots are their components' smallest
+    element (:func:`_union`), numbered in order of that element (so they do not depend on the
+    order of the unions). Written over ``parent`` (N,) int64, which is returned with the count.
+    """
     count = 0
-    for i in range(n):
-        r = _find(parent, i)
-        if label[r] < 0:
-            label[r] = count
+    for i in range(len(parent)):
+        # a non-root's parent is smaller than itself, so it already holds the label
+        if parent[i] == i:
+            parent[i] = count
             count += 1
-        out[i] = label[r]
-    return out, count
+        else:
+            parent[i] = parent[parent[i]]
+    return parent, count
 
 
 @kernel

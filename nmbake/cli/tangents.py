@@ -48,9 +48,10 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
     """Read (or take the chain's mesh), compute frames, write, report."""
     from nmbake.errors import InputError
     from nmbake.io.meshes import write_mesh
-    from nmbake.tangents import mesh_with_tangents
+    from nmbake.jit import preload
 
     t0 = time.perf_counter()
+    preload()  # numba's start-up runs while the mesh is read
     if output is not None and output.suffix.lower() not in TANGENT_FORMATS:
         from nmbake.errors import OutputError
 
@@ -62,6 +63,8 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
         raise InputError(f"{name}: the mesh has no UVs, so it has no tangent frames; run "
                          f"`nmbake unwrap {name} tangents ...` to make a UV atlas first")
     t_read = time.perf_counter() - t0
+    from nmbake.tangents import mesh_with_tangents
+
     out_mesh, report = mesh_with_tangents(mesh, method=method)
     t_write = 0.0
     if output is not None:
