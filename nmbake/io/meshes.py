@@ -648,17 +648,57 @@ def _unit_rows(a: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     return x.astype(np.float32)
 
 
+def _only_rewritten_accessors(doc: dict[str, Any], prims: list[tuple[int, int, int]]) -> bool:
+    """Whether every accessor of ``doc`` can only be used by the primitives ``prims`` (mesh,
+    primitive, vertices), all of which the writer rewrites with new accessors.
+
+    In core glTF 2.0 accessors are used by mesh primitives, skins and animations; an extension
+    may use them too, so a file with extensions, skins or animations, or with primitives that
+    are not rewritten (points, lines), keeps all of its accessors.
+    """
+    if doc.get("extensionsUsed") or doc.get("extensionsRequired") or doc.get("skins") \
+            or doc.get("animations"):
+        return False
+    rewritten = {(mi, pi) for mi, pi, _ in prims}
+    return all((mi, pi) in rewritten for mi, mesh in enumerate(doc.get("meshes", []))
+               for pi, _ in enumerate(mesh.get("primitives", [])))
+
+
+def _keep_image_views(doc: dict[str, Any], src: _Gltf, w: _BinWriter) -> None:
+    """Drop ``doc``'s accessors and the buffer views only they used; copy the views that
+    images use into ``w`` (the only other users of buffer views in core glTF 2.0)."""
+    old = doc.get("bufferViews", [])
+    used = sorted({img["bufferView"] for img in doc.get("images", []) if "bufferView" in img})
+    views = []
+    for i in used:
+        view = dict(old[i])
+        start = int(view.get("byteOffset", 0))
+        view["byteOffset"] = w.add_bytes(
+            memoryview(src.buffers[view["buffer"]])[start:start + int(view["byteLength"])])
+        view["buffer"] = 0
+        views.append(view)
+    renumber = {v: i for i, v in enumerate(used)}
+    for img in doc.get("images", []):
+        if "bufferView" in img:
+            img["bufferView"] = renumber[img["bufferView"]]
+    doc["bufferViews"] = views
+    doc["accessors"] = []
+
+
 def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
     src = mesh.source if isinstance(mesh.source, _Gltf) else None
     parts = mesh.parts or ((mesh.n_vertices, mesh.n_triangles),)
     w = _BinWriter()
     if src is not None and len(src.prims) == len(parts):
         doc = copy.deepcopy(src.doc)
-        # Keep every existing buffer view: append the old buffers into the new single buffer.
-        offsets = [w.add_bytes(b) for b in src.buffers]
-        for view in doc.get("bufferViews", []):
-            view["byteOffset"] = int(view.get("byteOffset", 0)) + offsets[view["buffer"]]
-            view["buffer"] = 0
+        if _only_rewritten_accessors(doc, src.prims):
+            _keep_image_views(doc, src, w)
+        else:
+            # Keep every existing buffer view: append the old buffers into the new buffer.
+            offsets = [w.add_bytes(b) for b in src.buffers]
+            for view in doc.get("bufferViews", []):
+                view["byteOffset"] = int(view.get("byteOffset", 0)) + offsets[view["buffer"]]
+                view["buffer"] = 0
         first_view = len(doc.get("bufferViews", []))
         first_acc = len(doc.get("accessors", []))
         prim_refs = src.prims
