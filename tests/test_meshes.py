@@ -222,6 +222,60 @@ def test_multi_primitive_gltf_keeps_scene_and_other_attributes(tmp_path: Path) -
         np.testing.assert_allclose(tang, np.tile([1, 0, 0, 1], (4, 1)), atol=1e-7)
 
 
+def glb_with_embedded_image(path: Path, extra: dict | None = None) -> Path:
+    """A GLB quad whose normal texture is a PNG in a buffer view of the binary chunk."""
+    p = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float32)
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float32)
+    idx = np.array([0, 1, 2, 0, 2, 3], dtype=np.uint16)
+    blob, views = b"", []
+    for data in (tiny_png(), p.tobytes(), uv.tobytes(), idx.tobytes()):
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
+        blob += data + b"\0" * ((-len(data)) % 4)
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1},
+                                       "indices": 2, "material": 0}]}],
+           "materials": [{"normalTexture": {"index": 0}}], "textures": [{"source": 0}],
+           "images": [{"bufferView": 0, "mimeType": "image/png"}],
+           "accessors": [{"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3",
+                          "min": [0, 0, 0], "max": [1, 1, 0]},
+                         {"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"},
+                         {"bufferView": 3, "componentType": 5123, "count": 6, "type": "SCALAR"}],
+           "bufferViews": views, "buffers": [{"byteLength": len(blob)}], **(extra or {})}
+    text = json.dumps(doc).encode()
+    text += b" " * ((-len(text)) % 4)
+    path.write_bytes(struct.pack("<III", 0x46546C67, 2, 28 + len(text) + len(blob))
+                     + struct.pack("<I4s", len(text), b"JSON") + text
+                     + struct.pack("<I4s", len(blob), b"BIN\0") + blob)
+    return path
+
+
+def test_glb_output_drops_replaced_data_and_keeps_embedded_images(tmp_path: Path) -> None:
+    from nmbake.io.meshes import _load_gltf
+
+    src = glb_with_embedded_image(tmp_path / "in.glb")
+    out_mesh, _ = mesh_with_tangents(read_mesh(src))
+    out = tmp_path / "out.glb"
+    write_mesh(out, out_mesh)
+    g = _load_gltf(out)
+    prim = g.doc["meshes"][0]["primitives"][0]
+    # only the rewritten primitive's accessors are left, and the image's bytes are intact
+    assert len(g.doc["accessors"]) == len(prim["attributes"]) + 1
+    view = g.doc["bufferViews"][g.doc["images"][0]["bufferView"]]
+    start = view.get("byteOffset", 0)
+    assert bytes(g.buffers[0][start:start + view["byteLength"]]) == tiny_png()
+    back = read_mesh(out)
+    np.testing.assert_array_equal(back.positions, out_mesh.positions)
+    np.testing.assert_array_equal(back.tangents, out_mesh.tangents)
+    # an animation may use any accessor: then all of the file's accessors stay
+    anim = {"animations": [{"channels": [], "samplers": [{"input": 2, "output": 2}]}]}
+    src2 = glb_with_embedded_image(tmp_path / "anim.glb", anim)
+    write_mesh(out, mesh_with_tangents(read_mesh(src2))[0])
+    doc = _load_gltf(out).doc
+    assert doc["animations"] == anim["animations"] and doc["accessors"][:3] == \
+        _load_gltf(src2).doc["accessors"][:3]
+
+
 def find_validator() -> tuple[str, dict[str, str]] | None:
     node = shutil.which("node")
     if node is None:
