@@ -133,13 +133,11 @@ def _fallback_axis(n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return out
 
 
-def _unit_normals(normals: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], int]:
-    """Unit float64 copies of ``normals``; zero-length ones become +Z. Returns (n, count_zero)."""
-    n, ok = _normalize64(np.asarray(normals, dtype=np.float64), eps=1e-30)
-    bad = ~ok
-    if bad.any():
-        n[bad] = (0.0, 0.0, 1.0)
-    return n, int(bad.sum())
+def _unit_normals(normals: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float64], int]:
+    """Unit float64 copies (N, 3) of float32 ``normals`` (N, 3); zero-length ones become +Z.
+    Returns (n, count_zero)."""
+    n, zero = _unit_normals_kernel(np.ascontiguousarray(normals, dtype=np.float32))
+    return n, int(zero)
 
 
 # --------------------------------------------------------------------------------------------
@@ -560,6 +558,23 @@ def _dot64(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> 
 
 
 @kernel
+def _unit_normals_kernel(nrm: Any) -> tuple[Any, int]:
+    """See :func:`_unit_normals`: each row divided by its float64 length where that exceeds
+    1e-30, else +Z (also for NaN); returns (n (N, 3) float64, how many were replaced)."""
+    n = np.empty((nrm.shape[0], 3))
+    zero = 0
+    for v in range(nrm.shape[0]):
+        x, y, z = np.float64(nrm[v, 0]), np.float64(nrm[v, 1]), np.float64(nrm[v, 2])
+        length = np.sqrt(_dot64(x, y, z, x, y, z))
+        if length > 1e-30:
+            n[v, 0], n[v, 1], n[v, 2] = x / length, y / length, z / length
+        else:
+            n[v, 0], n[v, 1], n[v, 2] = 0.0, 0.0, 1.0
+            zero += 1
+    return n, zero
+
+
+@kernel
 def _group_frames(acc: Any, rep: Any, n_unit_v: Any, labels: Any, in_group: Any, live: Any,
                   tri_orient: Any) -> tuple[Any, Any, Any]:
     """Corner frames from the group sums.
@@ -939,13 +954,16 @@ def _mikktspace(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, n_we
     pairs, n_comp = _pair_edges(wid, tri, live)
     tri_orient = np.where(good, terms["orient"].astype(np.int8), np.int8(-1))
     labels, in_group, tri_orient = _groups(pairs, tri_orient, good, nc)
+    del pairs  # freed before the next big arrays: peak memory is time on a fresh process
     nl = int(labels.max(initial=-1)) + 1
     vos = terms["vos"]
     acc, members, s, rep = _corner_sums(pos, nrm, tri, vos, good, labels, nl)
+    cand = _subgroup_candidates(members, s)
+    del members, s
     frames, valid = _group_frames(acc, rep, n_unit_v, labels, in_group, live, tri_orient)
+    del acc
     t, w = frames[:, :3], frames[:, 3]  # views: the steps below change frames in place
     keys = labels
-    cand = _subgroup_candidates(members, s)
     if cand is not None:
         ps, weight, pt = _corner_terms(pos, nrm, tri, vos, terms["vot"], good)
         keys = labels.copy()

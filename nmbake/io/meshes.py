@@ -494,8 +494,8 @@ def _load_gltf(p: Path) -> _Gltf:
 
 
 def _floats(a: npt.NDArray[Any]) -> npt.NDArray[np.floating[Any]]:
-    """``a`` (a fresh accessor copy) as floats: float32 and float64 as they are, integers as
-    float64 (:func:`~nmbake.mesh.make_mesh` checks and rounds them to float32 once)."""
+    """Accessor values ``a`` as floats: float32 and float64 as they are, integers as float64
+    (:func:`~nmbake.mesh.make_mesh` checks and rounds them to float32 once)."""
     return a if a.dtype.kind == "f" else a.astype(np.float64)
 
 
@@ -523,11 +523,11 @@ def _read_gltf(p: Path) -> Mesh:
             attrs = prim.get("attributes", {})
             if "POSITION" not in attrs:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has no POSITION")
-            pos = _floats(g.accessor(attrs["POSITION"]))
+            # Views of the file where make_mesh copies anyway (it checks and converts them).
+            pos = _floats(g.accessor(attrs["POSITION"], copy=False))
             nv = len(pos)
             if "indices" in prim:
-                idx = g.accessor(prim["indices"], normalize=False,
-                                 copy=False).reshape(-1).astype(np.int64)
+                idx = g.accessor(prim["indices"], normalize=False, copy=False).reshape(-1)
             else:
                 idx = np.arange(nv, dtype=np.int64)
             if len(idx) % 3:
@@ -539,7 +539,7 @@ def _read_gltf(p: Path) -> Mesh:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has indices beyond its "
                                  f"{nv} vertices; the file is corrupt")
             tri = idx.reshape(-1, 3)
-            nrm = _floats(g.accessor(attrs["NORMAL"])) if "NORMAL" in attrs else None
+            nrm = _floats(g.accessor(attrs["NORMAL"], copy=False)) if "NORMAL" in attrs else None
             if nrm is not None and len(nrm) != nv:
                 raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(nrm)} normals for "
                                  f"{nv} vertices; re-export the file")
@@ -556,7 +556,7 @@ def _read_gltf(p: Path) -> Mesh:
             tan = None
             if "TANGENT" in attrs:
                 # Stored as nmbake (and Blender) write them: T and w for v up.
-                tan = _floats(g.accessor(attrs["TANGENT"]))
+                tan = _floats(g.accessor(attrs["TANGENT"], copy=False))
                 if tan.shape != (nv, 4):
                     raise InputError(f"{name}: mesh {mi} primitive {pi} has TANGENT of shape "
                                      f"{tan.shape} for {nv} vertices; re-export the file")
@@ -565,7 +565,7 @@ def _read_gltf(p: Path) -> Mesh:
             uvs.append(uv)
             tangents.append(tan)
             offset = sum(n for n, _ in parts)
-            tris.append(tri + offset if offset else tri)
+            tris.append(tri.astype(np.int64) + offset if offset else tri)
             parts.append((nv, len(tri)))
             g.prims.append((mi, pi, nv))
     if not parts:
