@@ -3,7 +3,7 @@
 Arrays in, arrays out: nothing here opens files, prints or knows about the command line.
 
 The default method follows the published description of MikkTSpace (Morten Mikkelsen's
-``mikktspace.c``), written again in vectorised numpy:
+``mikktspace.c``), written again as numba kernels and numpy:
 
 1. *Weld* the vertex table by exact equality of (position, normal, uv) (``-0 == +0``); corners
    refer to welded vertices through the index buffer, so only V rows are compared, not 3F.
@@ -68,9 +68,6 @@ _FLT_MIN = np.float32(np.finfo(np.float32).tiny)
 _EPS_DIR = 1e-12
 # A projected unit vector shorter than this (float64) is treated as zero: it carries no
 # direction, and normalising it would amplify rounding noise into an arbitrary direction.
-
-_FloatArray = npt.NDArray[np.floating[Any]]
-_IntArray = npt.NDArray[np.integer[Any]]
 
 
 # --------------------------------------------------------------------------------------------
