@@ -21,6 +21,7 @@ Settings, and why:
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -32,7 +33,28 @@ def kernel(fn: F) -> F:
     """Compile ``fn`` with nmbake's numba settings (lazily, on its first call)."""
     import numba
 
+    _load_numpy_support()
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[no-any-return]
+
+
+def _load_numpy_support() -> None:
+    """Import numba's numpy implementations without its BLAS probe.
+
+    ``numba.np.arraymath`` checks for BLAS at import by importing ``scipy.linalg`` (0.15-0.2 s
+    per process, most of numba's first-call cost here), and numba has no setting to skip it.
+    No nmbake kernel calls BLAS (``np.dot`` and linear algebra), so ``scipy.linalg.cython_blas``
+    is hidden during that one import: the probe fails fast and numba falls back to plain loops
+    for ``np.dot``. Nothing is hidden when scipy.linalg is loaded already (the probe is then
+    free) or the module was imported before.
+    """
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    key = "scipy.linalg.cython_blas"
+    sys.modules[key] = None  # type: ignore[assignment]  # makes `import key` raise ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        del sys.modules[key]
 
 
 def _nothing() -> int:
