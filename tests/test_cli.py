@@ -191,3 +191,23 @@ def test_debug_shows_the_traceback(tmp_path):
 def test_unknown_option_is_exit_2():
     res = run_nmbake("height2normal", "x.png", "-o", "y.png", "--no-such-flag")
     assert res.returncode == 2
+
+
+def test_exit_after_compiled_kernels_keeps_output_and_status(tmp_path):
+    # Once numba is loaded the CLI exits without the interpreter's teardown: the report on a
+    # pipe, the written file and the exit status must be those of an ordinary exit.
+    from nmbake.analytic import uv_sphere
+    from nmbake.io.meshes import write_mesh
+    from nmbake.mesh import make_mesh
+
+    p, t, n, uv = uv_sphere(6, 12)
+    src = write_mesh(tmp_path / "s.obj", make_mesh(p, t, normals=n, uvs=uv))
+    out = tmp_path / "s.glb"
+    done = run_nmbake("--json", "tangents", src, "-o", out)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)  # complete: flushed before the exit
+    assert report["steps"][0]["triangles"] == len(t) and out.stat().st_size > 0
+    failed = run_nmbake("bake", "--high", tmp_path / "missing.ply", "--low", src, "-o",
+                        tmp_path / "n.png", "--size", "32")
+    assert failed.returncode == 3 and not (tmp_path / "n.png").exists()
+    assert len(failed.stderr.strip().splitlines()) == 1 and "missing.ply" in failed.stderr

@@ -12,7 +12,6 @@ so start-up stays fast.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import importlib
 import json
 import sys
@@ -209,13 +208,34 @@ def main() -> None:
     """Entry point of the ``nmbake`` script."""
     try:
         cli(prog_name="nmbake")
-    finally:
-        # At exit the interpreter frees every object the garbage collector tracks; once numba
-        # is loaded those are hundreds of thousands (about 0.1 s). Frozen ones are left to the
-        # OS (exit handlers and flushing still run). Not with OpenImageIO loaded: nanobind
-        # reports its objects that are never freed as leaks, on stderr.
-        if "numba" in sys.modules and "OpenImageIO" not in sys.modules:
-            gc.freeze()
+    except SystemExit as exc:
+        if "numba" in sys.modules:
+            _exit_without_teardown(exc.code)
+        raise
+
+
+def _exit_without_teardown(code: int | str | None) -> None:
+    """Exit at once, skipping the interpreter's teardown of every object.
+
+    With numba's compiler loaded that teardown takes 0.13-0.15 s of a ``bake`` or ``tangents``
+    run (measured: 0.015 s this way), to free memory the OS reclaims anyway. What an ordinary
+    exit guarantees is kept: the exit handlers run (multiprocessing, logging, ``weakref``
+    finalizers such as temporary directories) and the standard streams are flushed; every
+    output is closed and renamed into place before the command returns.
+    """
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    if isinstance(code, str):  # sys.exit("message"): printed, status 1
+        print(code, file=sys.stderr)
+        code = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken pipe: nothing more can be written
+            pass
+    os._exit(code or 0)
 
 
 def load_commands() -> None:
