@@ -279,7 +279,9 @@ def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
     k.ray_inputs(j["table"], j["low_tri"], tri, bary, j["mode"], j["front"], j["rear"],
                  j["face_n"], org, drs, tmax)
     t_ray = time.perf_counter()
-    r = j["scene"].run(org, drs, output=1)
+    # Embree's tfar is the search length (it culls the BVH beyond it); embreex writes the hit
+    # distances into that array, so give it a copy.
+    r = j["scene"].run(org, drs, dists=tmax.copy(), output=1)
     t_ray = time.perf_counter() - t_ray
     prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
     rays, stepped = b - a, 0
