@@ -696,7 +696,7 @@ def bake_accuracy(*, size: int = 512, subdivisions: int = 6) -> list[dict[str, A
 def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> dict[str, Any]:
     """The issue's case: a 2048 x 2048 map of a ~330k-triangle high mesh onto a ~1k-triangle
     UV sphere, bake call only, with its phases; beside it, Embree alone on the same rays in
-    one thread (one call, no workers, no shading): the throughput the bake's rays could reach.
+    one thread (the bake's batches, no workers, no shading): Embree's own throughput.
     """
     from nmbake import _bake_kernels as kern
     from nmbake.bake import (
@@ -724,9 +724,14 @@ def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> d
                  np.zeros((1, 3), np.float32), org, drs, tmax)
     scene = _build_scene(high.positions, high.triangles)
     scene.run(org[:1], drs[:1], output=1)  # Embree builds its BVH on the first call
-    t1 = time.perf_counter()
-    scene.run(org, drs, output=1)
-    alone = len(org) / (time.perf_counter() - t1)
+    step = BakeOptions.batch  # the bake's batches, so both measure the same calls
+    passes = []
+    for _ in range(2):  # the second pass reuses the memory of the first: Embree, not faults
+        t1 = time.perf_counter()
+        for i in range(0, len(org), step):
+            scene.run(org[i:i + step], drs[i:i + step], output=1)
+        passes.append(time.perf_counter() - t1)
+    alone = len(org) / min(passes)
     return {"size": size, "low_triangles": low.n_triangles, "high_triangles": high.n_triangles,
             "seconds": secs, **{k: rep[k] for k in rep if k.endswith("_seconds")},
             "rays": rep["rays"], "rays_per_second_per_core": rep["rays_per_second_per_core"],
