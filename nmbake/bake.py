@@ -8,7 +8,9 @@ renormalised, so that ``normalize(n.x T + n.y B + n.z N)`` in the shader gives b
 ``n_high``.
 
 Ray casting is Embree's (embreex), on one BVH built once per bake, in texel order (coherent
-rays), in batches spread over worker processes forked after the BVH is built.
+rays), in batches spread over worker processes forked after the BVH is built. The per-sample
+loops around it (ray set-up, shading, splatting, padding, coverage) are compiled
+(:mod:`nmbake._bake_kernels`).
 """
 
 from __future__ import annotations
