@@ -159,3 +159,25 @@ def test_cli_preview_errors(tmp_path):
     assert res.returncode == 3 and "missing.png" in res.stderr
     res = run_nmbake("preview", src, "-o", tmp_path / "o.xyz")
     assert res.returncode == 3
+
+
+def test_cli_preview_of_the_chains_mesh(tmp_path, mesh_and_map):
+    m, px = mesh_and_map
+    mp = write_image(tmp_path / "baked.png", px)
+    mfile = tmp_path / "m.glb"
+    write_mesh(mfile, m)
+    by_file = tmp_path / "file.png"
+    by_chain = tmp_path / "chain.png"
+    res = invoke("preview", mp, "-o", by_file, "--mesh", mfile, "--size", "64", "--up", "z")
+    assert res.exit_code == 0, res.output
+    res = invoke("tangents", mfile, "-o", tmp_path / "t.glb", "preview", mp, "-o", by_chain,
+                 "--chain-mesh", "--size", "64", "--up", "z")
+    assert res.exit_code == 0, res.output
+    # the same mesh and frames (tangents recomputes what the file holds): the same picture
+    a, b = read_image(by_file)[0].astype(int), read_image(by_chain)[0].astype(int)
+    assert a.shape == b.shape == (64, 64, 3) and np.abs(a - b).max() <= 1
+    assert (a > 0).any()
+    res = invoke("preview", mp, "-o", tmp_path / "x.png", "--chain-mesh")
+    assert res.exit_code == 3 and "no mesh" in res.output and not (tmp_path / "x.png").exists()
+    res = invoke("preview", mp, "-o", tmp_path / "x.png", "--chain-mesh", "--mesh", mfile)
+    assert res.exit_code == 2

@@ -36,6 +36,7 @@ Examples:
   nmbake preview rock_n.png -o sheet.png --turntable 8 --albedo rock_albedo.png
   nmbake preview crate_n.png -o crate.png --mesh crate.glb --light 1,1,0.5
   nmbake height2normal h.png -o n.png preview -o lit.png
+  nmbake unwrap low.obj tangents bake --high high.ply -o n.png preview -o lit.png --chain-mesh
 """,
 )
 @click.argument("normalmap", required=False, type=click.Path(path_type=Path, dir_okay=False))
@@ -50,6 +51,8 @@ Examples:
               help="N lights circling at 45 degrees, laid out as a contact sheet.")
 @click.option("--mesh", "mesh_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Render this mesh shaded with the map (orthographic).")
+@click.option("--chain-mesh", is_flag=True,
+              help="Render the mesh the chain carries (from unwrap, tangents or bake).")
 @click.option("--size", type=click.IntRange(16, 8192), default=512, show_default=True,
               help="Picture size in pixels with --mesh.")
 @click.option("--view", default="30,25", show_default=True, metavar="AZ,EL",
@@ -61,14 +64,17 @@ Examples:
 @click.option("--signed", is_flag=True, help="Float maps hold raw -1..1, not 0..1.")
 def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
                     light: str | None, turntable: int | None, mesh_path: Path | None,
-                    size: int, view: str, up: str, convention: str | None,
+                    chain_mesh: bool, size: int, view: str, up: str, convention: str | None,
                     signed: bool) -> Step:
     """The classic dot3 shader: decode each texel, dot it with the light, times the albedo.
 
-    NORMALMAP defaults to the map the previous command wrote. With --mesh, the mesh is drawn
-    with the map applied through its tangent frames, so a map that disagrees with them shows
-    seams.
+    NORMALMAP defaults to the map the previous command wrote. With --mesh (or --chain-mesh),
+    the mesh is drawn with the map applied through its tangent frames, so a map that disagrees
+    with them shows seams.
     """
+    if chain_mesh and mesh_path is not None:
+        raise click.BadParameter("give --mesh FILE or --chain-mesh, not both",
+                                 param_hint="--chain-mesh")
     lt = parse_floats(light, 3, "--light")
     if lt is not None and not any(lt):
         raise click.BadParameter("the light has no direction; e.g. --light -1,1,1",
@@ -78,8 +84,8 @@ def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
 
     def step(asset: Asset) -> Asset:
         return run_preview(asset, normalmap, output, albedo_path=albedo, light=lt,
-                           turntable=turntable, mesh_path=mesh_path, size=size, view=az_el,
-                           up=up, convention=convention, signed=signed)
+                           turntable=turntable, mesh_path=mesh_path, chain_mesh=chain_mesh,
+                           size=size, view=az_el, up=up, convention=convention, signed=signed)
 
     return step
 
@@ -87,7 +93,7 @@ def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
 def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_path: Path | None,
                 light: tuple[float, ...] | None, turntable: int | None,
                 mesh_path: Path | None, size: int, view: tuple[float, ...], up: str,
-                convention: str | None, signed: bool) -> Asset:
+                convention: str | None, signed: bool, chain_mesh: bool = False) -> Asset:
     """Read, light, write."""
     import numpy as np
 
@@ -122,16 +128,25 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
     if albedo_path is not None:
         apx, _ = read_image(albedo_path)
         albedo = pv.albedo_to_unit(apx)
-        if mesh_path is None and albedo.shape[:2] != n.shape[:2]:
+        if mesh_path is None and not chain_mesh and albedo.shape[:2] != n.shape[:2]:
             albedo = pv.resample_nearest(albedo, n.shape[0], n.shape[1])
     lights = ([light or pv.DEFAULT_LIGHT] if turntable is None
               else pv.turntable_lights(turntable))
-    inputs = [p for p in (source, albedo_path, mesh_path) if p is not None]
+    mesh = None
+    mesh_name = mesh_path
     if mesh_path is not None:
         mesh = read_mesh(mesh_path)
+    elif chain_mesh:
+        if asset.mesh is None:
+            raise InputError("preview --chain-mesh: the chain has no mesh; put unwrap, tangents"
+                             " or bake before preview, or give --mesh FILE")
+        mesh, mesh_name = asset.mesh, asset.mesh_path or "the chain's mesh"
+    inputs = [p for p in (source, albedo_path, mesh_path,
+                          asset.mesh_path if chain_mesh else None) if p is not None]
+    if mesh is not None:
         if mesh.uvs is None:
-            raise InputError(f"{mesh_path}: the mesh has no UVs, so the map cannot be put on "
-                             f"it; run `nmbake unwrap {mesh_path} tangents ...` first")
+            raise InputError(f"{mesh_name}: the mesh has no UVs, so the map cannot be put on "
+                             f"it; run `nmbake unwrap {mesh_name} tangents ...` first")
         frames = [pv.render_mesh(mesh, n, size=size, light=lt, albedo=albedo,
                                  azimuth_deg=view[0], elevation_deg=view[1], up=up)
                   for lt in lights]
@@ -139,13 +154,13 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
         frames = [pv.dot3(n, light=lt, albedo=albedo) for lt in lights]
     picture = frames[0] if len(frames) == 1 else pv.contact_sheet(frames)
     write_image(output, pv.to_8bit(picture), inputs=inputs)
-    report = {"step": "preview", "input": source, "output": output, "mesh": mesh_path,
+    report = {"step": "preview", "input": source, "output": output, "mesh": mesh_name,
               "albedo": albedo_path, "convention": conv,
               "lights": [[round(float(c), 4) for c in lt] for lt in lights],
               "size": [int(picture.shape[1]), int(picture.shape[0])],
               "seconds": round(time.perf_counter() - t0, 4)}
     say(f"preview: {source if source is not None else 'normal map'} -> {output} "
         f"({picture.shape[1]} x {picture.shape[0]}, {len(lights)} light"
-        f"{'s' if len(lights) > 1 else ''}" + (f", mesh {mesh_path}" if mesh_path else "")
+        f"{'s' if len(lights) > 1 else ''}" + (f", mesh {mesh_name}" if mesh is not None else "")
         + f", {report['seconds']:.2f} s)")
     return asset.with_report(report)
