@@ -3,9 +3,10 @@
 Hot paths that numpy can only express as many full-array passes (welding, edge pairing,
 per-sample interpolation and shading in ``bake``) are written as plain loops and compiled here.
 Define kernels only in modules that need them: numba is imported by the first
-:func:`kernel` (about 0.15 s, and about 0.3 s more at the first kernel call of a process), which
-the commands that need no kernel (``height2normal``, ``--version``) should not pay; importing
-this module alone costs nothing, so :func:`preload` can start all of that in a thread.
+:func:`kernel` (about 0.15 s, and about 0.1 s more at the first kernel call of a process, with
+the BLAS probe skipped by :func:`_load_numpy_support`), which the commands that need no kernel
+(``height2normal``, ``--version``) should not pay; importing this module alone costs nothing,
+so :func:`preload` can start all of that in a thread.
 
 Settings, and why:
 
@@ -43,9 +44,11 @@ def _load_numpy_support() -> None:
     ``numba.np.arraymath`` checks for BLAS at import by importing ``scipy.linalg`` (0.15-0.2 s
     per process, most of numba's first-call cost here), and numba has no setting to skip it.
     No nmbake kernel calls BLAS (``np.dot`` and linear algebra), so ``scipy.linalg.cython_blas``
-    is hidden during that one import: the probe fails fast and numba falls back to plain loops
-    for ``np.dot``. Nothing is hidden when scipy.linalg is loaded already (the probe is then
-    free) or the module was imported before.
+    is hidden during that one import and the probe fails fast. Kernels that do use BLAS still
+    compile: numba imports scipy.linalg when it compiles them (tested); only the few array
+    functions that pick BLAS when the probe found it use numba's plain loops instead. Nothing
+    is hidden when scipy.linalg is loaded already (the probe is then free) or the module was
+    imported before.
     """
     if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
         return
@@ -64,8 +67,8 @@ def _nothing() -> int:
 def preload() -> threading.Thread:
     """Start loading numba's compiler runtime in a thread, and return the thread.
 
-    The first kernel call of a process spends about 0.3 s importing numba's implementations
-    (and scipy.linalg, for numba's BLAS check). A command that reads its input first can have
+    The first kernel call of a process spends about 0.1 s importing numba's implementations
+    (0.3 s before the BLAS probe was skipped). A command that reads its input first can have
     that done meanwhile: reading files and converting arrays release the GIL. Kernel calls
     wait for it by themselves (numba's compiler lock); join the thread only to be sure it is
     over. Errors are left for the first real kernel call to report.
