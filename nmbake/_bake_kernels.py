@@ -99,6 +99,19 @@ def _lerp(table: Any, c: Any, i0: Any, i1: Any, i2: Any, w0: Any, w1: Any, w2: A
 
 
 @kernel
+def _lerp3(table: Any, c: Any, s: Any) -> Any:
+    """Columns c, c+1, c+2 of ``table`` interpolated at ``s`` = (i0, i1, i2, w0, w1, w2)."""
+    return (_lerp(table, c, *s), _lerp(table, c + 1, *s), _lerp(table, c + 2, *s))
+
+
+@kernel
+def _sample(low_tri: Any, tri: Any, bary: Any, i: Any) -> Any:
+    """Sample ``i``'s three vertex indices and weights, (i0, i1, i2, w0, w1, w2)."""
+    f = tri[i]
+    return (low_tri[f, 0], low_tri[f, 1], low_tri[f, 2], bary[i, 0], bary[i, 1], bary[i, 2])
+
+
+@kernel
 def ray_inputs(
     table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any, front: Any, rear: Any, face_n: Any,
     org: Any, drs: Any, tmax: Any,
@@ -113,18 +126,13 @@ def ray_inputs(
     """
     tiny = np.float32(1e-30)
     for i in range(tri.shape[0]):
-        f = tri[i]
-        i0, i1, i2 = low_tri[f, 0], low_tri[f, 1], low_tri[f, 2]
-        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
-        px = _lerp(table, 0, i0, i1, i2, w0, w1, w2)
-        py = _lerp(table, 1, i0, i1, i2, w0, w1, w2)
-        pz = _lerp(table, 2, i0, i1, i2, w0, w1, w2)
+        s = _sample(low_tri, tri, bary, i)
+        px, py, pz = _lerp3(table, 0, s)
         if mode == HARD:
+            f = tri[i]
             nx, ny, nz = face_n[f, 0], face_n[f, 1], face_n[f, 2]
         else:
-            sx = _lerp(table, 6, i0, i1, i2, w0, w1, w2)
-            sy = _lerp(table, 7, i0, i1, i2, w0, w1, w2)
-            sz = _lerp(table, 8, i0, i1, i2, w0, w1, w2)
+            sx, sy, sz = _lerp3(table, 6, s)
             if mode == CAGE:
                 dx, dy, dz = px - sx, py - sy, pz - sz
                 dist = np.sqrt(dx * dx + dy * dy + dz * dz)
@@ -165,24 +173,15 @@ def shade(
         g = prim[i]
         h0, h1, h2 = high_tri[g, 0], high_tri[g, 1], high_tri[g, 2]
         b1, b2 = u[i], v[i]
-        b0 = one - b1 - b2
-        hx = _lerp(high_n, 0, h0, h1, h2, b0, b1, b2)
-        hy = _lerp(high_n, 1, h0, h1, h2, b0, b1, b2)
-        hz = _lerp(high_n, 2, h0, h1, h2, b0, b1, b2)
+        hx, hy, hz = _lerp3(high_n, 0, (h0, h1, h2, one - b1 - b2, b1, b2))
         if not tangent:
             length = max(np.sqrt(hx * hx + hy * hy + hz * hz), tiny)
             out_vec[0, j], out_vec[1, j], out_vec[2, j] = hx / length, hy / length, hz / length
             continue
-        f = tri[i]
-        i0, i1, i2 = low_tri[f, 0], low_tri[f, 1], low_tri[f, 2]
-        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
-        nx = _lerp(table, 3, i0, i1, i2, w0, w1, w2)
-        ny = _lerp(table, 4, i0, i1, i2, w0, w1, w2)
-        nz = _lerp(table, 5, i0, i1, i2, w0, w1, w2)
-        tx = _lerp(table, k, i0, i1, i2, w0, w1, w2)
-        ty = _lerp(table, k + 1, i0, i1, i2, w0, w1, w2)
-        tz = _lerp(table, k + 2, i0, i1, i2, w0, w1, w2)
-        w = _lerp(table, k + 3, i0, i1, i2, w0, w1, w2)
+        s = _sample(low_tri, tri, bary, i)
+        nx, ny, nz = _lerp3(table, 3, s)
+        tx, ty, tz = _lerp3(table, k, s)
+        w = _lerp(table, k + 3, *s)
         x, y, z = _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz)
         out_vec[0, j], out_vec[1, j], out_vec[2, j] = x, y, z
 

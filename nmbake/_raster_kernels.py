@@ -107,9 +107,16 @@ def _row_span(e: Any, row: Any, c0: Any, c1: Any) -> Any:
 
 
 @kernel
-def scan(px: Any, py: Any, W: Any, H: Any, win: Any, coverage: Any) -> Any:
-    """Coverage counts (saturating uint16) and the lowest covering triangle per texel, in
-    place on ``win`` (W*H,) (-1 where none) and ``coverage`` (W*H,)."""
+def scan(px: Any, py: Any, depth: Any, W: Any, H: Any, win: Any, coverage: Any,
+         zbuf: Any) -> Any:
+    """Coverage counts (saturating uint16) and the winning triangle per texel, in place on
+    ``win`` (W*H,) (-1 where none) and ``coverage`` (W*H,).
+
+    Without ``depth`` (an empty array) the lowest covering triangle wins; with ``depth`` (F, 3)
+    the smallest interpolated depth does (ties: the lowest triangle), ``zbuf`` (W*H,) float64
+    starting at +inf.
+    """
+    use_depth = depth.shape[0] > 0
     e = np.empty((3, 4), np.int64)
     for f in range(px.shape[0]):
         r0, r1, c0, c1 = _span(px, py, f, W, H, e)
@@ -120,26 +127,10 @@ def scan(px: Any, py: Any, W: Any, H: Any, win: Any, coverage: Any) -> Any:
                 t = base + col
                 if coverage[t] < 65535:
                     coverage[t] += 1
-                if win[t] < 0:  # triangles run in index order: the first is the lowest
-                    win[t] = f
-
-
-@kernel
-def scan_depth(
-    px: Any, py: Any, depth: Any, W: Any, H: Any, win: Any, coverage: Any, zbuf: Any,
-) -> Any:
-    """As :func:`scan`, but the smallest interpolated ``depth`` (F, 3) wins (ties: the lowest
-    triangle); ``zbuf`` (W*H,) float64 starts at +inf."""
-    e = np.empty((3, 4), np.int64)
-    for f in range(px.shape[0]):
-        r0, r1, c0, c1 = _span(px, py, f, W, H, e)
-        for row in range(r0, r1 + 1):
-            lo, hi = _row_span(e, row, c0, c1)
-            base = row * W
-            for col in range(lo, hi + 1):
-                t = base + col
-                if coverage[t] < 65535:
-                    coverage[t] += 1
+                if not use_depth:
+                    if win[t] < 0:  # triangles run in index order: the first is the lowest
+                        win[t] = f
+                    continue
                 b0, b1 = _weights(px, py, f, col, row)
                 w0, w1 = np.float64(b0), np.float64(b1)
                 z = depth[f, 0] * w0 + depth[f, 1] * w1 + depth[f, 2] * (1.0 - w0 - w1)

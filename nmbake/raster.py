@@ -179,10 +179,10 @@ def rasterize(
     win = np.full(W * H, -1, np.int32 if len(tri) < 2**31 else np.int64)
     coverage = np.zeros(W * H, np.uint16)
     if depth is None:
-        k.scan(px, py, W, H, win, coverage)
+        k.scan(px, py, np.empty((0, 3)), W, H, win, coverage, np.empty(0))
     else:
         d = np.ascontiguousarray(np.asarray(depth, dtype=np.float64).reshape(-1)[tri])
-        k.scan_depth(px, py, d, W, H, win, coverage, np.full(W * H, np.inf))
+        k.scan(px, py, d, W, H, win, coverage, np.full(W * H, np.inf))
     index, tri_id, bary = k.gather(px, py, W, win)
     return Raster(width=W, height=H, index=index, triangle=tri_id, bary=bary,
                   coverage=coverage.reshape(H, W))
