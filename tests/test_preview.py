@@ -132,11 +132,16 @@ def test_cli_preview(tmp_path):
     assert (img[..., 1:] == 0).all() and img[..., 0].max() == 255
 
 
-def test_cli_preview_with_mesh_and_chain(tmp_path, mesh_and_map):
+def map_and_mesh_files(folder, mesh_and_map):
+    """The fixture's map and mesh written as baked.png and m.glb in ``folder``."""
     m, px = mesh_and_map
-    mp = write_image(tmp_path / "baked.png", px)
-    mfile = tmp_path / "m.glb"
+    mfile = folder / "m.glb"
     write_mesh(mfile, m)
+    return write_image(folder / "baked.png", px), mfile
+
+
+def test_cli_preview_with_mesh_and_chain(tmp_path, mesh_and_map):
+    mp, mfile = map_and_mesh_files(tmp_path, mesh_and_map)
     out = tmp_path / "mesh.png"
     res = invoke("preview", mp, "-o", out, "--mesh", mfile, "--size", "96", "--up", "z")
     assert res.exit_code == 0, res.output
@@ -162,10 +167,7 @@ def test_cli_preview_errors(tmp_path):
 
 
 def test_cli_preview_of_the_chains_mesh(tmp_path, mesh_and_map):
-    m, px = mesh_and_map
-    mp = write_image(tmp_path / "baked.png", px)
-    mfile = tmp_path / "m.glb"
-    write_mesh(mfile, m)
+    mp, mfile = map_and_mesh_files(tmp_path, mesh_and_map)
     by_file = tmp_path / "file.png"
     by_chain = tmp_path / "chain.png"
     res = invoke("preview", mp, "-o", by_file, "--mesh", mfile, "--size", "64", "--up", "z")
