@@ -112,6 +112,15 @@ def _sample(low_tri: Any, tri: Any, bary: Any, i: Any) -> Any:
 
 
 @kernel
+def interpolate(table: Any, low_tri: Any, tri: Any, bary: Any, out: Any) -> Any:
+    """Every column of ``table`` (V, C) at every sample, into ``out`` (C, N)."""
+    for i in range(tri.shape[0]):
+        s = _sample(low_tri, tri, bary, i)
+        for c in range(table.shape[1]):
+            out[c, i] = _lerp(table, c, *s)
+
+
+@kernel
 def ray_inputs(
     table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any, front: Any, rear: Any, face_n: Any,
     org: Any, drs: Any, tmax: Any,

@@ -330,24 +330,14 @@ def averaged_normals(positions: npt.NDArray[np.float32],
 def _interp32(table: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64],
               tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32]
               ) -> npt.NDArray[np.float32]:
-    """Per-vertex columns ``table`` (V, C) interpolated at (triangle, barycentrics) samples.
+    """Per-vertex columns ``table`` (V, C) interpolated at (triangle, barycentrics) samples,
+    by the same compiled rule as the bake's own samples. Returns (C, N) float32."""
+    from nmbake import _bake_kernels as k
 
-    Returns (C, N): one contiguous row per column (1-D takes are several times faster than
-    gathering rows, and the arithmetic that follows reads whole rows).
-    """
-    cols = np.ascontiguousarray(np.asarray(table, np.float32).T)
-    out = np.empty((cols.shape[0], len(tri)), np.float32)
-    tmp = np.empty(len(tri), np.float32)
-    corner = [np.take(triangles[:, k], tri) for k in range(3)]
-    weight = [np.ascontiguousarray(bary[:, k]) for k in range(3)]
-    for c in range(cols.shape[0]):
-        row = out[c]
-        np.take(cols[c], corner[0], out=row)
-        row *= weight[0]
-        for k in (1, 2):
-            np.take(cols[c], corner[k], out=tmp)
-            tmp *= weight[k]
-            row += tmp
+    out = np.empty((np.shape(table)[1], len(tri)), np.float32)
+    k.interpolate(np.ascontiguousarray(table, np.float32),
+                  np.ascontiguousarray(triangles, np.int64), np.ascontiguousarray(tri, np.int64),
+                  np.ascontiguousarray(bary, np.float32), out)
     return out
 
 
