@@ -48,6 +48,19 @@ class Mesh:
         single part.
     normals_generated : bool
         True when the file had no normals and smooth ones were computed.
+    part_names : tuple of str
+        One name per part (OBJ ``o``/``g`` names, glTF ``mesh/primitive`` names); empty when
+        the file names none. A single-part mesh may have one name.
+    part_materials : tuple of str or None
+        The material name of each part (OBJ ``usemtl``, glTF material name); empty when none.
+    material_colors : tuple of (str, (r, g, b, a))
+        Base colour per material name, where the file gives one (an OBJ ``.mtl``'s ``Kd`` and
+        ``d``); glTF materials stay in ``source``.
+    instances : tuple of (int, (4, 4) float64, str)
+        Where the scene places each part: ``(part, world matrix, name)``, one row per glTF
+        node that shows it (a part may be shown several times, or not at all). Empty means
+        every part once, as stored (OBJ, PLY). The arrays stay in each part's own space (where
+        tangents are computed and written); :func:`to_world` applies the matrices.
     normals_repaired : int
         How many zero-length normals of the file were replaced by smooth normals (a normal
         must have a direction: glTF requires unit normals).
@@ -65,6 +78,10 @@ class Mesh:
     parts: tuple[tuple[int, int], ...] = ()
     normals_generated: bool = False
     normals_repaired: int = 0
+    part_names: tuple[str, ...] = ()
+    part_materials: tuple[str | None, ...] = ()
+    material_colors: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
+    instances: tuple[tuple[int, npt.NDArray[np.float64], str], ...] = ()
     source: Any = dataclasses.field(default=None, repr=False)
 
     @property
@@ -306,12 +323,14 @@ def fan_triangulate(sizes: npt.ArrayLike, corners: npt.ArrayLike) -> npt.NDArray
 
 
 def split_parts(mesh: Mesh) -> list[Mesh]:
-    """The mesh's parts (glTF primitives) as separate meshes, each indexed from 0."""
+    """The mesh's parts (glTF primitives, OBJ objects) as separate meshes, each indexed from 0
+    and carrying its own name and material (``part_names`` and ``part_materials`` of length
+    one, or empty)."""
     if len(mesh.parts) <= 1:
-        return [mesh.replace(parts=())]
+        return [mesh.replace(parts=(), instances=())]
     out = []
     v0 = t0 = 0
-    for nv, nt in mesh.parts:
+    for i, (nv, nt) in enumerate(mesh.parts):
         tri = mesh.triangles[t0:t0 + nt] - v0
         sl = slice(v0, v0 + nv)
         out.append(mesh.replace(
@@ -321,10 +340,72 @@ def split_parts(mesh: Mesh) -> list[Mesh]:
             tangents=None if mesh.tangents is None else mesh.tangents[sl],
             source_vertex=(np.arange(v0, v0 + nv, dtype=np.int64) if mesh.source_vertex is None
                            else mesh.source_vertex[sl]),
-            parts=()))
+            parts=(), instances=(),
+            part_names=mesh.part_names[i:i + 1], part_materials=mesh.part_materials[i:i + 1]))
         v0 += nv
         t0 += nt
     return out
+
+
+def part_name(mesh: Mesh, index: int) -> str:
+    """The name of part ``index``: the file's, else ``part<index>``."""
+    if index < len(mesh.part_names) and mesh.part_names[index]:
+        return mesh.part_names[index]
+    return f"part{index}"
+
+
+def _transform(part: Mesh, matrix: npt.NDArray[np.float64]) -> Mesh:
+    """``part`` with ``matrix`` applied: positions affinely, normals by the inverse transpose,
+    tangents by the linear part (``w`` flipped and the winding reversed where the matrix
+    mirrors, so front faces and handedness stay what the scene shows)."""
+    m = np.asarray(matrix, dtype=np.float64)
+    lin = m[:3, :3]
+    pos = (part.positions.astype(np.float64) @ lin.T + m[:3, 3]).astype(np.float32)
+    mirror = np.linalg.det(lin) < 0
+
+    def unit(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
+        n = np.linalg.norm(a, axis=1, keepdims=True)
+        return np.divide(a, n, out=np.zeros_like(a), where=n > 0).astype(np.float32)
+
+    nrm = None if part.normals is None else unit(
+        part.normals.astype(np.float64) @ np.linalg.inv(lin))
+    tan = None
+    if part.tangents is not None:
+        tan = np.empty_like(part.tangents)
+        tan[:, :3] = unit(part.tangents[:, :3].astype(np.float64) @ lin.T)
+        tan[:, 3] = -part.tangents[:, 3] if mirror else part.tangents[:, 3]
+    tri = part.triangles[:, ::-1].copy() if mirror else part.triangles
+    return part.replace(positions=pos, normals=nrm, tangents=tan, triangles=tri)
+
+
+def to_world(mesh: Mesh) -> Mesh:
+    """The mesh as its scene shows it: every instance's part placed by its world matrix.
+
+    A mesh without ``instances`` (OBJ, PLY, a glTF whose nodes are all identity) is returned
+    as it is. Otherwise the result has one part per instance, named by the instance.
+
+    Examples
+    --------
+    >>> m = make_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> shift = np.eye(4); shift[0, 3] = 5.0
+    >>> w = to_world(m.replace(parts=((3, 1),), instances=((0, shift, "a"), (0, np.eye(4), "b"))))
+    >>> w.positions[:, 0].tolist(), w.part_names
+    ([5.0, 6.0, 5.0, 0.0, 1.0, 0.0], ('a', 'b'))
+    """
+    if not mesh.instances:
+        return mesh
+    pieces = split_parts(mesh) if len(mesh.parts) > 1 else [mesh.replace(parts=(),
+                                                                          instances=())]
+    if all(np.array_equal(m, np.eye(4)) for _, m, _ in mesh.instances) and \
+            [i for i, _, _ in mesh.instances] == list(range(len(pieces))):
+        return mesh.replace(instances=())
+    placed = [_transform(pieces[i], m) for i, m, _ in mesh.instances]
+    joined = join_parts(placed, like=mesh.replace(parts=((0, 0),)))
+    return joined.replace(
+        instances=(), part_names=tuple(n for _, _, n in mesh.instances),
+        part_materials=(tuple(mesh.part_materials[i] if i < len(mesh.part_materials) else None
+                              for i, _, _ in mesh.instances) if mesh.part_materials else ()),
+        source=None, source_vertex=None)
 
 
 def join_parts(parts: list[Mesh], *, like: Mesh) -> Mesh:

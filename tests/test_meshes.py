@@ -137,7 +137,7 @@ def test_glb_round_trip_flips_v_only_at_the_boundary(tmp_path: Path) -> None:
     np.testing.assert_array_equal(back.positions, mesh.positions)
     np.testing.assert_allclose(back.uvs, mesh.uvs, atol=1e-7)
     np.testing.assert_array_equal(back.triangles, mesh.triangles)
-    from nmbake.io.meshes import _load_gltf
+    from nmbake.io.gltf import _load_gltf
 
     g = _load_gltf(out)
     attrs = g.doc["meshes"][0]["primitives"][0]["attributes"]
@@ -209,7 +209,7 @@ def test_multi_primitive_gltf_keeps_scene_and_other_attributes(tmp_path: Path) -
     before = json.loads(src.read_text())
     for key in ("nodes", "materials", "textures", "images", "scenes"):
         assert doc[key] == before[key]
-    from nmbake.io.meshes import _load_gltf
+    from nmbake.io.gltf import _load_gltf
 
     g = _load_gltf(out)
     for prim in doc["meshes"][0]["primitives"]:
@@ -251,7 +251,7 @@ def glb_with_embedded_image(path: Path, extra: dict | None = None) -> Path:
 
 
 def test_glb_output_drops_replaced_data_and_keeps_embedded_images(tmp_path: Path) -> None:
-    from nmbake.io.meshes import _load_gltf
+    from nmbake.io.gltf import _load_gltf
 
     src = glb_with_embedded_image(tmp_path / "in.glb")
     out_mesh, _ = mesh_with_tangents(read_mesh(src))
