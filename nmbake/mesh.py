@@ -64,6 +64,10 @@ class Mesh:
     normals_repaired : int
         How many zero-length normals of the file were replaced by smooth normals (a normal
         must have a direction: glTF requires unit normals).
+    read_seconds : float
+        How long reading the file took (0 for a mesh not read from a file).
+    read_bytes : int
+        The size of the file it was read from.
     source : object
         Opaque handle of the file it came from (the glTF document), used by the writer to keep
         nodes, materials and textures.
@@ -82,6 +86,8 @@ class Mesh:
     part_materials: tuple[str | None, ...] = ()
     material_colors: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
     instances: tuple[tuple[int, npt.NDArray[np.float64], str], ...] = ()
+    read_seconds: float = 0.0
+    read_bytes: int = 0
     source: Any = dataclasses.field(default=None, repr=False)
 
     @property

@@ -35,6 +35,9 @@ class NormalMap:
         True for float maps that hold raw -1..1 vectors instead of the 0..1 encoding.
     path : Path or None
         Where it was read from or written to.
+    space : str
+        ``"tangent"`` or ``"object"``: the space the normals are in (a bake with
+        ``--space object`` makes object-space maps; checks and previews follow it).
     """
 
     pixels: npt.NDArray[Any]
@@ -42,6 +45,7 @@ class NormalMap:
     convention: str = "opengl"
     signed: bool = False
     path: Path | None = None
+    space: str = "tangent"
 
 
 @dataclasses.dataclass(frozen=True)

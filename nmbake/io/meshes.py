@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -118,8 +119,9 @@ def read_mesh(path: str | Path) -> Mesh:
     if reader is None:
         raise InputError(f"{p}: unknown mesh format {ext or '(none)'}; nmbake reads "
                          f"{', '.join(READ_FORMATS)}")
+    t0 = time.perf_counter()
     try:
-        return reader(p)
+        mesh = reader(p)
     except InputError:
         raise
     except (OSError, ValueError, KeyError, IndexError, TypeError, struct.error,
@@ -127,6 +129,15 @@ def read_mesh(path: str | Path) -> Mesh:
         raise InputError(f"{p}: cannot read the {ext[1:].upper()} file ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else 'corrupt'}); "
                          "the file is corrupt or not a mesh, re-export it") from exc
+    return mesh.replace(read_seconds=time.perf_counter() - t0, read_bytes=p.stat().st_size)
+
+
+def read_report(mesh: Mesh) -> dict[str, Any]:
+    """What reading ``mesh`` cost, for a command's report: seconds, bytes and MB/s."""
+    sec = mesh.read_seconds
+    return {"seconds": round(sec, 4), "bytes": mesh.read_bytes,
+            "mb_per_second": round(mesh.read_bytes / sec / 1e6, 1) if sec > 0 else None,
+            "triangles": mesh.n_triangles}
 
 
 def write_mesh(path: str | Path, mesh: Mesh, *, inputs: list[Path | None] | tuple[Any, ...] = ()
