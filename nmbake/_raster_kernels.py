@@ -13,8 +13,10 @@ from typing import Any
 import numpy as np
 
 from nmbake.jit import kernel
-from nmbake.raster import SUBPIXEL_BITS
 
+SUBPIXEL_BITS = 8
+# Fixed-point vertex positions: 8 bits below the texel, as GPU rasterisers use, so the
+# top-left rule is exact and the integer edge functions stay far from int64 overflow.
 ONE = 1 << SUBPIXEL_BITS
 
 

@@ -24,8 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-SUBPIXEL_BITS = 8
-_ONE = 1 << SUBPIXEL_BITS
+
 # Vertices further than this (in texels) outside the map are clamped, so the integer edge
 # functions cannot overflow; a triangle reaching that far is outside any map anyway.
 _FAR = float(1 << 20)
@@ -169,11 +168,12 @@ def rasterize(
     W, H = int(width), int(height)
     if W <= 0 or H <= 0:
         raise ValueError(f"map size must be positive, got {W} x {H}")
+    # imported here: the kernels (which own the fixed-point scale) load numba
     from nmbake import _raster_kernels as k
 
     tri = np.ascontiguousarray(np.asarray(triangles, dtype=np.int64).reshape(-1, 3))
     xy = np.clip(texel_coordinates(uvs, W, H), -_FAR, _FAR)
-    fixed = np.rint(xy * _ONE).astype(np.int64)
+    fixed = np.rint(xy * k.ONE).astype(np.int64)
     px = np.ascontiguousarray(fixed[:, 0][tri])  # (F, 3)
     py = np.ascontiguousarray(fixed[:, 1][tri])
     win = np.full(W * H, -1, np.int32 if len(tri) < 2**31 else np.int64)
