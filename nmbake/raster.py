@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-
 # Vertices further than this (in texels) outside the map are clamped, so the integer edge
 # functions cannot overflow; a triangle reaching that far is outside any map anyway.
 _FAR = float(1 << 20)
