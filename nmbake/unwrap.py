@@ -531,58 +531,13 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
             raise StepError(f"{name}: no face with a non-zero area is left after cleaning "
                             f"({cl.removed}); nothing to unwrap, check the file")
         vpos = pos[cl.vertex]
-        # xatlas works in float32 with absolute tolerances: a mesh far from the origin or very
-        # small or large loses faces to them (a 1e-6-sized sphere: every face ignored). Such
-        # a mesh is moved to the origin and scaled by a power of two; scales are converted
-        # back. Others go as they are: xatlas's charts change with scale and place (a 20k
-        # scan in a unit box: area stretch 1.28 mean, as given: 1.06), so it sees what a
-        # direct caller would.
-        lo, hi = vpos.min(axis=0).astype(np.float64), vpos.max(axis=0).astype(np.float64)
-        size = float((hi - lo).max()) or 1.0
-        middle = (lo + hi) / 2
-        far = float(np.abs(middle).max()) > 100 * size
-        extent = 1.0 if 1e-2 <= size <= 1e4 else float(2.0 ** np.round(np.log2(size)))
-        xpos = vpos if not far and extent == 1.0 else (
-            (vpos.astype(np.float64) - (middle if far else 0.0)) / extent).astype(np.float32)
+        xpos, extent = _xatlas_scale(vpos)
         face_part = _part_labels(len(tri_in), parts, 1)[cl.face]
-        centroids = vpos[cl.triangles].astype(np.float64).mean(axis=1)
-        split = options.chunk_triangles > 0
-        pairs, fnormals = (flat_pairs(vpos, cl.triangles) if split and options.max_flat_angle
-                           else (None, None))
-        chunks: list[npt.NDArray[np.int64]] = []
-        for part in range(max(1, len(parts))):
-            in_part = np.flatnonzero(face_part == part)
-            if not len(in_part):
-                continue
-            sub = None
-            if pairs is not None:
-                local = np.full(len(face_part), -1, dtype=np.int64)
-                local[in_part] = np.arange(len(in_part))
-                sub = local[pairs]
-                sub = sub[(sub >= 0).all(axis=1)]
-            chunks += [in_part[c] for c in spatial_chunks(
-                centroids[in_part], options.chunk_triangles, pairs=sub,
-                normals=None if fnormals is None else fnormals[in_part],
-                max_flat_angle=options.max_flat_angle)]
-        cpos, cnrm, ctri, cvert, sizes = [], [], [], [], []
-        for faces in chunks:
-            used, local = np.unique(cl.triangles[faces].ravel(), return_inverse=True)
-            cvert.append(used)
-            cpos.append(xpos[used])
-            cnrm.append(cl.normals[used])
-            ctri.append(local.reshape(-1, 3).astype(np.uint32))
-            sizes.append((len(used), len(faces)))
-        np.save(tmp / "positions.npy", np.concatenate(cpos))
-        np.save(tmp / "normals.npy", np.concatenate(cnrm))
-        np.save(tmp / "triangles.npy", np.concatenate(ctri))
-        unit = dataclasses.replace(options, texels_per_unit=options.texels_per_unit * extent,
-                                   max_chart_area=options.max_chart_area / extent**2,
-                                   max_boundary_length=options.max_boundary_length / extent)
-        job = {"chunks": sizes, "options": dataclasses.asdict(unit)}
-        (tmp / "job.json").write_text(json.dumps(job))
+        chunks = _chunk_faces(vpos, cl.triangles, face_part, len(parts), options)
+        cvert = _write_job(tmp, cl, xpos, chunks, options, extent)
         t_prep = time.perf_counter() - start
-        info, (o_mesh, o_vert, o_uv, o_tri) = _run_worker(
-            proc, tmp, options.timeout, deadline, name, len(cl.triangles))
+        info, worker_out = _run_worker(proc, tmp, options.timeout, deadline, name,
+                                       len(cl.triangles))
         t_worker = time.perf_counter() - start - t_prep
     finally:
         if proc is not None and proc.poll() is None:
@@ -590,6 +545,99 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
             proc.wait()
         shutil.rmtree(tmp, ignore_errors=True)
     t1 = time.perf_counter()
+    out = _map_back(worker_out, cl, cvert, chunks, face_part, parts, name)
+    report: dict[str, Any] = {
+        "triangles_in": int(len(tri_in)), "triangles_out": int(len(out.triangles)),
+        "vertices_in": int(len(pos)), "vertices_out": int(len(out.vertex)),
+        "removed": cl.removed, "chunks": len(chunks),
+        **_atlas_report(info, out, options, extent),
+        **distortion(pos[out.vertex], out.uvs, out.triangles),
+        "clean_seconds": round(t_clean, 4),
+        "prepare_seconds": round(t_prep, 4),
+        "xatlas_seconds": round(float(info["xatlas_seconds"]), 4),
+        "worker_seconds": round(t_worker, 4),
+    }
+    report["seconds"] = round(time.perf_counter() - start, 4)
+    report["map_seconds"] = round(time.perf_counter() - t1, 4)
+    return dataclasses.replace(out, report=report)
+
+
+def _xatlas_scale(vpos: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], float]:
+    """The positions xatlas is given, and the power-of-two scale they were divided by.
+
+    xatlas works in float32 with absolute tolerances: a mesh far from the origin or very small
+    or large loses faces to them (a 1e-6-sized sphere: every face ignored). Such a mesh is
+    moved to the origin and scaled by a power of two; scales are converted back. Others go as
+    they are: xatlas's charts change with scale and place (a 20k scan in a unit box: area
+    stretch 1.28 mean, as given: 1.06), so it sees what a direct caller would.
+    """
+    lo, hi = vpos.min(axis=0).astype(np.float64), vpos.max(axis=0).astype(np.float64)
+    size = float((hi - lo).max()) or 1.0
+    middle = (lo + hi) / 2
+    far = float(np.abs(middle).max()) > 100 * size
+    extent = 1.0 if 1e-2 <= size <= 1e4 else float(2.0 ** np.round(np.log2(size)))
+    if not far and extent == 1.0:
+        return vpos, extent
+    return ((vpos.astype(np.float64) - (middle if far else 0.0)) / extent).astype(
+        np.float32), extent
+
+
+def _chunk_faces(vpos: npt.NDArray[np.float32], tri: npt.NDArray[np.int64],
+                 face_part: npt.NDArray[np.int64], n_parts: int, options: UnwrapOptions
+                 ) -> list[npt.NDArray[np.int64]]:
+    """The cleaned faces in the chunks xatlas charts separately (never across parts)."""
+    centroids = vpos[tri].astype(np.float64).mean(axis=1)
+    split = options.chunk_triangles > 0
+    pairs, fnormals = (flat_pairs(vpos, tri) if split and options.max_flat_angle
+                       else (None, None))
+    chunks: list[npt.NDArray[np.int64]] = []
+    for part in range(max(1, n_parts)):
+        in_part = np.flatnonzero(face_part == part)
+        if not len(in_part):
+            continue
+        sub = None
+        if pairs is not None:
+            local = np.full(len(face_part), -1, dtype=np.int64)
+            local[in_part] = np.arange(len(in_part))
+            sub = local[pairs]
+            sub = sub[(sub >= 0).all(axis=1)]
+        chunks += [in_part[c] for c in spatial_chunks(
+            centroids[in_part], options.chunk_triangles, pairs=sub,
+            normals=None if fnormals is None else fnormals[in_part],
+            max_flat_angle=options.max_flat_angle)]
+    return chunks
+
+
+def _write_job(tmp: Path, cl: Cleaned, xpos: npt.NDArray[np.float32],
+               chunks: list[npt.NDArray[np.int64]], options: UnwrapOptions, extent: float
+               ) -> list[npt.NDArray[np.int64]]:
+    """Write the worker's inputs into ``tmp``; return each chunk's cleaned vertices."""
+    cpos, cnrm, ctri, cvert, sizes = [], [], [], [], []
+    for faces in chunks:
+        used, local = np.unique(cl.triangles[faces].ravel(), return_inverse=True)
+        cvert.append(used)
+        cpos.append(xpos[used])
+        cnrm.append(cl.normals[used])
+        ctri.append(local.reshape(-1, 3).astype(np.uint32))
+        sizes.append((len(used), len(faces)))
+    np.save(tmp / "positions.npy", np.concatenate(cpos))
+    np.save(tmp / "normals.npy", np.concatenate(cnrm))
+    np.save(tmp / "triangles.npy", np.concatenate(ctri))
+    unit = dataclasses.replace(options, texels_per_unit=options.texels_per_unit * extent,
+                               max_chart_area=options.max_chart_area / extent**2,
+                               max_boundary_length=options.max_boundary_length / extent)
+    job = {"chunks": sizes, "options": dataclasses.asdict(unit)}
+    (tmp / "job.json").write_text(json.dumps(job))
+    return cvert
+
+
+def _map_back(worker_out: tuple[npt.NDArray[Any], ...], cl: Cleaned,
+              cvert: list[npt.NDArray[np.int64]], chunks: list[npt.NDArray[np.int64]],
+              face_part: npt.NDArray[np.int64], parts: tuple[tuple[int, int], ...], name: str
+              ) -> Unwrapped:
+    """xatlas's output as input vertices and faces, parts contiguous, faces in input order
+    (``report`` left empty)."""
+    o_mesh, o_vert, o_uv, o_tri = worker_out
     # Output vertex -> cleaned vertex -> input vertex; faces back in input order.
     offsets = np.cumsum([0] + [len(v) for v in cvert])[:-1]
     cleaned_vertex = np.concatenate(cvert)[offsets[o_mesh] + o_vert]
@@ -603,24 +651,26 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
     new_index = np.empty_like(vorder)
     new_index[vorder] = np.arange(len(vorder))
     forder = np.argsort(face_cleaned, kind="stable")
-    out_tri = new_index[o_tri[forder]]
-    out_face = cl.face[face_cleaned[forder]]
-    out_vertex = cl.vertex[cleaned_vertex[vorder]]
-    uvs = np.clip(o_uv[vorder].astype(np.float32), 0.0, 1.0)
     out_parts: tuple[tuple[int, int], ...] = ()
     if parts:
         vcount = np.bincount(vpart, minlength=len(parts))
         fcount = np.bincount(face_part, minlength=len(parts))
         out_parts = tuple((int(a), int(b)) for a, b in zip(vcount, fcount, strict=True))
-    t = uvs[out_tri].astype(np.float64)
+    return Unwrapped(vertex=cl.vertex[cleaned_vertex[vorder]],
+                     triangles=new_index[o_tri[forder]],
+                     face=cl.face[face_cleaned[forder]],
+                     uvs=np.clip(o_uv[vorder].astype(np.float32), 0.0, 1.0),
+                     parts=out_parts, report={})
+
+
+def _atlas_report(info: dict[str, Any], out: Unwrapped, options: UnwrapOptions, extent: float
+                  ) -> dict[str, Any]:
+    """The atlas figures of the report: charts, size, coverage, xatlas's own figures."""
+    t = out.uvs[out.triangles].astype(np.float64)
     signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
               - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
     uv_area = 0.5 * float(np.abs(signed).sum())
-    report: dict[str, Any] = {
-        "triangles_in": int(len(tri_in)), "triangles_out": int(len(out_tri)),
-        "vertices_in": int(len(pos)), "vertices_out": int(len(out_vertex)),
-        "removed": cl.removed,
-        "chunks": len(chunks),
+    return {
         "charts": int(info["charts"]),
         "atlas_width": int(info["width"]), "atlas_height": int(info["height"]),
         "padding": options.padding,
@@ -634,16 +684,7 @@ def unwrap(positions: npt.ArrayLike, triangles: npt.ArrayLike,
         "mirrored_charts_fixed": int(info["mirrored_charts_fixed"]),
         "mirrored_faces": int((signed < 0).sum()),
         "xatlas_first_size": [info["xatlas_width"], info["xatlas_height"]],
-        **distortion(pos[out_vertex], uvs, out_tri),
-        "clean_seconds": round(t_clean, 4),
-        "prepare_seconds": round(t_prep, 4),
-        "xatlas_seconds": round(float(info["xatlas_seconds"]), 4),
-        "worker_seconds": round(t_worker, 4),
     }
-    report["seconds"] = round(time.perf_counter() - start, 4)
-    report["map_seconds"] = round(time.perf_counter() - t1, 4)
-    return Unwrapped(vertex=out_vertex, triangles=out_tri, face=out_face, uvs=uvs,
-                     parts=out_parts, report=report)
 
 
 def unwrap_mesh(mesh: Mesh, options: UnwrapOptions = UnwrapOptions(), *, name: str = "mesh"
