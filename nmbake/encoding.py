@@ -1,4 +1,4 @@
-"""Unit vectors <-> stored texels, as DESIGN.md fixes them.
+"""Unit vectors <-> stored texels, as docs/conventions.md fixes them.
 
 Integer maps: ``c = floor((n * 0.5 + 0.5) * (2**bits - 1) + 0.5)``, decoded as
 ``n = c / (2**bits - 1) * 2 - 1``; the flat normal (0, 0, 1) is (128, 128, 255) at 8 bit and

@@ -1,6 +1,6 @@
 """Rasterise triangles into a texel grid: which triangle covers each texel centre, and where.
 
-The grid follows DESIGN.md: texel (row, col) of a W x H map has its centre at
+The grid follows docs/conventions.md: texel (row, col) of a W x H map has its centre at
 ``u = (col + 0.5) / W``, ``v = 1 - (row + 0.5) / H`` (row 0 at the top, ``v`` up).
 
 Coverage is decided exactly. Vertices are snapped to a fixed-point grid of 1/256 texel (as GPUs
@@ -193,7 +193,7 @@ def interpolate_frames(
     normals: npt.ArrayLike,
     tangents: npt.ArrayLike,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """The shading frame ``T, B, N`` at each covered texel, as DESIGN.md defines it.
+    """The shading frame ``T, B, N`` at each covered texel, as docs/conventions.md defines it.
 
     ``T`` (xyz of the tangents) and ``N`` are interpolated and *not* renormalised;
     ``B = w * cross(N, T)`` from the interpolated vectors, ``w`` the sign of the interpolated
