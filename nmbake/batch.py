@@ -360,6 +360,7 @@ class State:
     def __init__(self) -> None:
         self._folders: dict[str, dict[str, Any]] = {}
         self._dirty: set[str] = set()
+        self.error: str | None = None  # the first state file that could not be written
 
     def _folder(self, folder: str) -> dict[str, Any]:
         if folder not in self._folders:
@@ -402,28 +403,24 @@ class State:
             self._dirty.add(folder)
 
     def flush(self) -> None:
+        """Write every changed folder's state file; a folder that cannot be written keeps its
+        old file (so its jobs run again next time) and the first failure is kept in
+        :attr:`error` for the summary, one line."""
+        from nmbake.io.files import atomic_output
+
         for folder in sorted(self._dirty):
             if not os.path.isdir(folder):
+                self._dirty.discard(folder)
                 continue
             text = json.dumps({"nmbake": __version__, "outputs": self._folders[folder]},
                               indent=1, sort_keys=True)
-            fd, tmp = tempfile.mkstemp(prefix=f"{STATE_NAME}.", suffix=".tmp", dir=folder)
             try:
-                os.chmod(tmp, 0o666 & ~_umask())
-                with os.fdopen(fd, "w", encoding="utf-8") as f:
-                    f.write(text)
-                os.replace(tmp, os.path.join(folder, STATE_NAME))
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-                raise
-        self._dirty.clear()
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+                with atomic_output(Path(folder, STATE_NAME)) as tmp:
+                    tmp.write_text(text, encoding="utf-8")
+            except NmbakeError as exc:
+                self.error = self.error or f"batch state: {exc}"
+                continue
+            self._dirty.discard(folder)
 
 
 def remove_temporaries(outputs: Iterable[str]) -> int:
@@ -772,6 +769,7 @@ class Summary:
     interrupted_by: int | None = None
     worker_start_seconds: float | None = None
     scheduler: str | None = None
+    state_error: str | None = None  # a state file that could not be written (one line)
 
     def count(self, status: str) -> int:
         return sum(o.status == status for o in self.outcomes)
@@ -780,7 +778,7 @@ class Summary:
     def exit_code(self) -> int:
         if self.interrupted_by is not None:
             return 128 + self.interrupted_by
-        if self.count("failed"):
+        if self.count("failed") or self.state_error:
             return 3
         if self.count("validation_failed"):
             return 1
@@ -797,6 +795,8 @@ class Summary:
         }
         if self.scheduler:
             d["scheduler"] = self.scheduler
+        if self.state_error:
+            d["state_error"] = self.state_error
         if self.worker_start_seconds is not None:
             d["worker_start_seconds"] = round(self.worker_start_seconds, 3)
         if self.interrupted_by is not None:
@@ -898,6 +898,7 @@ def run_batch(jobs: Sequence[Job], *, workers: int | None = None, force: bool = 
             summary.interrupted_by = stopper.signum
     finally:
         state.flush()
+        summary.state_error = state.error
         if not keep_logs:
             import shutil
 

@@ -197,6 +197,8 @@ def run_batch_command(manifest: Path | None, pattern: str | None, words: list[st
         for o in summary.outcomes:
             if o.status == "failed":
                 click.echo(f"nmbake: batch: {_named(o)}", err=True)
+    if summary.state_error:
+        click.echo(f"nmbake: error: {summary.state_error}", err=True)
     ctx.exit(summary.exit_code)
     raise AssertionError("unreachable")  # pragma: no cover
 

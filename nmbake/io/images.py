@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError, OutputError
-from nmbake.io.files import atomic_output
+from nmbake.io.files import atomic_output, interruptible, write_failed
 
 # zlib level 1: on a 2K normal map it is ~7x faster than level 6 (0.15 s against 1 s) for a
 # file ~25% larger, and encoding, not filtering, dominates a run (docs/height2normal.md).
@@ -252,14 +252,28 @@ def write_image(
         spec.attribute(key, str(value))
     data = np.ascontiguousarray(pixels)
     with atomic_output(p, inputs=inputs) as tmp, _quiet_stderr():
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise OutputError(f"{p}: cannot create a writer ({_first_line(oiio.geterror())})")
-        try:
-            ok = out.open(str(tmp), spec) and out.write_image(data)
-            if not ok:
-                raise OutputError(f"{p}: write failed ({_first_line(out.geterror())}); "
-                                  "check free space and permissions")
-        finally:
-            out.close()
+        why = interruptible(lambda: _oiio_write(tmp, spec, data))
+        if why is not None:
+            raise write_failed(p, why.replace(str(tmp), str(p)))
     return p
+
+
+def _oiio_write(tmp: Path, spec: Any, data: npt.NDArray[Any]) -> str | None:
+    """Write ``data`` with OpenImageIO; the first error line, or None when all went well.
+
+    The writers report a short write (a full disk) through ``geterror()`` while
+    ``write_image`` and ``close`` still return True (PNG, TGA), so every call's result and
+    the error text are checked.
+    """
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None:
+        return f"cannot create a writer: {_first_line(oiio.geterror())}"
+    ok = bool(out.open(str(tmp), spec)) and bool(out.write_image(data))
+    why = out.geterror()
+    ok = bool(out.close()) and ok
+    why = why or out.geterror()
+    if ok and not why.strip():
+        return None
+    return _first_line(why) if why.strip() else "the image writer failed"
