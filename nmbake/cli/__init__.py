@@ -11,13 +11,13 @@ so start-up stays fast.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
 import sys
 import traceback
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import click
@@ -52,7 +52,7 @@ def settings() -> Settings:
     return obj if isinstance(obj, Settings) else Settings()
 
 
-@contextmanager
+@contextlib.contextmanager
 def progress(label: str, total: int) -> Iterator[Callable[[int], None] | None]:
     """A callback advancing a progress bar by n units, or None when no bar is shown."""
     if not settings().show_progress or total <= 1:
@@ -204,10 +204,48 @@ def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
         ctx.exit(EXIT_VALIDATION)
 
 
+class Stopped(BaseException):
+    """Raised in the main thread by SIGINT or SIGTERM.
+
+    Not a KeyboardInterrupt, which click turns into "Aborted!" and exit 1 (the code of a
+    failed validation): this one passes click by and exits 128 + the signal's number. It
+    unwinds every open output, so their temporary files are removed.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum: int, frame: Any) -> None:
+    raise Stopped(signum)
+
+
+def install_signal_handlers() -> None:
+    """SIGINT and SIGTERM raise :class:`Stopped` (unless the caller ignores them)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, background jobs: keep it
+            signal.signal(sig, _stop)
+
+
 def main() -> None:
     """Entry point of the ``nmbake`` script."""
+    import signal
+
+    install_signal_handlers()
     try:
         cli(prog_name="nmbake")
+    except Stopped as stop:
+        for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal ends it at once
+            signal.signal(sig, signal.SIG_DFL)
+        name = signal.Signals(stop.signum).name
+        with contextlib.suppress(OSError, ValueError):
+            click.echo(f"nmbake: stopped by {name}; the unfinished output was not written",
+                       err=True)
+        # A writer thread may still be busy with a file already removed: leave at once.
+        _exit_without_teardown(128 + stop.signum)
     except SystemExit as exc:
         if "numba" in sys.modules:
             _exit_without_teardown(exc.code)
