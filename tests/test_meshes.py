@@ -108,6 +108,46 @@ def test_smooth_normals_weights_area_and_angle() -> None:
     np.testing.assert_allclose(n, -np.ones(3) / np.sqrt(3), atol=1e-6)
 
 
+def smooth_normals_numpy(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The numpy implementation the compiled one replaced, kept as the reference."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    c = p[tri]
+    face = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])  # length = 2 * area
+    e1 = np.roll(c, -1, axis=1) - c
+    e2 = np.roll(c, 1, axis=1) - c
+    l1 = np.linalg.norm(e1, axis=2)
+    l2 = np.linalg.norm(e2, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cosang = np.einsum("fck,fck->fc", e1, e2) / (l1 * l2)
+    angle = np.arccos(np.clip(np.nan_to_num(cosang, nan=1.0), -1.0, 1.0))
+    w = (angle[:, :, None] * face[:, None, :]).reshape(-1, 3)
+    v = tri.ravel()
+    acc = np.stack([np.bincount(v, weights=w[:, k], minlength=len(p)) for k in range(3)], 1)
+    length = np.linalg.norm(acc, axis=1)
+    ok = length > 0
+    out = np.zeros_like(acc)
+    out[:, 2] = 1.0
+    out[ok] = acc[ok] / length[ok, None]
+    return out.astype(np.float32)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_smooth_normals_match_the_numpy_version(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 400))
+    pos = rng.normal(size=(n, 3)).astype(np.float32 if seed % 2 else np.float64)
+    tri = rng.integers(0, n, size=(int(rng.integers(1, 800)), 3))
+    tri[: len(tri) // 10, 1] = tri[: len(tri) // 10, 0]  # degenerate faces: no weight
+    pos[-1] = pos[0]  # a zero-length edge wherever vertices 0 and n-1 meet
+    got = smooth_normals(pos, tri)
+    assert got.dtype == np.float32 and got.shape == (n, 3)
+    np.testing.assert_allclose(got, smooth_normals_numpy(pos, tri), rtol=0,
+                               atol=float(np.finfo(np.float32).eps))
+    unused = np.setdiff1d(np.arange(n), tri)
+    assert (got[unused] == [0, 0, 1]).all()
+
+
 def test_ply_keeps_normals_and_uvs(tmp_path: Path) -> None:
     mesh = read_mesh(write(tmp_path, "q.obj", QUAD_OBJ))
     out = tmp_path / "q.ply"

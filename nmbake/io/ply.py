@@ -1,8 +1,16 @@
-"""PLY: binary tables read as numpy views, other layouts through trimesh's reader; writing
-through trimesh."""
+"""PLY, ASCII and binary (either byte order): a reader and a binary writer of our own.
+
+Binary tables are read as numpy views of the file; ASCII values are parsed in one
+``np.fromstring`` call. Where every row of an element has the same size (all triangles, all
+quads) the values are reshaped into columns directly; rows of varying size (mixed polygons,
+extra list properties) are walked by a compiled loop (:mod:`nmbake._mesh_kernels`). Property
+order is free and properties nmbake does not use are skipped. Polygons are fan-triangulated.
+A file whose header and data disagree is refused with the row or line where they part.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -12,145 +20,352 @@ import numpy.typing as npt
 from nmbake.errors import InputError
 from nmbake.mesh import Mesh, fan_triangulate, make_mesh
 
-_PLY_TYPES = {
+_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
     "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }
+_UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
+_FACE_LISTS = ("vertex_indices", "vertex_index")
+_SHOW = 5
 
 
-def _read_ply_binary(data: bytes) -> dict[str, Any] | None:
-    """The vertex and face tables of a binary PLY whose faces all have the same corner count,
-    read straight into numpy (no trimesh import: half a second saved on every run); None for
-    any other layout, which the general reader handles."""
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        return None
-    header = data[:end].decode("ascii", errors="replace").splitlines()
-    body = data.index(b"\n", end) + 1
-    fmt = next((ln.split() for ln in header if ln.startswith("format")), [])
-    if len(fmt) < 2 or fmt[1] not in ("binary_little_endian", "binary_big_endian"):
-        return None
-    order = "<" if fmt[1] == "binary_little_endian" else ">"
-    elements: list[tuple[str, int, list[tuple[str, ...]]]] = []
-    for ln in header:
-        parts = ln.split()
-        if parts and parts[0] == "element":
-            elements.append((parts[1], int(parts[2]), []))
-        elif parts and parts[0] == "property" and elements:
-            elements[-1][2].append(tuple(parts[1:]))
-    out: dict[str, Any] = {}
-    offset = body
-    for el_name, count, props in elements:
-        if all(pr[0] != "list" for pr in props):
-            try:
-                dt = np.dtype([(pr[1], order + _PLY_TYPES[pr[0]]) for pr in props])
-            except KeyError:
-                return None
-            out[el_name] = np.frombuffer(data, dtype=dt, count=count, offset=offset)
-            offset += dt.itemsize * count
-        elif el_name == "face" and len(props) == 1 and count > 0:
-            _, ctype, itype, prop = props[0]
-            if ctype not in _PLY_TYPES or itype not in _PLY_TYPES:
-                return None
-            cdt, idt = np.dtype(order + _PLY_TYPES[ctype]), np.dtype(order + _PLY_TYPES[itype])
-            k = int(np.frombuffer(data, dtype=cdt, count=1, offset=offset)[0])
-            dt = np.dtype([("n", cdt), ("i", idt, (k,))])
-            if offset + dt.itemsize * count > len(data):
-                return None
-            table = np.frombuffer(data, dtype=dt, count=count, offset=offset)
-            if (table["n"] != k).any():
-                return None  # mixed polygon sizes: the general reader
-            out["face"] = table["i"].astype(np.int64)
-            offset += dt.itemsize * count
+@dataclasses.dataclass
+class _Prop:
+    name: str
+    item: np.dtype[Any]  # the value's type (a list's items)
+    count: np.dtype[Any] | None = None  # a list's count type; None for a scalar
+
+
+@dataclasses.dataclass
+class _Element:
+    name: str
+    rows: int
+    props: list[_Prop]
+    line: int  # where the header declares it
+
+
+def _header(data: bytes, name: str) -> tuple[str, list[_Element], int, int]:
+    """(format, elements, first byte of the data, lines in the header)."""
+    if not data.startswith(b"ply") or data[3:4] not in (b"\n", b"\r"):
+        raise InputError(f"{name}: not a PLY file (it does not start with 'ply'); check the file")
+    end = data.find(b"\nend_header", 0, 1 << 20)
+    if end < 0:
+        raise InputError(f"{name}: the PLY header has no end_header line (or is longer than "
+                         "1 MB); the file is truncated or not a PLY file")
+    nl = data.find(b"\n", end + 1)
+    if nl < 0 or data[end + 11:nl].strip(b"\r \t"):
+        raise InputError(f"{name}: the PLY header's end_header line is cut off or followed "
+                         "by other text; the file is truncated or corrupt")
+    try:
+        lines = data[:end].decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        raise InputError(f"{name}: the PLY header is not ASCII text; the file is corrupt") \
+            from None
+    fmt = ""
+    elements: list[_Element] = []
+    for lineno, raw in enumerate(lines[1:], 2):
+        words = raw.split()
+        where = f"{name}: line {lineno} of the PLY header"
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format":
+            if len(words) != 3 or words[1] not in ("ascii", "binary_little_endian",
+                                                   "binary_big_endian"):
+                raise InputError(f"{where}: unknown format {' '.join(words[1:])!r}; nmbake "
+                                 "reads ascii, binary_little_endian and binary_big_endian")
+            fmt = words[1]
+        elif words[0] == "element":
+            if len(words) != 3 or not words[2].isdigit():
+                raise InputError(f"{where}: {raw.strip()!r} is not 'element NAME COUNT'; "
+                                 "fix the header")
+            elements.append(_Element(words[1], int(words[2]), [], lineno))
+        elif words[0] == "property":
+            elements_prop(elements, words, where, raw)
         else:
-            return None
+            raise InputError(f"{where}: unknown keyword {words[0]!r}; fix the header")
+    if not fmt:
+        raise InputError(f"{name}: the PLY header has no format line; fix the header")
+    return fmt, elements, nl + 1, len(lines) + 1
+
+
+def elements_prop(elements: list[_Element], words: list[str], where: str, raw: str) -> None:
+    """Add the property of header line ``words`` to the last element."""
+    if not elements:
+        raise InputError(f"{where}: a property before any element; fix the header")
+    if len(words) == 3 and words[1] in _TYPES:
+        elements[-1].props.append(_Prop(words[2], np.dtype(_TYPES[words[1]])))
+    elif len(words) == 5 and words[1] == "list" and words[2] in _TYPES and words[3] in _TYPES:
+        count = np.dtype(_TYPES[words[2]])
+        if count.kind == "f":
+            raise InputError(f"{where}: a list count of type {words[2]}; counts are integers")
+        elements[-1].props.append(_Prop(words[4], np.dtype(_TYPES[words[3]]), count))
+    else:
+        bad = next((w for w in words[1:-1] if w not in _TYPES and w != "list"), None)
+        what = f"unknown type {bad!r}" if bad else f"{raw.strip()!r} is malformed"
+        raise InputError(f"{where}: {what}; PLY types are {', '.join(sorted(_TYPES))}")
+
+
+Columns = dict[str, Any]
+"""Property name -> values (scalars) or (counts, flat items) (lists), for one element."""
+
+
+def _gather(data: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64],
+            dt: np.dtype[Any]) -> npt.NDArray[Any]:
+    """The values of type ``dt`` that start at the bytes ``starts`` of ``data``."""
+    idx = starts[:, None] + np.arange(dt.itemsize)
+    return data[idx].reshape(-1).view(dt)
+
+
+def _binary_element(data: bytes, at: int, el: _Element, order: str, name: str,
+                    keep: bool) -> tuple[Columns, int]:
+    """Element ``el`` from byte ``at``: its columns (when ``keep``) and the byte after it."""
+    first: list[int] = []
+    pos = at
+    if el.rows:
+        for pr in el.props:  # row 0's list counts decide the layout tried first
+            if pr.count is None:
+                pos += pr.item.itemsize
+                continue
+            cdt = pr.count.newbyteorder(order)
+            if pos + cdt.itemsize > len(data):
+                _past_end(name, el, 0)
+            k = int(np.frombuffer(data, cdt, 1, pos)[0])
+            first.append(k)
+            pos += cdt.itemsize + max(k, 0) * pr.item.itemsize
+    fields: list[tuple[Any, ...]] = []
+    lists = iter(first)
+    for j, pr in enumerate(el.props):
+        if pr.count is None:
+            fields.append((f"p{j}", pr.item.newbyteorder(order)))
+        else:
+            fields.append((f"n{j}", pr.count.newbyteorder(order)))
+            fields.append((f"p{j}", pr.item.newbyteorder(order), (max(next(lists), 0),)))
+    dt = np.dtype(fields)
+    if at + dt.itemsize * el.rows <= len(data) and min(first, default=0) >= 0:
+        table = np.frombuffer(data, dt, el.rows, at)
+        if all((table[f"n{j}"] == table[f"n{j}"][0]).all() for j, pr in enumerate(el.props)
+               if pr.count is not None):
+            cols: Columns = {}
+            for j, pr in enumerate(el.props):
+                col = table[f"p{j}"]
+                cols[pr.name] = col if pr.count is None else (table[f"n{j}"], col.reshape(-1))
+            return cols, at + dt.itemsize * el.rows
+    if all(pr.count is None for pr in el.props):
+        _past_end(name, el, (len(data) - at) // max(dt.itemsize, 1))
+    return _binary_walk(data, at, el, order, name, keep)
+
+
+def _binary_walk(data: bytes, at: int, el: _Element, order: str, name: str,
+                 keep: bool) -> tuple[Columns, int]:
+    """Rows of varying size, walked by the compiled loop."""
+    from nmbake._mesh_kernels import walk_binary
+
+    kinds = np.array([[0, 0, pr.item.itemsize] if pr.count is None else
+                      [1, pr.count.itemsize * (-1 if pr.count.kind == "i" else 1),
+                       pr.item.itemsize] for pr in el.props], dtype=np.int64).reshape(-1, 3)
+    buf = np.frombuffer(data, np.uint8)
+    offsets = np.zeros((el.rows, len(el.props)), dtype=np.int64)
+    lengths = np.zeros((el.rows, len(el.props)), dtype=np.int64)
+    end = walk_binary(buf, at, el.rows, kinds, order == "<", offsets, lengths)
+    if end < 0:
+        _past_end(name, el, -end - 1)
+    cols: Columns = {}
+    if keep:
+        for j, pr in enumerate(el.props):
+            dt = pr.item.newbyteorder(order)
+            if pr.count is None:
+                cols[pr.name] = _gather(buf, offsets[:, j], dt)
+            else:
+                n = lengths[:, j]
+                within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+                starts = np.repeat(offsets[:, j], n) + within * dt.itemsize
+                cols[pr.name] = (n, _gather(buf, starts, dt))
+    return cols, int(end)
+
+
+def _past_end(name: str, el: _Element, row: int) -> None:
+    raise InputError(f"{name}: element '{el.name}' row {row} runs past the end of the file "
+                     f"(the header, line {el.line}, says {el.rows} rows); the file is "
+                     "truncated or its header's counts are wrong")
+
+
+def _ascii_values(body: bytes, name: str, first_line: int) -> npt.NDArray[np.float64]:
+    try:
+        return np.fromstring(body, dtype=np.float64, sep=" ")
+    except ValueError:
+        pass
+    lines = body.split(b"\n")
+    for i, line in enumerate(lines):  # the error path only: find the line to name
+        for word in line.split():
+            try:
+                float(word)
+            except ValueError:
+                shown = word[:20].decode(errors="replace")
+                raise InputError(f"{name}: line {first_line + i}: {shown!r} is not a number; "
+                                 "the file is corrupt") from None
+    raise InputError(f"{name}: the PLY data is not whitespace-separated numbers; the file is "
+                     "corrupt")
+
+
+def _ascii_element(values: npt.NDArray[np.float64], at: int, el: _Element, name: str,
+                   keep: bool) -> tuple[Columns, int]:
+    """:func:`_binary_element` for ASCII values (offsets count values)."""
+    n = len(values)
+    width = 0
+    for pr in el.props:  # row 0's size decides the layout tried first
+        width += 1
+        if pr.count is not None:
+            k = values[at + width - 1] if at + width - 1 < n else -1.0
+            width += int(k) if 0 <= k < 1e9 and k == int(k) else 0
+    end = at + width * el.rows
+    if end <= n:
+        table = values[at:end].reshape(el.rows, width)
+        cols: Columns = {}
+        c = 0
+        uniform = True
+        for pr in el.props:
+            if pr.count is None:
+                cols[pr.name] = table[:, c]
+                c += 1
+                continue
+            k = int(table[0, c]) if el.rows else 0
+            uniform = uniform and bool((table[:, c] == k).all())
+            cols[pr.name] = (table[:, c], table[:, c + 1:c + 1 + k].reshape(-1))
+            c += 1 + k
+        if uniform:
+            return cols, end
+    elif all(pr.count is None for pr in el.props):
+        _past_end(name, el, (n - at) // max(width, 1))
+    from nmbake._mesh_kernels import walk_ascii
+
+    is_list = np.array([pr.count is not None for pr in el.props], dtype=np.int64)
+    offsets = np.zeros((el.rows, len(el.props)), dtype=np.int64)
+    lengths = np.zeros((el.rows, len(el.props)), dtype=np.int64)
+    stop = walk_ascii(values, at, el.rows, is_list, offsets, lengths)
+    if stop < 0:
+        raise InputError(f"{name}: element '{el.name}' row {-stop - 1} has a list count that "
+                         "is not a whole number or runs past the end of the file (the header, "
+                         f"line {el.line}, says {el.rows} rows); the file is truncated or "
+                         "corrupt")
+    cols = {}
+    if keep:
+        for j, pr in enumerate(el.props):
+            if pr.count is None:
+                cols[pr.name] = values[offsets[:, j]]
+            else:
+                k = lengths[:, j]
+                within = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)
+                cols[pr.name] = (k, values[np.repeat(offsets[:, j], k) + within])
+    return cols, int(stop)
+
+
+def _tables(data: bytes, name: str) -> dict[str, Columns]:
+    """The columns of the vertex and face elements; every element is walked so that the
+    header's counts are checked against the data."""
+    fmt, elements, body, header_lines = _header(data, name)
+    out: dict[str, Columns] = {}
+    if fmt == "ascii":
+        values = _ascii_values(data[body:], name, header_lines + 1)
+        at = 0
+        for el in elements:
+            out[el.name], at = _ascii_element(values, at, el, name,
+                                              el.name in ("vertex", "face"))
+        if at != len(values):
+            raise InputError(f"{name}: {len(values) - at} values after the last element "
+                             "(more than the header's counts say); the header's counts are "
+                             "wrong or the file has junk appended")
+        return out
+    order = "<" if fmt == "binary_little_endian" else ">"
+    at = body
+    for el in elements:
+        out[el.name], at = _binary_element(data, at, el, order, name,
+                                           el.name in ("vertex", "face"))
+    if at != len(data) and data[at:].strip(b" \t\r\n\0"):
+        raise InputError(f"{name}: {len(data) - at} bytes after the last element (the header's "
+                         f"counts end the data at byte {at}); the header's counts are wrong or "
+                         "the file has junk appended")
     return out
 
 
+def _where(mask: npt.NDArray[np.bool_]) -> str:
+    idx = np.flatnonzero(mask)
+    return ", ".join(str(i) for i in idx[:_SHOW]) + (", ..." if len(idx) > _SHOW else "")
+
+
 def read_ply(p: Path) -> Mesh:
+    """A PLY file's vertex and face elements as a mesh (one part)."""
     name = str(p)
-    data = p.read_bytes()
-    fast = _read_ply_binary(data)
-    if fast is not None and "vertex" in fast and "face" in fast:
-        v = fast["vertex"]
-        fields = v.dtype.names or ()
-
-        def col(*names: str) -> npt.NDArray[np.float64] | None:
-            if all(n in fields for n in names):
-                return np.stack([v[n].astype(np.float64) for n in names], 1)
-            return None
-
-        pos = col("x", "y", "z")
-        if pos is None:
-            raise InputError(f"{name}: the PLY vertices have no x, y, z; re-export it")
-        uv = col("s", "t")
-        if uv is None:
-            uv = col("u", "v")
-        if uv is None:
-            uv = col("texture_u", "texture_v")
-        faces = fast["face"]
-        if faces.shape[1] < 3:
-            raise InputError(f"{name}: faces have fewer than 3 corners; fix the file")
-        tri = fan_triangulate(np.full(len(faces), faces.shape[1]), faces.reshape(-1))
-        return make_mesh(pos, tri, normals=col("nx", "ny", "nz"), uvs=uv, name=name)
-
-    import io
-
-    from trimesh.exchange.ply import load_ply
-
-    loaded = load_ply(io.BytesIO(data))
-    raw = loaded.get("metadata", {}).get("_ply_raw", {})
-    if "vertex" not in raw:
+    tables = _tables(p.read_bytes(), name)
+    vert = tables.get("vertex")
+    if vert is None:
         raise InputError(f"{name}: the PLY file has no vertex element; re-export it")
-    vdata = raw["vertex"]["data"]
-    fields = vdata.dtype.names or ()
 
-    def cols(*names: str) -> npt.NDArray[np.float64] | None:
-        if all(n in fields for n in names):
-            return np.stack([np.asarray(vdata[n], dtype=np.float64).ravel() for n in names], 1)
-        return None
+    def cols(*names: str) -> npt.NDArray[Any] | None:
+        if not all(n in vert and not isinstance(vert[n], tuple) for n in names):
+            return None
+        # float32 stays float32 (make_mesh keeps it as it is), anything else is widened
+        single = all(vert[n].dtype.kind == "f" and vert[n].dtype.itemsize == 4 for n in names)
+        out = np.empty((len(vert[names[0]]), len(names)),
+                       dtype=np.float32 if single else np.float64)
+        for k, n in enumerate(names):
+            out[:, k] = vert[n]
+        return out
 
     pos = cols("x", "y", "z")
     if pos is None:
         raise InputError(f"{name}: the PLY vertices have no x, y, z; re-export it")
-    nrm = cols("nx", "ny", "nz")
-    uv = cols("s", "t")
-    if uv is None:
-        uv = cols("u", "v")
-    if uv is None:
-        uv = cols("texture_u", "texture_v")
-    face = raw.get("face")
-    if face is None or len(face["data"]) == 0:
-        raise InputError(f"{name}: the mesh has no faces (only points or lines); nmbake needs "
+    uv = next((u for u in (cols(a, b) for a, b in _UV_NAMES) if u is not None), None)
+    face = tables.get("face", {})
+    key = next((k for k in _FACE_LISTS if isinstance(face.get(k), tuple)), None)
+    if key is None or not len(face[key][0]):
+        raise InputError(f"{name}: the mesh has no faces (only points); nmbake needs "
                          "polygons, export the surface")
-    fdata = face["data"]
-    key = next((k for k in ("vertex_indices", "vertex_index") if k in (fdata.dtype.names or ())),
-               None)
-    if key is None:
-        raise InputError(f"{name}: the PLY faces have no vertex_indices; re-export it")
-    lists = fdata[key]
-    if lists.dtype.names:  # fixed-size lists: (count, indices)
-        idx = np.asarray(lists[lists.dtype.names[1]])
-        sizes = np.full(len(idx), idx.shape[1])
-        flat = idx.reshape(-1)
+    sizes, flat = face[key]
+    sizes = np.asarray(sizes, dtype=np.int64)
+    small = sizes < 3
+    if small.any():
+        raise InputError(f"{name}: {int(small.sum())} faces have fewer than 3 corners (faces "
+                         f"{_where(small)}); remove them or re-export the file")
+    if flat.dtype.kind == "f" and not (flat == np.floor(flat)).all():
+        raise InputError(f"{name}: face vertex indices are not whole numbers; the file is "
+                         "corrupt")
+    if flat.dtype.kind == "f":
+        if (np.abs(flat) >= 2.0**62).any():
+            raise InputError(f"{name}: face vertex indices out of range; the file is corrupt")
+        flat = flat.astype(np.int64)
+    if (sizes == 3).all():  # all triangles: the fan rule is the identity
+        tri = flat.reshape(-1, 3)
     else:
-        items = [np.asarray(x).ravel() for x in lists]
-        sizes = np.array([len(x) for x in items])
-        flat = np.concatenate(items) if items else np.zeros(0, dtype=np.int64)
-    if (sizes < 3).any():
-        raise InputError(f"{name}: {int((sizes < 3).sum())} faces have fewer than 3 corners; "
-                         "fix the file")
-    tri = fan_triangulate(sizes, flat)
-    return make_mesh(pos, tri, normals=nrm, uvs=uv, name=name)
+        tri = fan_triangulate(sizes, flat)
+    return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name)
 
 
 def write_ply(path: Path, mesh: Mesh) -> None:
-    """Positions, normals and uvs as a binary PLY (through trimesh)."""
-    import trimesh
-
-    tm = trimesh.Trimesh(mesh.positions, mesh.triangles, vertex_normals=mesh.normals,
-                         process=False)
+    """Positions (``x y z``), normals (``nx ny nz``) and uvs (``s t``) as float32 and the
+    triangles as ``uchar int`` lists, binary little endian; :func:`read_ply` reads back the
+    same arrays."""
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if mesh.normals is not None:
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     if mesh.uvs is not None:
-        tm.visual = trimesh.visual.TextureVisuals(uv=mesh.uvs)
-    path.write_bytes(tm.export(file_type="ply", include_attributes=True))
+        fields += [("s", "<f4"), ("t", "<f4")]
+    vert = np.empty(mesh.n_vertices, dtype=fields)
+    for k, axis in enumerate("xyz"):
+        vert[axis] = mesh.positions[:, k]
+        if mesh.normals is not None:
+            vert["n" + axis] = mesh.normals[:, k]
+    if mesh.uvs is not None:
+        vert["s"], vert["t"] = mesh.uvs[:, 0], mesh.uvs[:, 1]
+    face = np.empty(mesh.n_triangles, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"] = 3
+    face["i"] = mesh.triangles
+    props = "".join(f"property float {n}\n" for n, _ in fields)
+    header = (f"ply\nformat binary_little_endian 1.0\ncomment written by nmbake\n"
+              f"element vertex {mesh.n_vertices}\n{props}"
+              f"element face {mesh.n_triangles}\nproperty list uchar int vertex_indices\n"
+              "end_header\n")
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(vert.view(np.uint8).data)
+        fh.write(face.view(np.uint8).data)
