@@ -1,179 +1,293 @@
-"""OBJ: a parser of our own (a vertex is one distinct ``v/vt/vn`` triple, numbered in order
-of first use) and a plain writer."""
+"""OBJ: a compiled byte parser of our own and a plain writer.
+
+Reading (the loops are in :mod:`nmbake._obj_kernels`):
+
+- ``v``, ``vt``, ``vn`` and ``f`` with corners ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn``,
+  1-based or negative (counted back from the elements read so far). Polygons are fanned by
+  :func:`nmbake.mesh.fan_triangulate`'s rule. ``l``/``p`` and other statements are skipped;
+  a ``\\`` line continuation is refused.
+- Parts: a part is the faces with one (name, material); the name is the current ``g`` name,
+  else the ``o`` name (a new ``o`` clears the group), else the file's stem, and the material
+  the current ``usemtl``. A part that recurs later in the file is joined to its first run
+  (face order kept). Each part has its own vertices: one per distinct ``v/vt/vn`` triple of
+  the part, in order of first use.
+- ``mtllib``: each ``.mtl`` beside the OBJ gives ``Kd`` (and ``d``, else ``1 - Tr``, as alpha)
+  of the materials the parts use. A path that leaves the OBJ's folder (absolute, ``..``, a
+  link out) or names something other than a regular file is refused before it is read; a
+  missing ``.mtl`` leaves the materials without colour.
+- ``s`` (only where the file has no normals; given normals are kept as they are): corners in
+  different smoothing groups do not share a vertex, so their smooth normals stay apart;
+  ``s off``/``s 0`` faces get their own vertices, so their normals are the face's. Faces
+  before the first ``s`` line form one group of their own; a file without ``s`` is smooth.
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
+import stat
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError
-from nmbake.mesh import Mesh, fan_triangulate, make_mesh
+from nmbake.mesh import Mesh, make_mesh
 
-
-def _obj_fast(text: str) -> tuple[Any, ...] | None:
-    """Vectorised OBJ records for plain files (one format for all face corners, no negative
-    indices, no tabs or indented lines); None where the general parser is needed."""
-    if "\t" in text or "\r" in text or "\n " in text or text.startswith(" "):
-        return None
-    lines = text.splitlines()
-    v = [line[2:] for line in lines if line[:2] == "v "]
-    vt = [line[3:] for line in lines if line[:3] == "vt "]
-    vn = [line[3:] for line in lines if line[:3] == "vn "]
-    f = [line[2:] for line in lines if line[:2] == "f "]
-    if not f:
-        return None
-    sizes = np.fromiter((len(x.split()) for x in f), dtype=np.int64, count=len(f))
-    if (sizes < 3).any():
-        return None
-    ntok = int(sizes.sum())
-    joined = " ".join(f)
-    first = f[0].split()[0]
-    k = first.count("/")
-    if k > 2 or joined.count("/") != k * ntok:
-        return None
-    if k == 2:
-        double = joined.count("//")
-        if double not in (0, ntok):
-            return None
-        if double:
-            joined = joined.replace("//", "/0/")
-    try:
-        vals = np.fromstring(joined.replace("/", " "), dtype=np.int64, sep=" ")
-    except ValueError:
-        return None
-    if len(vals) != ntok * (k + 1) or (vals < 0).any():
-        return None
-    vals = vals.reshape(ntok, k + 1) - 1  # absent (0) becomes -1
-    corners = np.full((ntok, 3), -1, dtype=np.int64)
-    corners[:, :k + 1] = vals
-    return v, vt, vn, sizes, corners
+_SLOW = 4096  # tokens for Python's float() per parse before a second, larger parse
+_MTL_MAX_BYTES = 64 << 20  # a material library is text of a few kB; refuse absurd ones
+_WHAT = ("vertex", "texture coordinate", "normal")
 
 
 def read_obj(p: Path) -> Mesh:
+    from nmbake import _obj_kernels as K
+
     name = str(p)
-    text = p.read_bytes().decode("utf-8")
-    fast = _obj_fast(text)
-    if fast is not None:
-        v, vt, vn, sizes, c = fast
-        return _obj_mesh(name, v, vt, vn, sizes, c)
-    v: list[str] = []
-    vt: list[str] = []
-    vn: list[str] = []
-    sizes: list[int] = []
-    corners: list[tuple[int, int, int]] = []
-    n_other = 0
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
-        if not line or line[0] == "#":
-            continue
-        head, _, rest = line.replace("\t", " ").partition(" ")
-        rest = rest.strip()
-        if head == "v":
-            v.append(rest)
-        elif head == "vt":
-            vt.append(rest)
-        elif head == "vn":
-            vn.append(rest)
-        elif head == "f":
-            toks = rest.split()
-            if len(toks) < 3:
-                raise InputError(f"{name}: line {lineno}: a face needs at least 3 corners; "
-                                 "fix the file")
-            for tok in toks:
-                parts = tok.split("/")
-                try:
-                    iv = int(parts[0])
-                    it = int(parts[1]) if len(parts) > 1 and parts[1] else 0
-                    inn = int(parts[2]) if len(parts) > 2 and parts[2] else 0
-                except ValueError as exc:
-                    raise InputError(f"{name}: line {lineno}: bad face corner {tok!r}; "
-                                     "fix the file") from exc
-                # negative indices count back from the elements read so far
-                iv = iv - 1 if iv > 0 else len(v) + iv if iv < 0 else -(2**62)
-                it = it - 1 if it > 0 else len(vt) + it if it < 0 else -1
-                inn = inn - 1 if inn > 0 else len(vn) + inn if inn < 0 else -1
-                corners.append((iv, it, inn))
-            sizes.append(len(toks))
-        elif head in ("l", "p"):
-            n_other += 1
-    if not sizes:
-        what = "only points or lines" if n_other else "no faces"
+    data = p.read_bytes()
+    rec = _parse(data, name)
+    pos, tex, nrm, fsize, corners, events, smooth, info = rec
+    nf = len(fsize)
+    if nf == 0:
+        what = "only points or lines" if info[K.NLP] else "no faces"
         raise InputError(f"{name}: the mesh has {what}; nmbake needs polygons, "
                          "export the surface")
+    has_uv, has_n = _attributes(data, name, fsize, corners)
+    segments, names, mats, mtls = _segments(data, events, nf, p.stem)
+    colors = _colors(p, mtls, [m for m in mats if m is not None])
+    group = _groups(smooth, nf) if not has_n and len(smooth) else np.zeros(0, np.int64)
+    ntri = int(fsize.sum()) - 2 * nf
+    width = max(16, int(info[K.NV]), int(info[K.NVT]), int(info[K.NVN]))
+    tv, tt, tn, nvert, tri, counts = K.weld(corners, fsize, segments, group, ntri, len(names),
+                                            1 << int(2 * width - 1).bit_length())
+    del corners
+    single = len(names) == 1
+    return make_mesh(
+        pos[tv[:nvert]], tri, name=name,
+        normals=nrm[tn[:nvert]] if has_n else None,
+        uvs=tex[tt[:nvert]] if has_uv else None,
+        parts=() if single else tuple((int(a), int(b)) for a, b in counts),
+        part_names=tuple(names),
+        part_materials=tuple(mats) if any(m is not None for m in mats) else (),
+        material_colors=colors)
 
-    return _obj_mesh(name, v, vt, vn, sizes, np.asarray(corners, dtype=np.int64))
+
+def _parse(data: bytes, name: str) -> tuple[Any, ...]:
+    """The file's records: positions, uvs, normals (float32), face sizes and corners (v, vt,
+    vn; 0-based, -1 where absent), o/g/usemtl/mtllib events, s events and the counts."""
+    from nmbake import _obj_kernels as K
+
+    b = np.frombuffer(data, dtype=np.uint8)
+    total = K.scan(b)
+    if total[K.ERR]:
+        raise InputError(_message(name, data, total[K.ERR:K.INFO]))
+    pos = np.empty((total[K.NV], 3), np.float32)
+    tex = np.empty((total[K.NVT], 2), np.float32)
+    nrm = np.empty((total[K.NVN], 3), np.float32)
+    fsize = np.empty(total[K.NF], np.int64)
+    corners = np.empty((total[K.NC], 3), np.int32)
+    events = np.empty((total[K.NEV], 5), np.int64)
+    smooth = np.empty((total[K.NS], 2), np.int64)
+    if max(total[K.NV], total[K.NVT], total[K.NVN]) >= 2**31:
+        raise InputError(f"{name}: more than 2^31 vertices; split the mesh")
+    slow = np.empty((_SLOW, 5), np.int64)
+    info = K.parse(b, total, pos, tex, nrm, fsize, corners, events, smooth, slow, K.POW10)
+    if info[K.ERR]:
+        raise InputError(_message(name, data, info[K.ERR:K.INFO]))
+    if info[K.INFO] > len(slow):  # more unusual numbers than expected: once more, all kept
+        slow = np.empty((int(info[K.INFO]), 5), np.int64)
+        info = K.parse(b, total, pos, tex, nrm, fsize, corners, events, smooth, slow, K.POW10)
+    _python_floats(data, name, slow[:info[K.INFO]], (pos, tex, nrm))
+    return pos, tex, nrm, fsize, corners, events, smooth, total
 
 
-def _obj_mesh(name: str, v: list[str], vt: list[str], vn: list[str], sizes: Any,
-              c: npt.NDArray[np.int64]) -> Mesh:
-    """The mesh from OBJ records: element rows as text and face corners (v, vt, vn) 0-based,
-    -1 where absent."""
-
-    def floats(rows: list[str], width: int, what: str) -> npt.NDArray[np.float64]:
-        if not rows:
-            return np.zeros((0, width), dtype=np.float64)
+def _python_floats(data: bytes, name: str, slow: npt.NDArray[np.int64],
+                   out: tuple[npt.NDArray[np.float32], ...]) -> None:
+    """Tokens the compiled parser left to Python's float() (nan, inf, values near a float32
+    rounding midpoint or outside float32's normal range)."""
+    for kind, flat, s, e, line in slow.tolist():
+        tok = data[s:e].decode("ascii", errors="replace")
         try:
-            flat = np.fromstring(" ".join(rows), dtype=np.float64, sep=" ")
-            if len(flat) == width * len(rows):
-                return flat.reshape(-1, width)
+            val = float(tok)
         except ValueError:
-            pass
-        out = np.zeros((len(rows), width), dtype=np.float64)
-        for i, r in enumerate(rows):
-            vals = r.split()
-            if len(vals) < width:
-                raise InputError(f"{name}: {what} {i + 1} has {len(vals)} values, needs "
-                                 f"{width}; fix the file")
-            try:
-                out[i] = [float(x) for x in vals[:width]]
-            except ValueError as exc:
-                raise InputError(f"{name}: {what} {i + 1} is not a number ({r!r}); "
-                                 "fix the file") from exc
-        return out
+            raise InputError(f"{name}: line {line}: {_WHAT[kind]} value {tok!r} is not a "
+                             "number; fix the file") from None
+        with np.errstate(over="ignore"):
+            v32 = np.float32(val)
+        if np.isinf(v32) and np.isfinite(val):
+            raise InputError(f"{name}: line {line}: {_WHAT[kind]} value {tok} does not fit in "
+                             "float32; rescale the mesh")
+        out[kind].reshape(-1)[flat] = v32
 
-    pos = floats(v, 3, "vertex")
-    uvt = floats(vt, 2, "texture coordinate")
-    nrm = floats(vn, 3, "normal")
-    for col, count, what in ((0, len(v), "vertex"), (1, len(vt), "texture coordinate"),
-                             (2, len(vn), "normal")):
-        idx = c[:, col]
-        used = idx != -1 if col else np.ones(len(idx), dtype=bool)
-        bad = used & ((idx < 0) | (idx >= count))
-        if bad.any():
-            raise InputError(f"{name}: {int(bad.sum())} face corners refer to a {what} that "
-                             f"does not exist (there are {count}); the file is corrupt")
-    has_uv = c[:, 1] >= 0
-    has_n = c[:, 2] >= 0
-    if has_uv.any() and not has_uv.all():
-        raise InputError(f"{name}: {int((~has_uv).sum())} of {len(c)} face corners have no "
-                         "texture coordinate; give every face UVs, or none and run "
-                         "`nmbake unwrap`")
-    if has_n.any() and not has_n.all():
-        raise InputError(f"{name}: {int((~has_n).sum())} of {len(c)} face corners have no "
-                         "normal; give every face normals, or none")
-    # One vertex per distinct (v, vt, vn) triple, numbered in order of first use.
-    dims = [len(v) + 1, len(vt) + 1, len(vn) + 1]
-    if dims[0] * dims[1] * dims[2] < 2**62:  # one int64 key per (v, vt, vn) triple
-        key = (c[:, 0] * dims[1] + (c[:, 1] + 1)) * dims[2] + (c[:, 2] + 1)
-        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    else:
-        _, first, inv = np.unique(c, axis=0, return_index=True, return_inverse=True)
-    inv = inv.reshape(-1)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    vid = rank[inv]
-    table = c[first[order]]
-    tri = fan_triangulate(sizes, vid)
-    return make_mesh(pos[table[:, 0]], tri,
-                     normals=nrm[table[:, 2]] if has_n.all() else None,
-                     uvs=uvt[table[:, 1]] if has_uv.all() else None, name=name)
+
+def _message(name: str, data: bytes, err: npt.NDArray[np.int64]) -> str:
+    """One line for a parser error (code, line, token start, token end, extra)."""
+    from nmbake import _obj_kernels as K
+
+    code, line, s, e, extra = (int(x) for x in err)
+    tok = data[s:min(e, s + 40)].decode("utf-8", errors="replace").strip()
+    at = f"{name}: line {line}:"
+    if code == K.E_STATEMENT:
+        return (f"{at} cannot read the OBJ file: {tok!r} is not an OBJ statement; the file is "
+                "corrupt or not an OBJ, re-export it")
+    if code == K.E_CONTINUATION:
+        return (f"{at} the line ends in a backslash (a line continuation), which nmbake does not "
+                "read; join the lines or re-export the file")
+    if code == K.E_NUMBER:
+        return f"{at} {_WHAT[extra]} value {tok!r} is not a number; fix the file"
+    if code == K.E_FEW_VALUES:
+        need = (3, 1, 3)[extra // 16]
+        return (f"{at} a {_WHAT[extra // 16]} has {extra % 16} values, needs {need}; fix the "
+                "file (is it truncated?)")
+    if code == K.E_FEW_CORNERS:
+        return f"{at} a face needs at least 3 corners, this one has {extra}; fix the file"
+    if code == K.E_CORNER:
+        return (f"{at} bad face corner {tok!r} (corners are v, v/vt, v//vn or v/vt/vn); "
+                "fix the file")
+    if code == K.E_ZERO:
+        return f"{at} face corner {tok!r} uses index 0 (OBJ counts from 1); fix the file"
+    if code == K.E_RANGE:
+        return (f"{at} face corner {tok!r} refers to a {_WHAT[extra]} that does not exist; "
+                "the file is corrupt or truncated, re-export it")
+    if code == K.E_SMOOTH:
+        return f"{at} bad smoothing group {tok!r} (s takes a number or off); fix the file"
+    return f"{at} cannot read the OBJ file (parser state {code}); re-export it"
+
+
+def _attributes(data: bytes, name: str, fsize: npt.NDArray[np.int64],
+                corners: npt.NDArray[np.int32]) -> tuple[bool, bool]:
+    """Whether the corners have uvs and normals: all or none of them, else an error naming
+    the first face that differs."""
+    from nmbake import _obj_kernels as K
+
+    out = []
+    for col, what, fix in ((1, "texture coordinate", "give every face UVs, or none and run "
+                            "`nmbake unwrap`"), (2, "normal", "give every face normals, or none")):
+        has = corners[:, col] >= 0
+        n_has = int(np.count_nonzero(has))
+        if 0 < n_has < len(has):
+            odd = int(np.argmax(has != has[0]))
+            face = int(np.searchsorted(np.cumsum(fsize), odd, side="right"))
+            line = K.face_line(np.frombuffer(data, np.uint8), face)
+            raise InputError(f"{name}: line {line}: {len(has) - n_has} of {len(has)} face "
+                             f"corners have no {what}; {fix}")
+        out.append(n_has > 0)
+    return out[0], out[1]
+
+
+def _segments(data: bytes, events: npt.NDArray[np.int64], nf: int, stem: str
+              ) -> tuple[npt.NDArray[np.int64], list[str], list[str | None],
+                         list[tuple[str, int]]]:
+    """Runs of faces with one (name, material) as (first face, count, part) rows, grouped by
+    part in order of first appearance; the parts' names and materials; the mtllib
+    references with their line numbers."""
+    from nmbake import _obj_kernels as K
+
+    obj = grp = mat = None
+    keys: dict[tuple[str, str | None], int] = {}
+    runs: list[tuple[int, int, int]] = []
+    mtls: list[tuple[str, int]] = []
+    start = 0
+    for kind, s, e, at, line in [*events.tolist(), (-1, 0, 0, nf, 0)]:
+        if at > start:
+            key = (grp or obj or stem, mat)
+            runs.append((keys.setdefault(key, len(keys)), start, at - start))
+            start = at
+        text = data[s:e].decode("utf-8", errors="replace").strip()
+        if kind == K.O:
+            obj, grp = text or None, None
+        elif kind == K.G:
+            grp = text or None
+        elif kind == K.USEMTL:
+            mat = text or None
+        elif kind == K.MTLLIB and text:
+            mtls.append((text, line))
+    runs.sort()  # by part, then file order
+    segments = np.array([(s, n, k) for k, s, n in runs], dtype=np.int64).reshape(-1, 3)
+    return segments, [k[0] for k in keys], [k[1] for k in keys], mtls
+
+
+def _groups(smooth: npt.NDArray[np.int64], nf: int) -> npt.NDArray[np.int64]:
+    """Each face's smoothing group: the last ``s`` before it (0 flat), -1 before the first."""
+    values = np.concatenate([[-1], smooth[:, 1]])
+    bounds = np.concatenate([[0], smooth[:, 0], [nf]])
+    return np.repeat(values, np.diff(bounds))
+
+
+def _mtl_path(obj: Path, ref: str, line: int) -> Path | None:
+    """The material library ``ref`` of ``obj``: refused if it leaves the OBJ's folder or is
+    not a regular file; None when it does not exist."""
+    at = f"{obj}: line {line}: mtllib {ref!r}"
+    rel = PurePosixPath(ref.replace("\\", "/"))
+    if "\0" in ref or rel.is_absolute() or ".." in rel.parts or ":" in ref:
+        raise InputError(f"{at} leaves the OBJ's folder; nmbake reads material libraries "
+                         "only beside the OBJ, copy it there and name it without a path")
+    target = obj.parent / rel
+    if not os.path.lexists(target):
+        return None
+    real = target.resolve()
+    if not real.is_relative_to(obj.parent.resolve()):
+        raise InputError(f"{at} links out of the OBJ's folder; copy the library beside the OBJ")
+    info = os.stat(real)
+    if not stat.S_ISREG(info.st_mode):
+        raise InputError(f"{at} is not a regular file; give a .mtl text file")
+    if info.st_size > _MTL_MAX_BYTES:
+        raise InputError(f"{at} is {info.st_size} bytes, too large for a material library; "
+                         "fix the file")
+    return real
+
+
+def _colors(p: Path, mtls: list[tuple[str, int]], used: list[str]
+            ) -> tuple[tuple[str, tuple[float, float, float, float]], ...]:
+    """(name, rgba) of the used materials that a library gives a ``Kd``, in order of use."""
+    paths = []
+    for ref, line in mtls:  # every path is checked before any library is read
+        words = [ref] if os.path.lexists(p.parent / ref) else ref.split()
+        paths += [_mtl_path(p, w, line) for w in words]
+    table: dict[str, tuple[float, float, float, float]] = {}
+    for path in paths:
+        if path is not None:
+            for key, rgba in _read_mtl(path).items():
+                table.setdefault(key, rgba)
+    return tuple((m, table[m]) for m in dict.fromkeys(used) if m in table)
+
+
+def _read_mtl(path: Path) -> dict[str, tuple[float, float, float, float]]:
+    """``Kd`` and alpha (``d``, else ``1 - Tr``) of each material with a ``Kd``; colours are
+    clamped to 0..1 (a base colour)."""
+    out: dict[str, tuple[float, float, float, float]] = {}
+    cur: str | None = None
+    kd: dict[str, list[float]] = {}
+    alpha: dict[str, float] = {}
+    for lineno, raw in enumerate(path.read_bytes().decode("utf-8", "replace").splitlines(), 1):
+        words = raw.split()
+        if not words or words[0].startswith("#"):
+            continue
+        head, vals = words[0], [w for w in words[1:] if not w.startswith("-")]
+        if head == "newmtl":
+            cur = raw.strip()[6:].strip() or None
+            continue
+        if cur is None or head not in ("Kd", "d", "Tr") or vals[:1] in (["spectral"], ["xyz"]):
+            continue
+        try:
+            nums = [float(v) for v in vals[:3 if head == "Kd" else 1]]
+        except ValueError:
+            raise InputError(f"{path}: line {lineno}: {head} needs numbers, got {raw.strip()!r};"
+                             " fix the material library") from None
+        if not nums or not np.isfinite(nums).all():
+            raise InputError(f"{path}: line {lineno}: bad {head} value {raw.strip()!r}; "
+                             "fix the material library")
+        if head == "Kd":
+            kd[cur] = (nums * 3)[:3] if len(nums) == 1 else (nums + nums[-1:] * 2)[:3]
+        elif head == "d" or cur not in alpha:
+            alpha[cur] = nums[0] if head == "d" else 1.0 - nums[0]
+    for key, rgb in kd.items():
+        r, g, b, a = (min(1.0, max(0.0, x)) for x in (*rgb, alpha.get(key, 1.0)))
+        out[key] = (r, g, b, a)
+    return out
 
 
 def write_obj(path: Path, mesh: Mesh) -> None:
+    """Positions, uvs and normals, and an ``o`` (and ``usemtl``) line before each part."""
     lines = ["# written by nmbake"]
     lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.positions.tolist()]
     if mesh.uvs is not None:
@@ -182,11 +296,20 @@ def write_obj(path: Path, mesh: Mesh) -> None:
         lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.normals.tolist()]
     t = (mesh.triangles + 1).tolist()
     if mesh.uvs is not None and mesh.normals is not None:
-        lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in t]
+        faces = [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in t]
     elif mesh.uvs is not None:
-        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in t]
+        faces = [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in t]
     elif mesh.normals is not None:
-        lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in t]
+        faces = [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in t]
     else:
-        lines += [f"f {a} {b} {c}" for a, b, c in t]
+        faces = [f"f {a} {b} {c}" for a, b, c in t]
+    counts = [nt for _, nt in mesh.parts] or [mesh.n_triangles]
+    t0 = 0
+    for i, nt in enumerate(counts):
+        if i < len(mesh.part_names) and mesh.part_names[i]:
+            lines.append(f"o {mesh.part_names[i]}")
+        if i < len(mesh.part_materials) and mesh.part_materials[i]:
+            lines.append(f"usemtl {mesh.part_materials[i]}")
+        lines += faces[t0:t0 + nt]
+        t0 += nt
     path.write_text("\n".join(lines) + "\n")
