@@ -21,6 +21,8 @@ from nmbake.validate import (
     FAIL_FRAME,
     FAIL_SEAM,
     FAIL_Z,
+    MAP_CHECKS,
+    STATUSES,
     ValidateOptions,
     heatmap,
     validate_map,
@@ -73,19 +75,27 @@ def test_float_maps_pass(truth, signed):
     assert check(px, bits=32, signed=signed).passed
 
 
-def test_every_check_has_value_threshold_and_verdict(gl8):
+def test_every_check_is_a_row_with_value_limit_and_status(gl8):
     rep = check(gl8)
     d = rep.to_dict()
     json.dumps(jsonable(d))
-    assert d["passed"] and d["failed"] == []
+    assert d["passed"] and d["failed"] == [] and d["warned"] == []
     names = [c["name"] for c in d["checks"]]
-    for name in ("negative_z", "low_z", "unit_length", "rounding", "channel_order",
+    for name in ("decode", "negative_z", "low_z", "unit_length", "rounding", "channel_order",
                  "float_encoding", "green_convention", "tangent_space", "empty", "flat"):
         assert name in names
     for c in d["checks"]:
-        assert {"name", "value", "threshold", "passed"} <= set(c)
+        assert {"name", "value", "limit", "status", "message"} <= set(c)
+        assert c["status"] in STATUSES
     u = rep.check("unit_length").detail
     assert u["mean"] <= u["p99"] <= u["max"] <= u["bound"]
+
+
+def test_the_map_checks_are_a_list_of_named_functions():
+    for space, checks in MAP_CHECKS.items():
+        rep = check(wave_normal_map(32), space=space)
+        names = [c.name for c in rep.checks]
+        assert names[0] == "format" and names[1:] == [f.__name__[len("check_"):] for f in checks]
 
 
 # --- broken copies fail with the right check --------------------------------------------------
@@ -95,7 +105,14 @@ def green_flipped(gl8, truth):
 
 
 def scaled(gl8, truth):
-    return encode_normals(truth * 0.8), {}, "unit_length"
+    return encode_normals(truth * 0.8), {}, "decode"
+
+
+def srgb_decoded(gl8, truth):
+    # the codes run through the sRGB-to-linear curve, as a colour texture's decode does
+    c = gl8 / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.floor(lin * 255 + 0.5).astype(np.uint8), {}, "decode"
 
 
 def z_patches(gl8, truth):
@@ -150,9 +167,9 @@ def mostly_empty(gl8, truth):
     return px, {}, "empty"
 
 
-BROKEN = [green_flipped, scaled, z_patches, bgr, rg, truncated, truncated_flat,
-          sphere_object_space, cube_object_space, signed_as_unsigned, unsigned_as_signed,
-          mostly_empty]
+BROKEN = [green_flipped, scaled, srgb_decoded, z_patches, bgr, rg, sphere_object_space,
+          cube_object_space, signed_as_unsigned, unsigned_as_signed, mostly_empty]
+TOLERATED = [truncated, truncated_flat]  # renderers absorb these: a warning, strict fails
 
 
 @pytest.mark.parametrize("make", BROKEN, ids=lambda f: f.__name__)
@@ -164,6 +181,40 @@ def test_broken_map_fails_with_the_right_check(gl8, truth, make):
     assert not rep.passed
     assert expected in rep.failed, (expected, rep.failed)
     assert rep.diagnosis.startswith(expected + ":"), rep.diagnosis
+
+
+@pytest.mark.parametrize("make", BROKEN, ids=lambda f: f.__name__)
+def test_broken_map_fails_in_strict_mode_too(gl8, truth, make):
+    px, kw, expected = make(gl8, truth)
+    bits = kw.pop("bits", 8)
+    convention = "directx" if make is green_flipped else None
+    assert expected in check(px, bits=bits, convention=convention, strict=True, **kw).failed
+
+
+@pytest.mark.parametrize("make", TOLERATED, ids=lambda f: f.__name__)
+def test_truncation_warns_and_fails_only_when_strict(gl8, truth, make):
+    px, _, expected = make(gl8, truth)
+    rep = check(px)
+    assert rep.passed and expected in rep.warned, (rep.failed, rep.warned)
+    strict = check(px, strict=True)
+    assert expected in strict.failed and strict.diagnosis.startswith(expected + ":")
+
+
+def test_srgb_decoded_map_is_named_as_such(gl8, truth):
+    rep = check(srgb_decoded(gl8, truth)[0])
+    assert "sRGB" in rep.check("decode").message
+    assert rep.check("decode").value > 0.1  # median |n| off by more than the fail limit
+    assert "sRGB" not in check(scaled(gl8, truth)[0]).check("decode").message
+
+
+def test_rare_negative_z_warns_large_areas_fail(truth):
+    n = truth.copy()
+    n[0:8, 0:8, 2] = -0.1  # 64 of 16384 texels: 0.4%
+    rep = check(encode_normals(n))
+    assert rep.check("negative_z").status == "warn" and rep.passed
+    assert "negative_z" in check(encode_normals(n), strict=True).failed
+    n[0:40, 0:40, 2] = -0.1  # 10%
+    assert check(encode_normals(n)).check("negative_z").status == "fail"
 
 
 def test_green_flipped_names_the_convention_found(gl8):
@@ -183,22 +234,28 @@ def test_heatmap_marks_the_failing_texels(truth):
     assert img[20, 30].tolist() == [255, 0, 0]
 
 
-def test_dithered_map_needs_a_wider_length_tolerance():
+def test_dithered_map_warns_and_needs_a_wider_length_tolerance_when_strict():
     h, strength = height_map(128)
     from nmbake.heightmap import NormalOptions, height_to_normal
 
     px, _ = height_to_normal(h, options=NormalOptions(strength=strength, dither=True, bits=8,
                                                       edges="wrap"))
-    assert "unit_length" in check(px).failed
-    assert check(px, length_tolerance=2.0).passed
+    rep = check(px)
+    assert rep.passed and rep.warned == ["unit_length"]  # shaders renormalise
+    assert check(px, strict=True).failed == ["unit_length"]  # the old, strict limit
+    assert check(px, strict=True, length_tolerance=2.0).passed
 
 
 def test_bad_maps_never_raise():
     assert check(np.zeros((8, 8, 1), np.uint8)).failed == ["format"]
     f = np.full((8, 8, 3), 0.5, np.float32)
     f[..., 2] = 1.0
-    f[0, 0] = np.nan
-    assert "format" in check(f, bits=32).failed
+    f[3, 5] = np.nan
+    f[6, 1] = np.inf
+    rep = check(f, bits=32)
+    assert "format" in rep.failed
+    assert "2 texel(s)" in rep.check("format").message and "row 3, column 5" in rep.check(
+        "format").message
     assert "empty" in check(np.zeros((8, 8, 3), np.uint8)).failed
     rgba = np.zeros((8, 8, 4), np.uint8)
     assert "empty" in check(rgba).failed
@@ -280,12 +337,16 @@ def test_invalid_frames_fail(baked, mesh):
     assert "frames" in mesh_check(baked, mesh.replace(tangents=tan)).failed
 
 
-def test_overlapping_uvs_fail(baked, mesh):
+def test_overlapping_uvs_warn_and_fail_when_strict(baked, mesh):
+    # stacked UVs are a legitimate layout: reported as a warning, failed when asked
     tri = np.vstack([mesh.triangles, mesh.triangles[:20]])
-    rep = mesh_check(baked, mesh.replace(triangles=tri))
-    assert "uv_overlap" in rep.failed
-    assert mesh_check(baked, mesh.replace(triangles=tri), max_overlap=0.5).check(
-        "uv_overlap").passed
+    stacked = mesh.replace(triangles=tri)
+    rep = mesh_check(baked, stacked)
+    assert rep.passed and "uv_overlap" in rep.warned and rep.check("uv_overlap").value > 0
+    assert "uv_overlap" in mesh_check(baked, stacked, strict=True).failed
+    assert "uv_overlap" in mesh_check(baked, stacked, fail_overlap=0.0).failed
+    assert mesh_check(baked, stacked, max_overlap=0.5, strict=True).check(
+        "uv_overlap").status == "pass"
 
 
 def test_mesh_without_uvs_fails(baked, mesh):
@@ -369,7 +430,7 @@ def test_cli_chain_uses_the_chain_mesh_and_its_frames(tmp_path, baked, mesh):
     step = json.loads(res.output)["steps"][1]
     assert step["mesh"] == str(obj)
     names = {c["name"]: c for c in step["checks"]}
-    assert names["seams"]["passed"] and not names["frames"]["detail"]["computed"]
+    assert names["seams"]["status"] == "pass" and not names["frames"]["detail"]["computed"]
 
 
 def test_cli_half_float_exr_passes(tmp_path):

@@ -17,25 +17,37 @@ from nmbake.pipeline import Asset, Step
 from nmbake.validate import ValidateOptions  # noqa: E402  isort: skip
 
 DEFAULTS = ValidateOptions()
-# Thresholds offered as options, with their help; the defaults come from ValidateOptions.
+# Limits offered as options, with their help; the defaults come from ValidateOptions. max_*
+# are the strict limits (warn above, fail with --strict); fail_* fail in any mode.
 THRESHOLDS = {
-    "max_negative_z": "Largest share of texels with z <= 0.",
-    "low_z": "z below which a texel counts as nearly horizontal.",
-    "max_low_z": "Largest share of texels with z < --low-z.",
+    "max_decode": "Median ||n|-1| above which the map warns (a wrong decode is off 0.2-0.3).",
+    "fail_decode": "Median ||n|-1| above which the map fails.",
     "length_tolerance": "Allowed ||n|-1| (p99) in units of the depth's quantisation bound "
-                        "(2 for dithered maps).",
-    "max_truncation": "Largest truncation score (0 rounded, 1 truncated).",
+                        "(2 for dithered maps); above it: a warning.",
+    "max_truncation": "Truncation score (0 rounded, 1 truncated) above which: a warning.",
+    "max_negative_z": "Share of texels with z <= 0 above which: a warning.",
+    "fail_negative_z": "Share of texels with z <= 0 above which the map fails.",
+    "low_z": "z below which a texel counts as nearly horizontal.",
+    "max_low_z": "Share of texels with z < --low-z above which: a warning.",
+    "fail_low_z": "Share of texels with z < --low-z above which it fails (none: never).",
     "min_convention_confidence": "How sure the green-channel test must be to fail a map.",
-    "min_mean_z": "Smallest mean z (object/world-space maps average near 0).",
-    "max_empty": "Largest share of empty texels (alpha 0 or black).",
-    "max_flat": "Largest share of flat texels (none: reported only).",
-    "max_overlap": "Largest share of covered texels in overlapping UVs (stacked UVs: raise).",
-    "max_backfacing": "Largest share of texels whose shaded normal faces inwards.",
-    "max_seam_deg": "Largest mean angle (degrees) across smooth UV seams, beyond the map's "
-                    "own variation.",
-    "max_invalid_frames": "Largest share of vertices with invalid tangent frames.",
-    "max_wrong_handedness": "Largest share of triangles whose w disagrees with their UVs.",
-    "max_mirrored": "Largest share of texels on mirrored charts (none: counted only).",
+    "min_mean_z": "Smallest mean z of a tangent-space map (object space averages near 0).",
+    "max_empty": "Share of empty texels (alpha 0 or black) above which the map fails.",
+    "max_flat": "Share of flat texels above which the map fails (none: reported only).",
+    "max_overlap": "Share of covered texels in overlapping UVs above which: a warning.",
+    "fail_overlap": "Share of covered texels in overlapping UVs above which it fails "
+                    "(none: never; stacked UVs are legitimate).",
+    "max_backfacing": "Share of texels whose shaded normal faces inwards: warning above.",
+    "fail_backfacing": "Share of texels whose shaded normal faces inwards: failure above.",
+    "max_seam_deg": "Seam score (degrees, 0..180) above which: a warning.",
+    "fail_seam_deg": "Seam score (degrees, 0..180) above which the map fails.",
+    "max_invalid_frames": "Share of vertices with invalid tangent frames: warning above.",
+    "fail_invalid_frames": "Share of vertices with invalid tangent frames: failure above.",
+    "max_wrong_handedness": "Share of UV triangles whose w disagrees with their UVs: warning.",
+    "fail_wrong_handedness": "Share of UV triangles whose w disagrees: failure above.",
+    "max_mirrored": "Share of texels on mirrored charts above which it fails (none: counted).",
+    "max_mesh_disagree": "Object space: share of texels facing away from the mesh: warning.",
+    "fail_mesh_disagree": "Object space: share of texels facing away from the mesh: failure.",
 }
 
 
@@ -56,6 +68,8 @@ Examples:
   nmbake validate rock_n.png
   nmbake validate crate_n.png --mesh crate.glb --heatmap crate_fail.png
   nmbake --json validate n.png --convention directx
+  nmbake validate fresh_export_n.png --strict
+  nmbake validate world_n.png --space object --mesh crate.glb
   nmbake height2normal h.png -o n.png validate
 """,
 )
@@ -65,23 +79,32 @@ Examples:
 @click.option("--convention", type=click.Choice(["opengl", "directx"]), default=None,
               help="Green channel the map must be in (default: the chain's, else opengl).")
 @click.option("--signed", is_flag=True, help="Float maps: expect raw -1..1, not 0..1.")
+@click.option("--space", type=click.Choice(["tangent", "object"]), default=None,
+              help="The map's space (default: the chain's map's, else tangent).")
+@click.option("--strict", is_flag=True,
+              help="Fail on every warning (the strict limits, for fresh exports).")
 @click.option("--heatmap", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Write the per-texel failures as a picture (PNG, 8 bit).")
 @_threshold_options
 def validate_command(normalmap: Path | None, mesh_path: Path | None, convention: str | None,
-                     signed: bool, heatmap: Path | None, **thresholds: float | None) -> Step:
-    """Check a tangent-space normal map: blue tint, unit length, encoding, channel order, green
-    convention, object space, empty or flat; with a mesh also gutter, facing, seams, overlapping
-    UVs, mirrored charts and frames.
+                     signed: bool, space: str | None, strict: bool, heatmap: Path | None,
+                     **thresholds: float | None) -> Step:
+    """Check a normal map: decode, unit length, rounding, encoding, channel order, green
+    convention, tangent space, blue tint, empty or flat; with a mesh also gutter, facing,
+    seams, overlapping UVs, mirrored charts and frames. Object-space maps (--space object)
+    get the checks that apply to them, and with a mesh its normals.
 
-    NORMALMAP defaults to the map the previous command wrote. Exit 0 when every check passes,
-    1 when one fails, 3 when an input cannot be read.
+    What breaks rendering fails; what renderers absorb (lengths a few percent off, rare
+    z <= 0, truncation) and overlapping UVs warn (--strict: fail). NORMALMAP defaults to the
+    map the previous command wrote. Exit 0 when nothing fails, 1 when a check fails, 3 when
+    an input cannot be read.
     """
     given = {k: v for k, v in thresholds.items() if v is not None}
 
     def step(asset: Asset) -> Asset:
         return run_validate(asset, normalmap, mesh_path, convention=convention, signed=signed,
-                            heatmap_path=heatmap, thresholds=given)
+                            heatmap_path=heatmap, thresholds=given, space=space,
+                            strict=strict)
 
     return step
 
@@ -99,12 +122,18 @@ def _fmt(value: Any) -> str:
 def summary_lines(report: dict[str, Any]) -> list[str]:
     """The readable table of a validate report, one line per check."""
     lines = []
+    tags = {"pass": "ok  ", "warn": "WARN", "fail": "FAIL", "info": "--  "}
     for c in report["checks"]:
-        status = "ok  " if c["passed"] and c["judged"] else ("FAIL" if not c["passed"]
-                                                             else "--  ")
-        lines.append(f"  {status} {c['name']:<17} {_fmt(c['value']):>12}  "
-                     f"(limit {_fmt(c['threshold'])})  {c['message']}")
+        lines.append(f"  {tags[c['status']]} {c['name']:<17} {_fmt(c['value']):>12}  "
+                     f"(limit {_limit(c['limit'])})  {c['message']}")
     return lines
+
+
+def _limit(limit: Any) -> str:
+    if isinstance(limit, dict):
+        parts = [f"{k} {_fmt(v)}" for k, v in limit.items() if v is not None]
+        return ", ".join(parts) if parts else "-"
+    return _fmt(limit)
 
 
 def run_validate(
@@ -116,13 +145,16 @@ def run_validate(
     signed: bool,
     heatmap_path: Path | None,
     thresholds: dict[str, float],
+    space: str | None = None,
+    strict: bool = False,
 ) -> Asset:
     """Read (or take the chain's map and mesh), run the checks, report."""
     import numpy as np
 
     from nmbake.errors import InputError
     from nmbake.io.images import check_image_output, read_image, write_image
-    from nmbake.io.meshes import read_mesh
+    from nmbake.io.meshes import read_mesh, read_report
+    from nmbake.mesh import to_world
     from nmbake.validate import heatmap, validate_map
 
     t0 = time.perf_counter()
@@ -140,18 +172,20 @@ def run_validate(
         source = nm.path
         convention = convention or nm.convention
         signed = signed or nm.signed
+        space = space or nm.space
     else:
         raise InputError("validate: no normal map; give one (nmbake validate MAP.png) or put "
                          "a command that writes one before it")
-    mesh = None
-    mesh_source = None
+    mesh, mesh_source, read = None, None, None
     if mesh_path is not None:
         mesh = read_mesh(mesh_path)
-        mesh_source = mesh_path
+        mesh_source, read = mesh_path, read_report(mesh)
     elif asset.mesh is not None:
         mesh, mesh_source = asset.mesh, asset.mesh_path
+    if mesh is not None:
+        mesh = to_world(mesh)  # DESIGN.md: validate works in world space
     options = dataclasses.replace(ValidateOptions(), convention=convention, signed=signed,
-                                  **thresholds)
+                                  space=space or "tangent", strict=strict, **thresholds)
     result = validate_map(pixels, bits=bits, is_float=is_float, options=options, mesh=mesh)
     written = None
     if heatmap_path is not None:
@@ -159,14 +193,16 @@ def run_validate(
         write_image(heatmap_path, heatmap(result, pixels), inputs=inputs)
         written = heatmap_path
     body = result.to_dict()
-    report = {"step": "validate", "input": source, "mesh": mesh_source, **body,
+    report = {"step": "validate", "input": source, "mesh": mesh_source, "read": read, **body,
               "heatmap": written, "seconds": round(time.perf_counter() - t0, 4)}
     name = source if source is not None else "normal map"
     kind = f"{bits}-bit {'float' if is_float else 'integer'}"
     verdict = "pass" if result.passed else (f"FAIL ({', '.join(result.failed)}); most likely "
                                             f"{result.diagnosis}")
-    say(f"validate: {name} ({pixels.shape[1]} x {pixels.shape[0]}, {kind}, expected "
-        f"{body['convention_expected']}"
+    if result.passed and result.warned:
+        verdict = f"pass, with warnings ({', '.join(result.warned)})"
+    say(f"validate: {name} ({pixels.shape[1]} x {pixels.shape[0]}, {kind}, {options.space} "
+        f"space, expected {body['convention_expected']}" + (", strict" if strict else "")
         + (f", mesh {mesh_source}" if mesh is not None else "") + f"): {verdict}")
     for line in summary_lines(body):
         say(line)

@@ -1,0 +1,127 @@
+"""The green-channel test of :mod:`nmbake.validate`: the curl of a map's slope field.
+
+A map made from a height field stores the slopes ``p = -x/z = S dh/dcol`` and
+``q = y/z = S dh/drow`` (opengl); a gradient field has zero curl ``dp/drow - dq/dcol``. Read in
+the wrong convention (``q`` negated) the curl is ``2 S d2h/dcol drow``, large wherever the
+height varies along both axes; red and green swapped gives a Laplacian instead.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+CURL_TEXELS = 1 << 20
+"""Maps larger than this are sampled for the curl test in 128 x 128 tiles spread evenly."""
+
+
+def _sobel(f: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """d/dcol and d/drow (unit gain, smoothed across), on the interior (..., H-2, W-2)."""
+    dc = f[..., :, 2:] - f[..., :, :-2]
+    dr = f[..., 2:, :] - f[..., :-2, :]
+    dcol = (dc[..., :-2, :] + 2 * dc[..., 1:-1, :] + dc[..., 2:, :]) * np.float32(1 / 8)
+    drow = (dr[..., :-2] + 2 * dr[..., 1:-1] + dr[..., 2:]) * np.float32(1 / 8)
+    return dcol, drow
+
+
+def _erode(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Interior (..., H-2, W-2) texels whose 3 x 3 neighbourhood is all True."""
+    m = mask[..., :-2, :-2] & mask[..., :-2, 1:-1] & mask[..., :-2, 2:]
+    m &= mask[..., 1:-1, :-2] & mask[..., 1:-1, 1:-1] & mask[..., 1:-1, 2:]
+    m &= mask[..., 2:, :-2] & mask[..., 2:, 1:-1] & mask[..., 2:, 2:]
+    return m
+
+
+def curl_tiles(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, tile: int = 128,
+               budget: int = CURL_TEXELS) -> tuple[npt.NDArray[np.float32],
+                                                   npt.NDArray[np.bool_]]:
+    """The whole map as one tile, or up to ``budget`` texels of evenly spread tiles."""
+    H, W = valid.shape
+    if H * W <= budget or H < tile + 2 or W < tile + 2:
+        return n[None], valid[None]
+    count = max(1, budget // (tile + 2) ** 2)
+    side = max(1, int(math.sqrt(count)))
+    r0 = np.linspace(0, H - tile - 2, side).astype(np.intp)
+    c0 = np.linspace(0, W - tile - 2, side).astype(np.intp)
+    nt = np.stack([n[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
+    vt = np.stack([valid[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
+    return nt, vt
+
+
+def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
+                noise: float) -> dict[str, Any]:
+    """How far the slope field of ``n`` is from a gradient, for four channel readings.
+
+    The derivatives are Sobel-like with the smoothing crossed, so that a field made with any
+    separable kernel has exactly zero curl. Scores are medians of ``|curl|`` over texels
+    where any reading shows structure above ``noise``.
+
+    Returns
+    -------
+    dict
+        ``scores`` per reading (``opengl``, ``directx``, ``swapped_opengl``,
+        ``swapped_directx``) and ``texels`` (how many texels were used).
+    """
+    x, y, z = n[..., 0], n[..., 1], n[..., 2]
+    ok = valid & (z > 0.2)
+    inv = np.where(ok, 1.0 / np.where(ok, z, 1), 0).astype(np.float32)
+    p, q = -x * inv, y * inv
+    ps, qs = -y * inv, x * inv  # red and green swapped
+    inner = _erode(ok)
+    out: dict[str, Any] = {"texels": 0, "scores": {}}
+    if inner.size == 0 or not inner.any():
+        return out
+    curls = {}
+    for name, (a, b) in {"": (p, q), "swapped_": (ps, qs)}.items():
+        _, da_drow = _sobel(a)
+        db_dcol, _ = _sobel(b)
+        curls[name + "opengl"] = np.abs(da_drow - db_dcol)[inner]
+        curls[name + "directx"] = np.abs(da_drow + db_dcol)[inner]
+    biggest = np.maximum.reduce(list(curls.values()))
+    use = biggest > 3 * noise
+    count = int(use.sum())
+    out["texels"] = count
+    if count:
+        out["scores"] = {k: float(np.median(v[use])) for k, v in curls.items()}
+    return out
+
+
+def find_convention(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, bits: int,
+                    is_float: bool, expected: str, min_confidence: float,
+                    swapped: bool) -> dict[str, Any]:
+    """The convention the map is in, from the better of its readings.
+
+    ``n`` is decoded in the ``expected`` convention, so the reading called ``opengl`` is "as
+    expected". Confidence is ``1 - best / worst``; below ``min_confidence`` the answer is
+    ``undetermined``. ``swapped`` (z not in blue) rules out the red/green swap reading.
+
+    Returns
+    -------
+    dict
+        ``found``, ``confidence``, ``rg_swapped``, ``texels`` and ``scores``.
+    """
+    nfull = np.where(valid[..., None], n, 0)
+    noise = 2.0 / (2**bits - 1) if not is_float else 2e-4
+    curl = curl_scores(*curl_tiles(nfull, valid), noise=noise)
+    scores = curl["scores"]
+    out: dict[str, Any] = {"found": "undetermined", "confidence": 0.0, "rg_swapped": False,
+                           "texels": curl["texels"], "scores": scores}
+    min_texels = max(64, int(0.001 * min(int(valid.sum()), CURL_TEXELS)))
+    if curl["texels"] < min_texels or not scores:
+        return out
+    pair = (scores["opengl"], scores["directx"])
+    if min(scores["swapped_opengl"], scores["swapped_directx"]) < 0.25 * min(pair) and \
+            not swapped:
+        out["rg_swapped"] = True
+        pair = (scores["swapped_opengl"], scores["swapped_directx"])
+    best, worst = min(pair), max(pair)
+    confidence = 1.0 - best / worst if worst > 0 else 0.0
+    out["confidence"] = confidence
+    if confidence >= min_confidence:
+        as_expected = pair[0] <= pair[1]
+        out["found"] = expected if as_expected else (
+            "directx" if expected == "opengl" else "opengl")
+    return out
