@@ -8,12 +8,15 @@ click). A step given no explicit input takes what the asset already holds.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from nmbake.errors import InputError, NmbakeError, OutputError, StepError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from nmbake.mesh import Mesh
@@ -62,12 +65,15 @@ class Asset:
         The most recent normal map produced or read.
     reports : tuple of dict
         One report per step that ran, in order; each has at least ``"step"``.
+    written : tuple of Path
+        The files the steps that ran wrote (as :attr:`ChainStep.writes` names them).
     """
 
     mesh: Mesh | None = None
     mesh_path: Path | None = None
     normal_map: NormalMap | None = None
     reports: tuple[dict[str, Any], ...] = ()
+    written: tuple[Path, ...] = ()
 
     def replace(self, **changes: Any) -> Asset:
         """A copy with ``changes`` applied."""
@@ -86,18 +92,119 @@ class Asset:
 Step = Callable[[Asset], Asset]
 """A command's work: takes the chain's state, returns the next state."""
 
+KINDS = {"mesh": "mesh", "map": "normal map"}
+"""What a step can need from the chain or give to it, and how a message names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainStep:
+    """A :data:`Step` that says what it needs, what it makes and which files it touches.
+
+    :func:`run_chain` checks a chain of these as a whole before the first step runs, so a
+    chain that cannot finish writes nothing. ``needs`` and ``makes`` hold :data:`KINDS`;
+    ``hints`` says per needed kind how to give it on the command line.
+    """
+
+    run: Step
+    name: str
+    needs: frozenset[str] = frozenset()
+    makes: frozenset[str] = frozenset()
+    reads: tuple[Path, ...] = ()
+    writes: tuple[Path, ...] = ()
+    hints: tuple[tuple[str, str], ...] = ()
+
+    def __call__(self, asset: Asset) -> Asset:
+        return self.run(asset)
+
+
+class ChainError(NmbakeError):
+    """A chain stopped at one step: which, why (``cause``), and what ran before it.
+
+    ``asset`` holds the reports of the steps that ran and the files they wrote. The exit
+    code and the message are the cause's.
+    """
+
+    def __init__(self, cause: NmbakeError, *, step: str, index: int, asset: Asset) -> None:
+        super().__init__(str(cause))
+        self.cause, self.step, self.index, self.asset = cause, step, index, asset
+        self.exit_code = cause.exit_code
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``error`` object of a JSON report."""
+        return {"step": self.step, "index": self.index, "message": str(self),
+                "exit_code": self.exit_code}
+
+
+def step_name(step: Step) -> str:
+    """A step's command name (``"step"`` for a plain callable without one)."""
+    return str(getattr(step, "name", None) or getattr(step, "__name__", "step"))
+
+
+def _refusal(step: Step, index: int, error: NmbakeError) -> ChainError:
+    return ChainError(error, step=step_name(step), index=index, asset=Asset())
+
+
+def check_chain(steps: list[Step], asset: Asset | None = None) -> None:
+    """Raise :class:`ChainError` if some step of ``steps`` cannot run; run nothing.
+
+    A step needs a kind that no step before it makes (and ``asset`` does not hold), reads a
+    file that neither exists nor is written by a step before it, names a folder where a file
+    belongs, or writes into a folder that does not exist.
+    """
+    start = asset or Asset()
+    have = {k for k, v in (("mesh", start.mesh), ("map", start.normal_map)) if v is not None}
+    made: set[str] = set()  # the files earlier steps write
+    for i, step in enumerate(steps):
+        name = step_name(step)
+        for path in getattr(step, "reads", ()):
+            if Path(path).is_dir():
+                raise _refusal(step, i, InputError(
+                    f"{path}: is a folder, not a file; give the file {name} should read"))
+            if not Path(path).exists() and os.path.abspath(path) not in made:
+                raise _refusal(step, i, InputError(f"{path}: no such file; check the path"))
+        for path in getattr(step, "writes", ()):
+            out = Path(path)
+            if out.is_dir():
+                raise _refusal(step, i, OutputError(
+                    f"{out}: is a folder; give a file name for {name}'s output"))
+            if not out.parent.is_dir():
+                raise _refusal(step, i, OutputError(
+                    f"{out}: folder {out.parent} does not exist; create it first"))
+        made |= {os.path.abspath(p) for p in getattr(step, "writes", ())}
+        hints = dict(getattr(step, "hints", ()))
+        for kind in sorted(getattr(step, "needs", ())):
+            if kind not in have:
+                what = KINDS.get(kind, kind)
+                give = f"give one ({hints[kind]}) or " if kind in hints else ""
+                raise _refusal(step, i, InputError(
+                    f"{name}: no {what} to work on; {give}put a command that makes one before "
+                    f"it (nothing was run)"))
+        have |= set(getattr(step, "makes", ()))
+
 
 def run_chain(steps: list[Step], asset: Asset | None = None) -> Asset:
-    """Run ``steps`` in order, each on the asset the one before returned.
+    """Check ``steps`` (:func:`check_chain`), then run them in order, each on the asset the one
+    before returned; a step's error comes back as a :class:`ChainError` saying which step.
 
     >>> def tag(a):
     ...     return a.with_report({"step": "tag"})
     >>> [r["step"] for r in run_chain([tag, tag]).reports]
     ['tag', 'tag']
     """
+    check_chain(steps, asset)
     asset = Asset() if asset is None else asset
-    for step in steps:
-        asset = step(asset)
+    for i, step in enumerate(steps):
+        try:
+            after = step(asset)
+        except ChainError:
+            raise
+        except NmbakeError as exc:
+            raise ChainError(exc, step=step_name(step), index=i, asset=asset) from exc
+        except MemoryError:
+            raise ChainError(StepError("out of memory; try a smaller input"),
+                             step=step_name(step), index=i, asset=asset) from None
+        made = tuple(Path(p) for p in getattr(step, "writes", ()) if Path(p).is_file())
+        asset = after.replace(written=(*after.written, *made)) if made else after
     return asset
 
 

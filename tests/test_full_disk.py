@@ -24,6 +24,7 @@ from nmbake.io.meshes import write_mesh
 from nmbake.mesh import make_mesh
 
 LIMIT = 500 * 1024
+FORMATS = [(".png", "16"), (".tif", "16"), (".exr", "32"), (".tga", "8")]
 
 
 def run_limited(*args: object, limit: int = LIMIT, cwd: Path | None = None
@@ -64,8 +65,7 @@ def big_mesh(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_mesh(folder / "s.glb", make_mesh(p, t, normals=n, uvs=uv))
 
 
-@pytest.mark.parametrize("ext, bits", [(".png", "16"), (".tif", "16"), (".exr", "32"),
-                                       (".tga", "8")])
+@pytest.mark.parametrize("ext, bits", FORMATS)
 def test_image_writers_under_a_size_limit(tmp_path, noise_height, ext, bits):
     out = tmp_path / f"n{ext}"
     res = run_limited("height2normal", noise_height, "-o", out, "--bits", bits,
@@ -73,12 +73,15 @@ def test_image_writers_under_a_size_limit(tmp_path, noise_height, ext, bits):
     assert_failed_cleanly(res, out, set())
 
 
-def test_image_writer_within_the_limit_still_writes(tmp_path, noise_height):
-    # the same command with room to spare succeeds (the limit is what fails the others)
-    out = tmp_path / "n.png"
-    res = run_limited("height2normal", noise_height, "-o", out, limit=64 * 1024 * 1024)
+@pytest.mark.parametrize("ext, bits", FORMATS)
+def test_image_writers_within_the_limit_still_write(tmp_path, noise_height, ext, bits):
+    # the same command with room to spare succeeds: the limit is what fails the others, not
+    # an error a writer reports for a good file (libtiff's empty Exif block did)
+    out = tmp_path / f"n{ext}"
+    res = run_limited("height2normal", noise_height, "-o", out, "--bits", bits,
+                      "--strength", "50", limit=64 * 1024 * 1024)
     assert res.returncode == 0, res.stderr
-    assert out.stat().st_size > LIMIT
+    assert out.stat().st_size > LIMIT and res.stderr == ""
 
 
 @pytest.mark.parametrize("command, ext", [("tangents", ".glb"), ("tangents", ".gltf"),

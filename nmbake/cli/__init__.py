@@ -23,7 +23,6 @@ from typing import Any
 import click
 
 from nmbake import __version__
-from nmbake.errors import NmbakeError
 
 EXIT_OK, EXIT_VALIDATION, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 
@@ -85,6 +84,65 @@ def say(message: str) -> None:
         click.echo(message)
 
 
+@dataclasses.dataclass(frozen=True)
+class StepIO:
+    """What a command takes from the chain, gives to it, and which of its parameters name files.
+
+    ``needs`` maps a kind (``"mesh"``, ``"map"``) to the parameter that gives it instead of the
+    chain (None: only the chain can). ``only_if`` makes a need or a make depend on a parameter
+    being set (``preview --chain-mesh`` needs a mesh; ``height2normal --mesh`` makes one).
+    """
+
+    needs: tuple[tuple[str, str | None], ...] = ()
+    makes: tuple[str, ...] = ()
+    only_if: tuple[tuple[str, str], ...] = ()
+    reads: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+    hints: tuple[tuple[str, str], ...] = ()
+
+    def step(self, run: Any, name: str, params: dict[str, Any]) -> Any:
+        """``run`` as a :class:`~nmbake.pipeline.ChainStep` for these ``params``."""
+        from pathlib import Path
+
+        from nmbake.pipeline import ChainStep
+
+        cond = dict(self.only_if)
+
+        def holds(kind: str) -> bool:
+            return kind not in cond or bool(params.get(cond[kind]))
+
+        def files(names: tuple[str, ...]) -> tuple[Path, ...]:
+            return tuple(Path(params[n]) for n in names
+                         if params.get(n) is not None and str(params[n]) != "-")
+
+        needs = frozenset(k for k, arg in self.needs
+                          if holds(k) and (arg is None or params.get(arg) is None))
+        return ChainStep(run=run, name=name, needs=needs,
+                         makes=frozenset(k for k in self.makes if holds(k)),
+                         reads=files(self.reads), writes=files(self.writes), hints=self.hints)
+
+
+CHAIN_IO: dict[str, StepIO] = {
+    "unwrap": StepIO(needs=(("mesh", "mesh"),), makes=("mesh",), reads=("mesh",),
+                     writes=("output",), hints=(("mesh", "nmbake unwrap MESH"),)),
+    "tangents": StepIO(needs=(("mesh", "mesh"),), makes=("mesh",), reads=("mesh",),
+                       writes=("output",), hints=(("mesh", "nmbake tangents MESH"),)),
+    "height2normal": StepIO(makes=("map", "mesh"), only_if=(("mesh", "mesh_path"),),
+                            reads=("height", "mesh_path"), writes=("output",)),
+    "bake": StepIO(needs=(("mesh", "low_path"),), makes=("map", "mesh"),
+                   reads=("high_path", "low_path", "cage_path"),
+                   writes=("output", "miss_mask"), hints=(("mesh", "--low LOW"),)),
+    "validate": StepIO(needs=(("map", "normalmap"),), reads=("normalmap", "mesh_path"),
+                       writes=("heatmap",), hints=(("map", "nmbake validate MAP.png"),)),
+    "preview": StepIO(needs=(("map", "normalmap"), ("mesh", None)),
+                      only_if=(("mesh", "chain_mesh"),),
+                      reads=("normalmap", "albedo", "mesh_path"), writes=("output",),
+                      hints=(("map", "nmbake preview MAP.png -o OUT.png"),)),
+}
+"""Each command's :class:`StepIO` (a command may set its own as ``command.chain_io``); the
+chain is checked with these before its first step runs."""
+
+
 class ChainCommand(click.Command):
     """A chained subcommand whose options may follow its arguments.
 
@@ -124,6 +182,14 @@ class ChainCommand(click.Command):
         ctx.args = [*ctx.args, *args[cut:]]
         return ctx.args
 
+    def invoke(self, ctx: click.Context) -> Any:
+        """The command's step, told what it needs and makes (see :data:`CHAIN_IO`)."""
+        run = super().invoke(ctx)
+        io = getattr(self, "chain_io", None) or CHAIN_IO.get(self.name or "")
+        if io is None or not callable(run):
+            return run
+        return io.step(run, self.name or "step", ctx.params)
+
 
 COMMAND_MODULES = {
     "bake": "nmbake.cli.bake",
@@ -150,7 +216,21 @@ class ChainGroup(click.Group):
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands and cmd_name in COMMAND_MODULES:
             importlib.import_module(COMMAND_MODULES[cmd_name])
-        return super().get_command(ctx, cmd_name)
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is not None:
+            _files_checked_by_the_chain(cmd)
+        return cmd
+
+
+def _files_checked_by_the_chain(cmd: click.Command) -> None:
+    """Let file parameters take folders, which the chain's check refuses in one line, exit 3.
+
+    ``click.Path(dir_okay=False)`` answers a folder with exit 2 and a usage block, where a
+    missing file gets one line and exit 3.
+    """
+    for param in cmd.params:
+        if isinstance(param.type, click.Path) and param.type.file_okay:
+            param.type.dir_okay = True
 
 
 EPILOG = """\b
@@ -183,25 +263,33 @@ def cli(ctx: click.Context, as_json: bool, quiet: bool, debug: bool) -> None:
 @cli.result_callback()
 @click.pass_context
 def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
-    from nmbake.pipeline import jsonable, run_chain
+    from nmbake.pipeline import ChainError, run_chain
 
     s = settings()
-    asset = None
     try:
         asset = run_chain(list(steps))
-    except NmbakeError as exc:
+    except ChainError as exc:
         if s.debug:
-            traceback.print_exc()
+            traceback.print_exception(exc.cause)
         click.echo(f"nmbake: error: {exc}", err=True)
+        if s.json:
+            print_report(exc.asset, error=exc.to_dict())
         ctx.exit(exc.exit_code)
-    except MemoryError:
-        click.echo("nmbake: error: out of memory; try a smaller input", err=True)
-        ctx.exit(EXIT_FAILED)
     if s.json:
-        click.echo(json.dumps({"version": __version__, "steps": jsonable(list(asset.reports))},
-                              indent=2))
+        print_report(asset)
     if asset.failed_validation:
         ctx.exit(EXIT_VALIDATION)
+
+
+def print_report(asset: Any, *, error: dict[str, Any] | None = None) -> None:
+    """The ``--json`` report: every step's report, the files written and any ``error``."""
+    from nmbake.pipeline import jsonable
+
+    report: dict[str, Any] = {"version": __version__, "steps": jsonable(list(asset.reports)),
+                              "written": jsonable(list(asset.written))}
+    if error is not None:
+        report["error"] = error
+    click.echo(json.dumps(report, indent=2))
 
 
 class Stopped(BaseException):

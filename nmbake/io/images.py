@@ -246,6 +246,9 @@ def write_image(
             spec.attribute("png:filter", PNG_FILTER_UP)
     elif ext in (".tif", ".tiff"):
         spec.attribute("compression", "zip" if compression is None or compression > 0 else "none")
+        # No Exif block: a map has no camera data, and libtiff reports writing an empty one as
+        # an error at close, which would hide a real one (a full disk).
+        spec.attribute("tiff:write_exif", 0)
     elif ext == ".exr":
         spec.attribute("compression", "zip" if compression is None or compression > 0 else "none")
     for key, value in (attributes or {}).items():
