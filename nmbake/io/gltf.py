@@ -17,14 +17,23 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError
+from nmbake.io.gltf_files import (
+    CHUNK_BIN,
+    CHUNK_JSON,
+    GLB_MAGIC,
+    glb_chunks,
+    local_file,
+    non_negative,
+    read_buffer,
+)
 from nmbake.mesh import Mesh, make_mesh, smooth_normals
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32,
               5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_GLB_MAGIC = 0x46546C67
-_CHUNK_JSON = 0x4E4F534A
-_CHUNK_BIN = 0x004E4942
+_MAX_ZERO_ACCESSOR = 1 << 24
+# An accessor without data is zeros: a count this large is a memory bomb, not a mesh.
+
 
 class _Gltf:
     """The parsed document, its binary buffers and where each triangle primitive sits."""
@@ -45,16 +54,28 @@ class _Gltf:
                              "read; re-export without sparse accessors")
         dtype = np.dtype(_COMPONENT[acc["componentType"]]).newbyteorder("<")
         width = _WIDTH[acc["type"]]
-        count = int(acc["count"])
+        count = non_negative(acc.get("count"), f"accessor {index} count", self.path)
         if "bufferView" not in acc:
+            if count > _MAX_ZERO_ACCESSOR:
+                raise InputError(f"{self.path}: accessor {index} has no data but claims {count} "
+                                 "elements; the file is corrupt")
             out = np.zeros((count, width), dtype=dtype)
         else:
-            view = self.doc["bufferViews"][acc["bufferView"]]
+            views = self.doc["bufferViews"]
+            vi = non_negative(acc["bufferView"], f"accessor {index} bufferView", self.path)
+            if vi >= len(views):
+                raise InputError(f"{self.path}: accessor {index} names bufferView {vi} of "
+                                 f"{len(views)}; the file is corrupt")
+            view = views[vi]
             buf = self.buffers[view["buffer"]]
-            start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-            stride = int(view.get("byteStride", 0)) or dtype.itemsize * width
+            first = int(view.get("byteOffset", 0))
+            start = first + non_negative(acc.get("byteOffset", 0),
+                                         f"accessor {index} byteOffset", self.path)
+            stride = non_negative(view.get("byteStride", 0), f"bufferView {vi} byteStride",
+                                  self.path)
+            stride = stride or dtype.itemsize * width
             need = start + stride * (count - 1) + dtype.itemsize * width if count else start
-            if need > len(buf) or need > int(view.get("byteOffset", 0)) + view["byteLength"]:
+            if need > len(buf) or need > first + int(view["byteLength"]):
                 raise InputError(f"{self.path}: accessor {index} reads past the end of its "
                                  "buffer; the file is truncated or corrupt")
             out = np.ndarray((count, width), dtype=dtype, buffer=buf, offset=start,
@@ -69,51 +90,26 @@ class _Gltf:
 
 def _load_gltf(p: Path) -> _Gltf:
     data = p.read_bytes()
-    buffers: list[bytes | memoryview] = []
+    bin_chunk: bytes | memoryview | None = None
     if p.suffix.lower() == ".glb" or data[:4] == b"glTF":
-        if len(data) < 20:
-            raise InputError(f"{p}: too short for a GLB file; the file is truncated")
-        magic, version, length = struct.unpack_from("<III", data, 0)
-        if magic != _GLB_MAGIC:
-            raise InputError(f"{p}: not a GLB file (bad magic); check the file")
-        if version != 2:
-            raise InputError(f"{p}: glTF version {version}; nmbake reads glTF 2.0")
-        off = 12
-        doc = None
-        bin_chunk: bytes | memoryview = b""
-        view = memoryview(data)  # chunks without copying them
-        while off + 8 <= min(length, len(data)):
-            clen, ctype = struct.unpack_from("<II", data, off)
-            chunk = view[off + 8:off + 8 + clen]
-            if len(chunk) < clen:
-                raise InputError(f"{p}: GLB chunk runs past the end; the file is truncated")
-            if ctype == _CHUNK_JSON:
-                doc = json.loads(bytes(chunk).decode("utf-8"))
-            elif ctype == _CHUNK_BIN:
-                bin_chunk = chunk
-            off += 8 + clen
-        if doc is None:
-            raise InputError(f"{p}: GLB file without a JSON chunk; the file is corrupt")
+        doc, bin_chunk = glb_chunks(p, data)
     else:
         doc = json.loads(data.decode("utf-8"))
-        bin_chunk = b""
     if not isinstance(doc, dict) or "asset" not in doc:
         raise InputError(f"{p}: not a glTF document (no 'asset'); check the file")
-    for i, b in enumerate(doc.get("buffers", [])):
-        uri = b.get("uri")
-        if uri is None:
-            buffers.append(bin_chunk)
-        elif uri.startswith("data:"):
-            buffers.append(base64.b64decode(uri.split(",", 1)[1]))
-        else:
-            from urllib.parse import unquote
-
-            bp = p.parent / unquote(uri)
-            if not bp.exists():
-                raise InputError(f"{p}: buffer {i} file {bp} is missing; keep the .bin beside "
-                                 "the .gltf")
-            buffers.append(bp.read_bytes())
-    return _Gltf(doc, buffers, p)
+    for i, img in enumerate(doc.get("images", [])):
+        uri = img.get("uri")
+        if uri is not None and not (isinstance(uri, str) and uri.startswith("data:")):
+            local_file(p, uri, f"image {i}")  # checked, never read here
+    bufs = [read_buffer(p, i, b, bin_chunk) for i, b in enumerate(doc.get("buffers", []))]
+    for i, view in enumerate(doc.get("bufferViews", [])):
+        b = non_negative(view.get("buffer"), f"bufferView {i} buffer", p)
+        off = non_negative(view.get("byteOffset", 0), f"bufferView {i} byteOffset", p)
+        length = non_negative(view.get("byteLength"), f"bufferView {i} byteLength", p)
+        if b >= len(bufs) or off + length > int(doc["buffers"][b]["byteLength"]):
+            raise InputError(f"{p}: bufferView {i} lies outside its buffer; the file is "
+                             "corrupt")
+    return _Gltf(doc, bufs, p)
 
 
 def _floats(a: npt.NDArray[Any]) -> npt.NDArray[np.floating[Any]]:
@@ -127,78 +123,115 @@ def _cat(arrays: list[npt.NDArray[Any]]) -> npt.NDArray[Any]:
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
+_Arrays = tuple[Any, Any, Any, Any, Any]
+
+
+def _primitive(g: _Gltf, name: str, mi: int, pi: int, prim: dict[str, Any]) -> _Arrays | None:
+    """(positions, triangles, normals or None, uvs, tangents) of a triangle primitive; None
+    for points and lines."""
+    where = f"{name}: mesh {mi} primitive {pi}"
+    mode = prim.get("mode", 4)
+    if mode != 4:
+        if mode in (0, 1, 2, 3):
+            return None
+        raise InputError(f"{where} uses triangle strips or fans (mode {mode}); re-export as "
+                         "plain triangles")
+    attrs = prim.get("attributes", {})
+    if "POSITION" not in attrs:
+        raise InputError(f"{where} has no POSITION")
+    # Views of the file where make_mesh copies anyway (it checks and converts them).
+    pos = _floats(g.accessor(attrs["POSITION"], copy=False))
+    nv = len(pos)
+    if "indices" in prim:
+        idx = g.accessor(prim["indices"], normalize=False, copy=False).reshape(-1)
+    else:
+        idx = np.arange(nv, dtype=np.int64)
+    if len(idx) % 3:
+        raise InputError(f"{where} has {len(idx)} indices, not a multiple of 3; the file is "
+                         "corrupt")
+    if idx.dtype.kind != "u":
+        raise InputError(f"{where} has indices of type {idx.dtype}; glTF indices are unsigned "
+                         "integers, the file is corrupt")
+    if len(idx) and (idx >= nv).any():
+        raise InputError(f"{where} has indices beyond its {nv} vertices; the file is corrupt")
+    nrm = _floats(g.accessor(attrs["NORMAL"], copy=False)) if "NORMAL" in attrs else None
+    if nrm is not None and nrm.shape != (nv, 3):
+        raise InputError(f"{where} has {len(nrm)} normals for {nv} vertices; re-export the file")
+    uv = None
+    if "TEXCOORD_0" in attrs:
+        uv = _floats(g.accessor(attrs["TEXCOORD_0"]))[:, :2]
+        if uv.shape != (nv, 2):
+            raise InputError(f"{where} has {len(uv)} uvs for {nv} vertices; re-export the file")
+        uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
+    tan = None
+    if "TANGENT" in attrs:
+        # Stored as nmbake (and Blender) write them: T and w for v up.
+        tan = _floats(g.accessor(attrs["TANGENT"], copy=False))
+        if tan.shape != (nv, 4):
+            raise InputError(f"{where} has TANGENT of shape {tan.shape} for {nv} vertices; "
+                             "re-export the file")
+    return pos, idx.reshape(-1, 3), nrm, uv, tan
+
+
 def read_gltf(p: Path) -> Mesh:
+    """Every triangle primitive of a glTF/GLB as one part, in its mesh's own space, named by
+    its mesh; ``instances`` say where the scene's nodes place them."""
+    try:
+        return _read_gltf(p)
+    except (AttributeError, TypeError, KeyError, IndexError, ValueError, OverflowError,
+            RecursionError) as exc:
+        # a document of the wrong shape (a list where an object belongs, and so on)
+        raise InputError(f"{p}: the glTF document is malformed ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0][:120] if str(exc) else 'corrupt'}); "
+                         "re-export it or check it with the Khronos glTF validator") from None
+
+
+def _read_gltf(p: Path) -> Mesh:
+    from nmbake.io.gltf_scene import instance_labels, part_labels, scene_instances
+
     g = _load_gltf(p)
     name = str(p)
-    positions, normals, uvs, tris, parts = [], [], [], [], []
-    tangents: list[npt.NDArray[np.float64] | None] = []
-    generated = False
+    found: list[tuple[int, int, _Arrays]] = []
     any_lines = False
     for mi, mesh in enumerate(g.doc.get("meshes", [])):
         for pi, prim in enumerate(mesh.get("primitives", [])):
-            mode = prim.get("mode", 4)
-            if mode != 4:
-                if mode in (0, 1, 2, 3):
-                    any_lines = True
-                    continue
-                raise InputError(f"{name}: mesh {mi} primitive {pi} uses triangle strips or "
-                                 f"fans (mode {mode}); re-export as plain triangles")
-            attrs = prim.get("attributes", {})
-            if "POSITION" not in attrs:
-                raise InputError(f"{name}: mesh {mi} primitive {pi} has no POSITION")
-            # Views of the file where make_mesh copies anyway (it checks and converts them).
-            pos = _floats(g.accessor(attrs["POSITION"], copy=False))
-            nv = len(pos)
-            if "indices" in prim:
-                idx = g.accessor(prim["indices"], normalize=False, copy=False).reshape(-1)
-            else:
-                idx = np.arange(nv, dtype=np.int64)
-            if len(idx) % 3:
-                raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(idx)} indices, "
-                                 "not a multiple of 3; the file is corrupt")
-            if len(idx) == 0:
-                continue
-            if (idx >= nv).any():
-                raise InputError(f"{name}: mesh {mi} primitive {pi} has indices beyond its "
-                                 f"{nv} vertices; the file is corrupt")
-            tri = idx.reshape(-1, 3)
-            nrm = _floats(g.accessor(attrs["NORMAL"], copy=False)) if "NORMAL" in attrs else None
-            if nrm is not None and len(nrm) != nv:
-                raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(nrm)} normals for "
-                                 f"{nv} vertices; re-export the file")
-            if nrm is None:
-                generated = True
-                nrm = smooth_normals(pos, tri).astype(np.float64)
-            uv = None
-            if "TEXCOORD_0" in attrs:
-                uv = _floats(g.accessor(attrs["TEXCOORD_0"]))[:, :2]
-                if len(uv) != nv:
-                    raise InputError(f"{name}: mesh {mi} primitive {pi} has {len(uv)} uvs for "
-                                     f"{nv} vertices; re-export the file")
-                uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
-            tan = None
-            if "TANGENT" in attrs:
-                # Stored as nmbake (and Blender) write them: T and w for v up.
-                tan = _floats(g.accessor(attrs["TANGENT"], copy=False))
-                if tan.shape != (nv, 4):
-                    raise InputError(f"{name}: mesh {mi} primitive {pi} has TANGENT of shape "
-                                     f"{tan.shape} for {nv} vertices; re-export the file")
-            positions.append(pos)
-            normals.append(nrm)
-            uvs.append(uv)
-            tangents.append(tan)
-            offset = sum(n for n, _ in parts)
-            tris.append(tri.astype(np.int64) + offset if offset else tri)
-            parts.append((nv, len(tri)))
-            g.prims.append((mi, pi, nv))
-    if not parts:
+            arrays = _primitive(g, name, mi, pi, prim)
+            any_lines = any_lines or arrays is None
+            if arrays is not None and len(arrays[1]):
+                found.append((mi, pi, arrays))
+    if not found:
         what = "only points or lines" if any_lines else "no faces"
         raise InputError(f"{name}: the mesh has {what}; nmbake needs triangles, "
                          "export the surface")
-    all_uv = None if any(u is None for u in uvs) else _cat(uvs)
-    all_tan = None if any(t is None for t in tangents) else _cat(tangents)
-    mesh = make_mesh(_cat(positions), _cat(tris), normals=_cat(normals), uvs=all_uv,
-                     tangents=all_tan, name=name, parts=tuple(parts), source=g)
+    generated = any(a[2] is None for _, _, a in found)
+    offsets = np.cumsum([0] + [len(a[0]) for _, _, a in found])
+    tris = [a[1].astype(np.int64) + o if o else a[1] for (_, _, a), o in zip(found, offsets,
+                                                                          strict=False)]
+    normals = [smooth_normals(a[0], a[1]) if a[2] is None else a[2] for _, _, a in found]
+    uvs = [a[3] for _, _, a in found]
+    tangents = [a[4] for _, _, a in found]
+    g.prims.extend((mi, pi, len(a[0])) for mi, pi, a in found)
+    prims = [(mi, pi) for mi, pi, _ in found]
+    labels = part_labels(g.doc, prims)
+    rows = scene_instances(g.doc, name, {mp: k for k, mp in enumerate(prims)})
+    names = instance_labels(g.doc, rows, labels)
+    mats = g.doc.get("materials", [])
+
+    def material(mi: int, pi: int) -> str | None:
+        k = g.doc["meshes"][mi]["primitives"][pi].get("material")
+        if not isinstance(k, int) or not 0 <= k < len(mats):
+            return None
+        return str(mats[k].get("name") or f"material{k}")
+
+    materials = tuple(material(mi, pi) for mi, pi in prims)
+    mesh = make_mesh(
+        _cat([a[0] for _, _, a in found]), _cat(tris), normals=_cat(normals),
+        uvs=None if any(u is None for u in uvs) else _cat(uvs),
+        tangents=None if any(t is None for t in tangents) else _cat(tangents),
+        name=name, parts=tuple((len(a[0]), len(a[1])) for _, _, a in found), source=g,
+        part_names=tuple(labels),
+        part_materials=materials if any(m is not None for m in materials) else (),
+        instances=tuple((part, m, n) for (part, m, _), n in zip(rows, names, strict=True)))
     return mesh.replace(normals_generated=generated)
 
 
@@ -308,6 +341,38 @@ def _keep_image_views(doc: dict[str, Any], src: _Gltf, w: _BinWriter) -> None:
     doc["accessors"] = []
 
 
+def _new_document(mesh: Mesh, n_parts: int) -> dict[str, Any]:
+    """A document for a mesh that did not come from glTF: a node and a mesh per part, named
+    by the part (glTF names meshes and nodes, not primitives, and a reader gives each mesh's
+    name back), and a material per distinct material name with its base colour."""
+    names = list(mesh.part_materials[:n_parts])
+    distinct = list(dict.fromkeys(m for m in names if m is not None))
+    colors = dict(mesh.material_colors)
+    materials = []
+    for m in distinct:
+        mat: dict[str, Any] = {"name": m}
+        if m in colors:
+            mat["pbrMetallicRoughness"] = {"baseColorFactor": [float(c) for c in colors[m]]}
+        materials.append(mat)
+    meshes, nodes = [], []
+    for i in range(n_parts):
+        prim: dict[str, Any] = {"attributes": {}}
+        if i < len(names) and names[i] is not None:
+            prim["material"] = distinct.index(names[i])
+        item: dict[str, Any] = {"primitives": [prim]}
+        node: dict[str, Any] = {"mesh": i}
+        if i < len(mesh.part_names) and mesh.part_names[i]:
+            item["name"] = node["name"] = mesh.part_names[i]
+        meshes.append(item)
+        nodes.append(node)
+    doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": "nmbake"}, "scene": 0,
+                           "scenes": [{"nodes": list(range(n_parts))}], "nodes": nodes,
+                           "meshes": meshes}
+    if materials:
+        doc["materials"] = materials
+    return doc
+
+
 def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
     src = mesh.source if isinstance(mesh.source, _Gltf) else None
     parts = mesh.parts or ((mesh.n_vertices, mesh.n_triangles),)
@@ -326,11 +391,9 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
         first_acc = len(doc.get("accessors", []))
         prim_refs = src.prims
     else:
-        doc = {"asset": {"version": "2.0", "generator": "nmbake"}, "scene": 0,
-               "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-               "meshes": [{"primitives": [{"attributes": {}} for _ in parts]}]}
+        doc = _new_document(mesh, len(parts))
         first_view = first_acc = 0
-        prim_refs = [(0, i, 0) for i in range(len(parts))]
+        prim_refs = [(i, 0, 0) for i in range(len(parts))]
         src = None
     v0 = t0 = 0
     orig_off = 0
@@ -413,10 +476,10 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
     text += b" " * ((-len(text)) % 4)
     total = 12 + 8 + len(text) + 8 + size
     with open(path, "wb") as fh:
-        fh.write(struct.pack("<III", _GLB_MAGIC, 2, total))
-        fh.write(struct.pack("<II", len(text), _CHUNK_JSON))
+        fh.write(struct.pack("<III", GLB_MAGIC, 2, total))
+        fh.write(struct.pack("<II", len(text), CHUNK_JSON))
         fh.write(text)
-        fh.write(struct.pack("<II", size, _CHUNK_BIN))
+        fh.write(struct.pack("<II", size, CHUNK_BIN))
         w.write_to(fh)
 
 
