@@ -130,7 +130,8 @@ def world_matrices(doc: dict[str, Any], name: str) -> list[tuple[int, Matrix]]:
                 raise InputError(f"{where} is listed twice in the scene (or with its "
                                  "parent); glTF scenes list root nodes once, fix the file")
             state[ni] = 1
-            world = parent @ local_matrix(nodes[ni], where)
+            with np.errstate(over="ignore", invalid="ignore"):  # checked where it is used
+                world = parent @ local_matrix(nodes[ni], where)
             out.append((ni, world))
             stack.append((ni, None))
             for ci in reversed(nodes[ni].get("children", [])):
@@ -152,8 +153,10 @@ def scene_instances(doc: dict[str, Any], name: str, part_of: dict[tuple[int, int
         # a skinned mesh is placed by its joints, never by its node (glTF 2.0, 3.7.3.3)
         m = np.eye(4) if "skin" in node else world
         lin = m[:3, :3]
-        det = float(np.linalg.det(lin))
-        if not np.isfinite(m).all() or not abs(det) > 1e-12 * float(np.abs(lin).max()) ** 3:
+        with np.errstate(over="ignore", invalid="ignore"):
+            ok = bool(np.isfinite(m).all()) and \
+                abs(float(np.linalg.det(lin))) > 1e-12 * float(np.abs(lin).max()) ** 3
+        if not ok:
             raise InputError(f"{name}: node {ni} places mesh {mi} with a singular or non-finite "
                              "matrix (a zero scale?); fix or remove the node")
         for pi in range(len(doc["meshes"][mi].get("primitives", []))):
