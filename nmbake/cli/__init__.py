@@ -195,6 +195,7 @@ COMMAND_MODULES = {
     "bake": "nmbake.cli.bake",
     "batch": "nmbake.cli.batch",
     "bench": "nmbake.cli.bench",
+    "encode": "nmbake.cli.encode",
     "height2normal": "nmbake.cli.height2normal",
     "preview": "nmbake.cli.preview",
     "tangents": "nmbake.cli.tangents",

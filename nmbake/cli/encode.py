@@ -1,0 +1,238 @@
+"""``nmbake encode``: a normal map in, the texture an engine loads out (BC5 DDS/KTX2 + mips)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from nmbake.cli import cli, say
+from nmbake.pipeline import Asset, Step
+
+FORMATS = ("bc5", "bc7", "bc3n", "rgba8", "rg8")
+CONVENTIONS = ("opengl", "directx")
+
+
+@cli.command(
+    "encode",
+    short_help="Store a normal map as engines load it (BC5 DDS/KTX2, renormalised mips).",
+    epilog="""\b
+Examples:
+  nmbake encode rock_n.png -o rock_n.dds
+  nmbake encode rock_n.png -o rock_n.ktx2 --zstd 10
+  nmbake encode rock_n.png -o rock_n.dds --target unreal
+  nmbake encode n.png -o n.dds --roughness r.png --roughness-out r_aa.dds
+  nmbake height2normal h.png -o n.png encode -o n.dds
+""",
+)
+@click.argument("map_path", metavar="[MAP]", required=False,
+                type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Texture to write: .dds or .ktx2 (.png for --target gltf).")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
+              help="bc5 (default: x, y; z rebuilt), bc7, bc3n (DXT5nm), rgba8, rg8.")
+@click.option("--mips", type=click.Choice(["full", "none"]), default="full", show_default=True,
+              help="Mip chain: each level the renormalised mean of the unit vectors above.")
+@click.option("--target", default=None, metavar="ENGINE",
+              help="gltf, unreal, unity or godot: that engine's green, container and format.")
+@click.option("--convention", type=click.Choice(CONVENTIONS), default=None,
+              help="Green to store (default: the target's, else the input's).")
+@click.option("--input-convention", type=click.Choice(CONVENTIONS), default=None,
+              help="Green of the input map (default: what the chain says, else opengl).")
+@click.option("--roughness", "roughness_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None, help="Roughness map (same size) to give matching mips.")
+@click.option("--roughness-out", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Where the roughness mips go (.dds/.ktx2), raised by the variance the "
+                   "normal mips lost (Toksvig).")
+@click.option("--zstd", type=click.IntRange(1, 22), default=None, metavar="LEVEL",
+              help="KTX2 only: Zstandard supercompression at this level (1-22).")
+@click.option("--no-measure", is_flag=True,
+              help="Skip decoding the result to report its error (faster).")
+def encode_command(map_path: Path | None, output: Path, **kw: Any) -> Step:
+    """Encode a normal map as a block-compressed texture with a full mip chain.
+
+    Reports the angular error the encoding cost (level 0 against the source) and how far each
+    mip level is from the renormalised average of the source.
+    """
+
+    def step(asset: Asset) -> Asset:
+        return run_encode(asset, map_path, output, **kw)
+
+    return step
+
+
+def _settle(output: Path, kw: dict[str, Any]) -> tuple[str, str | None, Any]:
+    """Output kind ("texture" or "image"), format, and the target rule, checked before work."""
+    from nmbake.errors import OptionError
+    from nmbake.texture import target_rule
+
+    ext = output.suffix.lower()
+    target = target_rule(kw["target"]) if kw["target"] is not None else None
+    if target is not None and ext not in target.loads:
+        raise OptionError(f"{output}: {target.name} does not load {ext or 'that'} files; use "
+                          f"-o NAME{target.container} (it loads {', '.join(target.loads)})")
+    if ext in (".dds", ".ktx2"):
+        fmt = kw["fmt"] or (target.fmt if target is not None and target.fmt else "bc5")
+        return "texture", fmt, target
+    if ext == ".png" and target is not None and target.fmt is None:
+        if kw["fmt"] or kw["zstd"] or kw["roughness_out"]:
+            raise OptionError("--format, --zstd and --roughness-out apply to .dds/.ktx2 outputs")
+        return "image", None, target
+    raise OptionError(f"{output}: encode writes .dds or .ktx2 (or .png with --target gltf), "
+                      f"not {ext or '(no extension)'}; change -o")
+
+
+def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
+                    ) -> tuple[Any, str, Path | None, float]:
+    """Unit normals (opengl axes, not renormalised) of the input, its convention, its path and
+    the seconds reading took."""
+    import numpy as np
+
+    from nmbake.encoding import decode_normals
+    from nmbake.errors import InputError
+    from nmbake.io.images import read_image
+    from nmbake.io.textures import is_texture_path, read_texture
+
+    t0 = time.perf_counter()
+    if map_path is not None and is_texture_path(map_path):
+        conv = convention or "opengl"
+        level0 = read_texture(map_path, convention=conv)[0]
+        return level0, conv, map_path, time.perf_counter() - t0
+    if map_path is not None:
+        pixels, info = read_image(map_path)
+        bits = 32 if info.is_float else info.bits
+        signed = bool(info.is_float and np.nanmin(pixels[..., :3]) < 0)
+        conv, path = convention or "opengl", map_path
+    elif asset.normal_map is not None:
+        nm = asset.normal_map
+        pixels, bits, signed, path = nm.pixels, nm.bits, nm.signed, nm.path
+        conv = convention or nm.convention
+    else:
+        raise InputError("encode: no normal map; give one (nmbake encode MAP -o OUT.dds) or put "
+                         "a command that makes one before it")
+    if pixels.shape[2] < 3:
+        raise InputError(f"{path}: not a normal map ({pixels.shape[2]} channel(s), a normal map "
+                         "has x, y, z in red, green, blue); give an RGB normal map")
+    n = decode_normals(pixels, bits=bits, convention=conv, signed=signed)
+    return n, conv, path, time.perf_counter() - t0
+
+
+def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> Asset:
+    """Read the map (or take the chain's), check it, encode it, write the output(s)."""
+    from nmbake.encoding import quantisation_bound
+    from nmbake.errors import InputError, OptionError
+    from nmbake.io.files import check_output_path
+    from nmbake.mips import mip_chain, normalise
+    from nmbake.texture import TextureOptions, check_normals
+
+    t0 = time.perf_counter()
+    kind, fmt, target = _settle(output, kw)
+    if (kw["roughness_path"] is None) != (kw["roughness_out"] is None):
+        raise OptionError("--roughness and --roughness-out go together; give both or neither")
+    if kw["zstd"] is not None and output.suffix.lower() != ".ktx2":
+        raise OptionError(f"{output}: --zstd applies to .ktx2 outputs only")
+    if kw["roughness_out"] is not None and kw["mips"] == "none":
+        raise OptionError("--roughness-out needs mips; drop --mips none")
+    n, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
+    inputs = [src, kw["roughness_path"]]
+    check_output_path(output, inputs=inputs)
+    if kw["roughness_out"] is not None:
+        check_output_path(kw["roughness_out"], inputs=[*inputs, output])
+    conv = kw["convention"] or (target.convention if target is not None else in_conv)
+    try:
+        check_normals(n, fmt=fmt or "rgba8", bound=quantisation_bound(8))
+    except InputError as exc:
+        raise InputError(f"{src or 'the chain normal map'}: {exc}") from None
+    n = normalise(n)
+    if kind == "image":
+        return _write_image(asset, n, output, conv, src, target, t0)
+    options = TextureOptions(fmt=fmt or "bc5", mips=kw["mips"], convention=conv,
+                             measure=not kw["no_measure"])
+    chain = mip_chain(n, levels=None if options.mips == "full" else 1)
+    rough = None
+    if kw["roughness_path"] is not None:
+        rough = _roughness(kw["roughness_path"], chain, options.fmt)
+    return _write_texture(asset, n, chain, output, options, kw["zstd"], rough, src, target,
+                          read_s, t0, kw["roughness_out"])
+
+
+def _roughness(path: Path, chain: list[Any], fmt: str) -> tuple[Any, dict[str, Any]]:
+    from nmbake.blocks import FORMATS as TEXEL_FORMATS
+    from nmbake.encoding import to_depth
+    from nmbake.errors import InputError
+    from nmbake.io.images import read_image
+    from nmbake.texture import encode_roughness
+
+    pixels, _ = read_image(path)
+    unit = to_depth(pixels[..., 0], 32)
+    try:
+        return encode_roughness(unit, chain, compressed=TEXEL_FORMATS[fmt].compressed)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def _write_texture(asset: Asset, n: Any, chain: list[Any], output: Path, options: Any,
+                   zstd: int | None, rough: Any, src: Path | None, target: Any, read_s: float,
+                   t0: float, rough_out: Path | None) -> Asset:
+    from nmbake.encoding import encode_normals
+    from nmbake.io.textures import write_texture_file
+    from nmbake.pipeline import NormalMap
+    from nmbake.texture import encode_texture
+
+    encoded = encode_texture(n, options=options, chain=chain)
+    report = {"step": "encode", "input": src, "output": output,
+              "target": target.name if target is not None else None, **encoded.report,
+              "container": output.suffix.lower()[1:], "zstd": zstd,
+              "seconds_read": round(read_s, 4)}
+    if rough is not None and rough_out is not None:
+        write_texture_file(rough_out, rough[0], inputs=[src], zstd_level=zstd
+                           if rough_out.suffix.lower() == ".ktx2" else None)
+        report["roughness"] = {"output": rough_out, **rough[1]}
+    write_texture_file(output, encoded.texture, inputs=[src], zstd_level=zstd)
+    report["seconds"] = round(time.perf_counter() - t0, 4)
+    say(_summary(report))
+    nm = asset.normal_map
+    if encoded.decoded is not None:
+        nm = NormalMap(pixels=encode_normals(encoded.decoded, bits=8,
+                                             convention=options.convention),
+                       bits=8, convention=options.convention, path=output)
+    return asset.with_report(report, normal_map=nm)
+
+
+def _summary(r: dict[str, Any]) -> str:
+    w, h = r["size"]
+    parts = [f"{r['format']}", f"{r['levels']} level{'s' if r['levels'] > 1 else ''}",
+             f"{w} x {h}", r["convention"]]
+    if r.get("padded"):
+        pw, ph = r["padded_to"]
+        parts.append(f"blocks padded to {pw} x {ph} by repeating the last row/column")
+    if "error_deg" in r:
+        e = r["error_deg"]
+        parts.append(f"error mean {e['mean']:.3f} / p99 {e['p99']:.3f} deg")
+        if len(r["mip_mean_deg"]) > 1:
+            parts.append(f"mips within {max(r['mip_mean_deg'][1:]):.3f} deg (mean) of the "
+                         "renormalised average")
+    if "roughness" in r:
+        parts.append(f"roughness -> {r['roughness']['output']}")
+    src = r["input"] if r["input"] is not None else "(chain)"
+    return f"encode: {src} -> {r['output']} ({', '.join(parts)}, {r['seconds']:.2f} s)"
+
+
+def _write_image(asset: Asset, n: Any, output: Path, conv: str, src: Path | None, target: Any,
+                 t0: float) -> Asset:
+    """A PNG for engines that take images and compress at import (glTF core)."""
+    from nmbake.encoding import encode_normals
+    from nmbake.io.images import write_image
+    from nmbake.pipeline import NormalMap
+
+    px = encode_normals(n, bits=8, convention=conv)
+    write_image(output, px, inputs=[src], attributes={"nmbake:convention": conv})
+    report = {"step": "encode", "input": src, "output": output, "target": target.name,
+              "format": "png", "convention": conv, "size": [n.shape[1], n.shape[0]],
+              "seconds": round(time.perf_counter() - t0, 4)}
+    say(f"encode: {src or '(chain)'} -> {output} (PNG, 8 bit, {conv}, for {target.name}; "
+        f"{report['seconds']:.2f} s)")
+    return asset.with_report(report, normal_map=NormalMap(pixels=px, bits=8, convention=conv,
+                                                          path=output))
