@@ -1,0 +1,199 @@
+"""Mip chains of normal maps in vector space, and the roughness they should carry (Toksvig).
+
+Each level is the renormalised mean of the unit vectors of the level above (DESIGN.md), never
+the mean of encoded channels. Level sizes follow the GPU rule that DDS and KTX2 require,
+``max(1, size // 2)``: a 2x2 box, and where a size is odd the last row or column is taken once
+more, into the last texel (its footprint is three texels wide there), so no texel is dropped.
+
+Averaging unit vectors shortens them, and the shortening measures how much the surface varies
+under the texel. :func:`roughness_mips` folds it into roughness as Godot's importer does
+(``Image::generate_mipmap_roughness``, after Frostbite's and The Order: 1886's notes): the mean
+of the source unit normals over the texel's footprint has length ``r``; a von Mises-Fisher lobe
+of that mean length has ``kappa = (3r - r^3) / (1 - r^2)`` and variance ``0.25 / kappa``, and
+``roughness' = sqrt(roughness^2 + min(3 * variance, 0.4^2))`` (docs/engine-formats.md).
+
+>>> levels = mip_chain(np.tile(np.float32([0, 0, 1]), (5, 3, 1)))
+>>> [lv.shape[:2] for lv in levels]
+[(5, 3), (2, 1), (1, 1)]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float32]
+
+VARIANCE_LIMIT = np.float32(0.4 * 0.4)
+"""Godot's cap on the variance added to roughness squared (``threshold`` 0.4, squared)."""
+
+
+def level_sizes(height: int, width: int) -> list[tuple[int, int]]:
+    """(height, width) of every level from the full size down to 1x1, halving by the GPU rule.
+
+    >>> level_sizes(4, 8)
+    [(4, 8), (2, 4), (1, 2), (1, 1)]
+    """
+    sizes = [(height, width)]
+    while sizes[-1] != (1, 1):
+        h, w = sizes[-1]
+        sizes.append((max(1, h // 2), max(1, w // 2)))
+    return sizes
+
+
+def _halve_axis(a: Array, axis: int) -> Array:
+    """Sum of pairs along ``axis`` (0 or 1); an odd last element joins the last pair."""
+    n = a.shape[axis]
+    if n == 1:
+        return a
+    half = n // 2
+    if axis == 0:
+        total = a[: 2 * half].reshape(half, 2, *a.shape[1:]).sum(axis=1)
+        if n % 2:
+            total[-1] += a[-1]
+    else:
+        total = a[:, : 2 * half].reshape(a.shape[0], half, 2, *a.shape[2:]).sum(axis=2)
+        if n % 2:
+            total[:, -1] += a[:, -1]
+    return total
+
+
+def _counts(n: int) -> npt.NDArray[np.float32]:
+    """Texels of the level above under each texel along one axis: 2, and 3 at an odd end."""
+    if n == 1:
+        return np.ones(1, dtype=np.float32)
+    count = np.full(n // 2, 2, dtype=np.float32)
+    if n % 2:
+        count[-1] = 3
+    return count
+
+
+def box_halve(a: npt.ArrayLike) -> Array:
+    """One level down: the mean over each texel's 2x2 footprint (3 wide at an odd edge).
+
+    Works on (H, W) and (H, W, C) arrays.
+
+    >>> box_halve(np.float32([[0, 2, 4]])).tolist()
+    [[2.0]]
+    """
+    arr = np.asarray(a, dtype=np.float32)
+    total = _halve_axis(_halve_axis(arr, 0), 1)
+    weight = np.outer(1 / _counts(arr.shape[0]), 1 / _counts(arr.shape[1])).astype(np.float32)
+    if total.ndim == 3:
+        weight = weight[..., None]
+    total *= weight
+    return total
+
+
+def normalise(v: npt.ArrayLike) -> Array:
+    """Unit vectors along the last axis; a zero vector (normals that cancel) becomes +z."""
+    arr = np.array(v, dtype=np.float32, copy=True)
+    out = arr.reshape(-1, arr.shape[-1])
+    length2 = np.einsum("ij,ij->i", out, out)
+    zero = length2 <= 0
+    length2[zero] = 1
+    out *= (1 / np.sqrt(length2))[:, None]
+    if zero.any():
+        out[zero] = (0.0, 0.0, 1.0)
+    return arr
+
+
+def mip_chain(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> list[Array]:
+    """The renormalised mip chain of a normal map, level 0 (the input, renormalised) first.
+
+    Parameters
+    ----------
+    unit_normals : (H, W, 3) float
+        Unit vectors (tangent space, any convention: the chain does not look at signs).
+    levels : int, optional
+        How many levels (1 = the input only); default: all, down to 1x1.
+
+    Returns
+    -------
+    list of (h, w, 3) float32, sizes as :func:`level_sizes`.
+    """
+    n = np.asarray(unit_normals, dtype=np.float32)
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise ValueError(f"unit_normals must be (H, W, 3), not {n.shape}")
+    count = len(level_sizes(*n.shape[:2])) if levels is None else levels
+    chain = [normalise(n)]
+    for _ in range(count - 1):
+        chain.append(normalise(box_halve(chain[-1])))
+    return chain
+
+
+def mean_lengths(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> list[Array]:
+    """``|n̄|`` per level: the length of the mean of the level-0 unit vectors under each texel.
+
+    Means of means, one 2x2 step at a time, are the footprint means (exactly for even sizes).
+    Level 0 is all ones.
+    """
+    n = normalise(unit_normals)
+    count = len(level_sizes(*n.shape[:2])) if levels is None else levels
+    means, out = n, [np.ones(n.shape[:2], dtype=np.float32)]
+    for _ in range(count - 1):
+        means = box_halve(means)
+        out.append(np.linalg.norm(means, axis=-1).astype(np.float32))
+    return out
+
+
+def vmf_variance(r: npt.ArrayLike) -> Array:
+    """Variance of a von Mises-Fisher lobe whose mean vector has length ``r`` (0 where r >= 1).
+
+    >>> float(vmf_variance(np.float32(1.0)))
+    0.0
+    """
+    length = np.clip(np.asarray(r, dtype=np.float32), 0.0, 1.0)
+    r2 = length * length
+    short = length < 1
+    kappa = np.divide(3 * length - length * r2, 1 - r2, out=np.ones_like(length), where=short)
+    # r -> 0 (normals that cancel) makes kappa -> 0, the variance unbounded: the cap applies.
+    variance = np.float32(0.25) / np.maximum(kappa, np.float32(1e-6))
+    return np.where(short, variance, np.float32(0)).astype(np.float32)
+
+
+def roughness_mips(roughness: npt.ArrayLike, normals_levels: list[Array]) -> list[Array]:
+    """Roughness mips with the variance the normal map's averaging lost added back.
+
+    Parameters
+    ----------
+    roughness : (H, W) float
+        Perceptual roughness, 0..1, the same size as level 0 of ``normals_levels``.
+    normals_levels : list of (h, w, 3) float32
+        The normal map's chain (:func:`mip_chain`); its level 0 gives the footprint means and
+        its length the number of levels.
+
+    Returns
+    -------
+    list of (h, w) float32: level 0 as given; each further level the box mean of the one above,
+    raised to ``sqrt(r^2 + min(3 * variance, 0.4^2))``, clipped to 0..1.
+    """
+    r0 = np.clip(np.asarray(roughness, dtype=np.float32), 0.0, 1.0)
+    if r0.shape != normals_levels[0].shape[:2]:
+        raise ValueError(
+            f"roughness is {r0.shape[1]} x {r0.shape[0]} but the normal map is "
+            f"{normals_levels[0].shape[1]} x {normals_levels[0].shape[0]}"
+        )
+    lengths = mean_lengths(normals_levels[0], levels=len(normals_levels))
+    out, plain = [r0], r0
+    for length in lengths[1:]:
+        plain = box_halve(plain)
+        added = np.minimum(3 * vmf_variance(length), VARIANCE_LIMIT)
+        out.append(np.sqrt(np.clip(plain * plain + added, 0.0, 1.0)).astype(np.float32))
+    return out
+
+
+def angles_deg(a: npt.ArrayLike, b: npt.ArrayLike, *, unit: bool = False) -> Array:
+    """Angle in degrees between the vectors of ``a`` and ``b``; ``unit`` says both already
+    are unit vectors (saves renormalising them).
+
+    >>> float(angles_deg(np.float32([1, 0, 0]), np.float32([0, 2, 0])))
+    90.0
+    """
+    if not unit:
+        a, b = normalise(a), normalise(b)
+    cos = np.asarray(np.einsum("...i,...i->...", np.asarray(a, np.float32),
+                               np.asarray(b, np.float32)), dtype=np.float32).reshape(-1)
+    shape = np.broadcast_shapes(np.shape(a), np.shape(b))[:-1]
+    np.clip(cos, -1.0, 1.0, out=cos)
+    return np.degrees(np.arccos(cos, out=cos), out=cos).reshape(shape)

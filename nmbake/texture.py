@@ -1,0 +1,199 @@
+"""A normal map as engines load it: mip chain, packing, block encoding, and what they cost.
+
+:func:`encode_texture` takes unit normals and returns the stored levels and a report of the
+error compression and mip-mapping caused, measured on the decoded texture as a shader sees it
+(z rebuilt where the format drops it): level 0 against the source, every further level against
+the renormalised average of the source (:func:`nmbake.mips.mip_chain`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from nmbake.blocks import FORMATS, NORMAL_FORMATS, decode_normal_levels, encode_normal_levels
+from nmbake.encoding import CONVENTIONS
+from nmbake.errors import InputError, OptionError
+from nmbake.io.dds import Texture
+from nmbake.mips import angles_deg, box_halve, level_sizes, mip_chain, roughness_mips
+
+MIPS = ("full", "none")
+
+NOT_UNIT_SHARE = 0.05
+"""A map where more than this share of texels is not unit length is not a normal map."""
+LENGTH_TOLERANCE = 0.05
+NEGATIVE_Z_SHARE = 0.01
+"""Share of texels with z < 0 above which a format that rebuilds z would change the map."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TextureOptions:
+    """How to store a normal map: ``fmt`` (:data:`nmbake.blocks.NORMAL_FORMATS`), ``mips``
+    (``full`` or ``none``), the green ``convention`` to store, and ``measure`` (decode and
+    report the error; off saves the decoding time)."""
+
+    fmt: str = "bc5"
+    mips: str = "full"
+    convention: str = "opengl"
+    measure: bool = True
+
+    def __post_init__(self) -> None:
+        if self.fmt not in NORMAL_FORMATS:
+            raise OptionError(f"--format {self.fmt!r}: use one of {', '.join(NORMAL_FORMATS)}")
+        if self.mips not in MIPS:
+            raise OptionError(f"--mips {self.mips!r}: use full or none")
+        if self.convention not in CONVENTIONS:
+            raise OptionError(f"--convention {self.convention!r}: use opengl or directx")
+
+
+def check_normals(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float) -> None:
+    """Raise :class:`InputError` unless ``vectors`` (decoded, not renormalised) look like a
+    tangent-space normal map that ``fmt`` can hold. ``bound`` is the depth's rounding bound."""
+    length = np.linalg.norm(vectors, axis=-1)
+    off = float(np.mean(np.abs(length - 1) > LENGTH_TOLERANCE + bound))
+    if not np.all(np.isfinite(vectors)) or off > NOT_UNIT_SHARE:
+        raise InputError(
+            f"not a normal map: {off:.0%} of texels do not decode to unit vectors (median "
+            f"length {float(np.nanmedian(length)):.2f}); give a tangent-space normal map "
+            "(e.g. from nmbake height2normal)"
+        )
+    below = float(np.mean(vectors[..., 2] < 0))
+    if FORMATS[fmt].z_rebuilt and below > NEGATIVE_Z_SHARE:
+        raise InputError(
+            f"{below:.1%} of texels have z < 0, which {fmt} cannot hold (it rebuilds z >= 0); "
+            "an object-space map needs --format bc7 or rgba8"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Encoded:
+    """What :func:`encode_texture` made: the stored ``texture``, its ``report``, and level 0 as
+    a shader decodes it (``decoded``; None when not measured)."""
+
+    texture: Texture
+    report: dict[str, Any]
+    decoded: npt.NDArray[np.float32] | None
+
+
+def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
+                   chain: list[npt.NDArray[np.float32]] | None = None) -> Encoded:
+    """Mip chain, packing and encoding of a normal map (opengl axes), and its report.
+
+    ``chain`` is the map's :func:`~nmbake.mips.mip_chain` when the caller already has it.
+    """
+    t0 = time.perf_counter()
+    n = np.asarray(unit_normals, dtype=np.float32)
+    h, w = n.shape[:2]
+    if chain is None:
+        chain = mip_chain(n, levels=None if options.mips == "full" else 1)
+    t1 = time.perf_counter()
+    data = encode_normal_levels(chain, fmt=options.fmt, convention=options.convention)
+    t2 = time.perf_counter()
+    info = FORMATS[options.fmt]
+    report: dict[str, Any] = {
+        "format": options.fmt, "size": [w, h], "levels": len(chain),
+        "convention": options.convention, "z": "rebuilt" if info.z_rebuilt else "stored",
+        "bytes": sum(len(d) for d in data),
+        "padded": bool(info.compressed and (w % 4 or h % 4)),
+        "seconds_mips": round(t1 - t0, 4), "seconds_encode": round(t2 - t1, 4),
+    }
+    if report["padded"]:
+        report["padded_to"] = [-(-w // 4) * 4, -(-h // 4) * 4]
+    decoded = None
+    if options.measure:
+        levels = decode_normal_levels(data, fmt=options.fmt, convention=options.convention,
+                                      sizes=[lv.shape[:2] for lv in chain])
+        report.update(compression_report(chain[0], chain, levels))
+        report["seconds_measure"] = round(time.perf_counter() - t2, 4)
+        decoded = levels[0]
+    return Encoded(Texture(options.fmt, w, h, tuple(data)), report, decoded)
+
+
+def encode_roughness(roughness: npt.ArrayLike, chain: list[npt.NDArray[np.float32]], *,
+                     compressed: bool) -> tuple[Texture, dict[str, Any]]:
+    """The roughness mips that go with a normal map's ``chain`` (Toksvig, as Godot's importer;
+    :func:`nmbake.mips.roughness_mips`), stored as BC4 (``compressed``) or R8."""
+    from nmbake.blocks import encode_texels
+    from nmbake.encoding import to_depth
+
+    try:
+        levels = roughness_mips(roughness, chain)
+    except ValueError as exc:
+        raise InputError(f"{exc}; give a roughness map of the normal map's size") from None
+    fmt = "bc4" if compressed else "r8"
+    data = tuple(encode_texels(to_depth(lv, 8), fmt=fmt) for lv in levels)
+    h, w = levels[0].shape
+    added = [round(float(np.mean(lv - plain)), 4)
+             for lv, plain in zip(levels, _plain_means(levels[0], len(levels)), strict=True)]
+    return Texture(fmt, w, h, data), {"format": fmt, "levels": len(levels),
+                                      "mean_roughness_added": added}
+
+
+def _plain_means(level0: npt.NDArray[np.float32], count: int) -> list[npt.NDArray[np.float32]]:
+    out = [level0]
+    for _ in range(count - 1):
+        out.append(box_halve(out[-1]))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """What one engine loads best: green ``convention``, ``container`` (.dds, .ktx2 or .png),
+    the block ``fmt`` (None for an image), and the containers it can load at all."""
+
+    name: str
+    convention: str
+    container: str
+    fmt: str | None
+    loads: tuple[str, ...]
+
+
+TARGETS: dict[str, Target] = {
+    t.name: t
+    for t in (
+        # Sources and reasoning: docs/conventions.md, "Engine targets".
+        Target("gltf", "opengl", ".png", None, (".png",)),
+        Target("unreal", "directx", ".dds", "bc5", (".dds", ".png")),
+        Target("unity", "opengl", ".dds", "bc5", (".dds", ".png")),
+        Target("godot", "opengl", ".dds", "bc5", (".dds", ".ktx2", ".png")),
+    )
+}
+
+
+def target_rule(name: str) -> Target:
+    """The :class:`Target` called ``name``; an unknown one is a usage error."""
+    if name not in TARGETS:
+        raise OptionError(f"--target {name!r}: use one of {', '.join(TARGETS)}")
+    return TARGETS[name]
+
+
+def compression_report(source: npt.ArrayLike, chain: list[npt.NDArray[np.float32]],
+                       decoded: list[npt.NDArray[np.float32]]) -> dict[str, Any]:
+    """Angles (degrees) between what a texture decodes to and what it should hold.
+
+    ``error_deg``: level 0 against ``source`` (mean, p99, max); ``mip_mean_deg``: per level,
+    the mean angle to the renormalised average ``chain`` (level 0 included, against the source).
+    All are unit vectors.
+    """
+    a0 = angles_deg(decoded[0], source, unit=True)
+    return {
+        "error_deg": {"mean": round(float(a0.mean()), 4),
+                      "p99": round(float(np.percentile(a0, 99)), 4),
+                      "max": round(float(a0.max()), 4)},
+        "mip_mean_deg": [round(float(angles_deg(d, c, unit=True).mean()), 4)
+                         for d, c in zip(decoded, chain, strict=True)],
+    }
+
+
+def decode_texture(texture: Texture, *, convention: str = "opengl"
+                   ) -> list[npt.NDArray[np.float32]]:
+    """Unit normals (opengl axes) of every level of a stored normal map, level 0 first."""
+    if not FORMATS[texture.fmt].normal:
+        raise InputError(f"holds {texture.fmt}, a one-channel texture, not a normal map")
+    sizes = level_sizes(texture.height, texture.width)[:len(texture.levels)]
+    return decode_normal_levels(list(texture.levels), fmt=texture.fmt, sizes=sizes,
+                                convention=convention)
