@@ -17,9 +17,14 @@ import numpy.typing as npt
 
 from nmbake.validate import FAIL_SEAM, Check, MapData, ValidateOptions, _r, grade, info
 
+CREASE_DEG = 30.0
+"""Seams whose two faces meet at more than this angle are skipped: a bake turns there by the
+high surface's bevel, within the width of the samples, whatever the frames."""
 
-def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], int]:
-    """Edges where two triangles meet in 3D but not in UV, with the same normals.
+
+def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
+                                   dict[str, int]]:
+    """Edges where two triangles meet in 3D but not in UV, smooth and not creased.
 
     Returns
     -------
@@ -28,9 +33,9 @@ def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
         ``c + 1`` of face ``a``, and the other way round in face ``b``.
     ends_b : (S, 2) int64
         Face b's vertices at face a's edge start and end (same positions).
-    hard : int
-        Seam edges skipped because the normals differ (hard edges, where shading breaks
-        anyway).
+    skipped : dict
+        ``hard``: seam edges whose normals differ (shading breaks there anyway);
+        ``creased``: smooth seam edges whose faces meet at more than :data:`CREASE_DEG`.
     """
     tri = mesh.triangles
     _, pid = np.unique(mesh.positions, axis=0, return_inverse=True)
@@ -60,10 +65,16 @@ def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
     nrm = mesh.normals
     smooth = (np.abs(nrm[va0] - nrm[vb0]).max(axis=1) <= 1e-4) & (
         np.abs(nrm[va1] - nrm[vb1]).max(axis=1) <= 1e-4)
-    hard = int((seam & ~smooth).sum())
-    keep = seam & smooth
+    pos = mesh.positions.astype(np.float64)[tri]
+    fn = np.cross(pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    cos = np.einsum("ij,ij->i", fn[ea // 3], fn[eb // 3])
+    creased = cos < np.cos(np.radians(CREASE_DEG))
+    keep = seam & smooth & ~creased
     pairs = np.stack([ea[keep] // 3, ea[keep] % 3, eb[keep] // 3, eb[keep] % 3], axis=1)
-    return pairs, np.stack([vb0[keep], vb1[keep]], axis=1), hard
+    skipped = {"hard": int((seam & ~smooth).sum()), "creased": int((seam & smooth
+                                                                     & creased).sum())}
+    return pairs, np.stack([vb0[keep], vb1[keep]], axis=1), skipped
 
 
 def _points(k: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
@@ -94,7 +105,12 @@ def _sampler(mesh: Any, raster: Any, e: npt.NDArray[np.int64], t: npt.NDArray[np
         inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
         s = np.full(len(p), -1, np.int64)
         s[inside] = slot[row[inside] * W + col[inside]]
-        return s
+        # How far the texel's centre is from the edge's line, in texels.
+        centre = np.stack([(col + 0.5) / W, 1 - (row + 0.5) / H], axis=1)
+        a, b = uv[v0[e]] * scale, uv[v1[e]] * scale
+        ab = b - a
+        cross = ab[:, 0] * (centre * scale - a)[:, 1] - ab[:, 1] * (centre * scale - a)[:, 0]
+        return s, np.abs(cross) / np.maximum(np.linalg.norm(ab, axis=1), 1e-12)
 
     return sample
 
@@ -103,6 +119,18 @@ def _angle(shaded: npt.NDArray[np.float32], i: npt.NDArray[np.int64],
            j: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
     c = np.clip(np.einsum("ij,ij->i", shaded[i], shaded[j]).astype(np.float64), -1, 1)
     return np.degrees(np.arccos(c))
+
+
+def _extrapolate(n1: npt.NDArray[np.float32], n2: npt.NDArray[np.float32],
+                 d1: npt.NDArray[np.float64], d2: npt.NDArray[np.float64]
+                 ) -> npt.NDArray[np.float64]:
+    """Each side's normal carried on to the seam line (distance 0) along the line through its
+    samples at distances ``d1 < d2``: a field that turns fast but continuously (a bevel at
+    the seam) agrees there, a frame mismatch does not."""
+    k = np.clip(d1 / np.maximum(d2 - d1, 1e-9), 0, 2)
+    k[(d2 - d1) < 0.5] = 0  # the two samples are (nearly) the same distance in: no slope
+    n = n1 + (n1 - n2) * k[:, None]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
@@ -114,10 +142,10 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
     texels as across; their mean is what a correct map turns over that distance anyway.
     """
     mesh, raster = g.mesh, g.raster
-    pairs, ends_b, hard = seam_edges(mesh)
-    skipped = f" ({hard} hard-edge seams skipped)" if hard else ""
+    pairs, ends_b, skip = seam_edges(mesh)
+    skipped = "".join(f"; {v} {k} seam edges skipped" for k, v in skip.items() if v)
     if len(pairs) == 0:
-        return info("seams", None, "no smooth UV seams" + skipped, hard_edges=hard)
+        return info("seams", None, "no smooth, uncreased UV seams" + skipped, **skip)
     tri, uv = mesh.triangles, mesh.uvs.astype(np.float64)
     fa, ca, fb = pairs[:, 0], pairs[:, 1], pairs[:, 2]
     va0, va1 = tri[fa, ca], tri[fa, (ca + 1) % 3]
@@ -129,8 +157,8 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
     e, t = _points(np.clip(np.ceil(longer), 2, 64).astype(np.int64))
     sample = _sampler(mesh, raster, e, t)
     inset = o.seam_inset
-    sa, sb = sample(fa, va0, va1, inset), sample(fb, vb0, vb1, inset)
-    sa2, sb2 = sample(fa, va0, va1, 3 * inset), sample(fb, vb0, vb1, 3 * inset)
+    (sa, da), (sb, db) = sample(fa, va0, va1, inset), sample(fb, vb0, vb1, inset)
+    (sa2, da2), (sb2, db2) = sample(fa, va0, va1, 3 * inset), sample(fb, vb0, vb1, 3 * inset)
     use = (sa >= 0) & (sb >= 0) & (sa2 >= 0) & (sb2 >= 0)
     use[use] &= g.ok[sa[use]] & g.ok[sb[use]] & g.ok[sa2[use]] & g.ok[sb2[use]]
     if not use.any():
@@ -139,7 +167,9 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
     sa, sb, sa2, sb2 = sa[use], sb[use], sa2[use], sb2[use]
     across = _angle(shaded, sa, sb)
     own = (_angle(shaded, sa, sa2) + _angle(shaded, sb, sb2)) / 2
-    excess = np.maximum(across - own, 0.0)
+    ea = _extrapolate(shaded[sa], shaded[sa2], da[use], da2[use])
+    eb = _extrapolate(shaded[sb], shaded[sb2], db[use], db2[use])
+    excess = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", ea, eb), -1, 1)))
     off = excess > o.max_seam_deg
     flat_fail = m.failures.reshape(-1)
     flat_fail[raster.index[sa[off]]] |= FAIL_SEAM
@@ -151,4 +181,4 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
                  edges=len(pairs), samples=int(len(across)), across_mean=_r(across.mean(), 3),
                  own_mean=_r(own.mean(), 3), p95=_r(np.percentile(excess, 95), 3),
                  max=_r(excess.max(), 3), share_over=_r(float(off.mean())),
-                 hard_edges_skipped=hard)
+                 skipped=skip)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import run_nmbake
+from conftest import REPO, run_nmbake
 from nmfixtures import bake_for_mesh, height_map, two_chart_mesh, wave_normal_map
 
 from nmbake.analytic import quantise
@@ -451,3 +454,173 @@ def test_cli_unreadable_input_is_exit_3(tmp_path):
     assert res.returncode == 3
     res = run_nmbake("validate")
     assert res.returncode == 3 and "no normal map" in res.stderr
+
+
+# --- real maps shipped with public samples, and good bakes ------------------------------------
+
+BEVY_MIRROR = Path("/work/.mirror/bevyengine+bevy/repo")
+# Maps engines ship, with the convention the curl test (and, checked by hand, a least-squares
+# integration of their slopes) finds them in: bevy's two clearcoat textures hold DirectX green.
+REAL_MAPS = {
+    "assets/models/FlightHelmet/FlightHelmet_Materials_GlassPlasticMat_Normal.png": "opengl",
+    "assets/models/FlightHelmet/FlightHelmet_Materials_LeatherPartsMat_Normal.png": "opengl",
+    "assets/models/FlightHelmet/FlightHelmet_Materials_LensesMat_Normal.png": "opengl",
+    "assets/models/FlightHelmet/FlightHelmet_Materials_MetalPartsMat_Normal.png": "opengl",
+    "assets/models/FlightHelmet/FlightHelmet_Materials_RubberWoodMat_Normal.png": "opengl",
+    "assets/textures/parallax_example/cube_normal.png": "opengl",
+    "assets/textures/water_normals.png": "opengl",
+    "assets/textures/BlueNoise-Normal.png": "directx",
+    "assets/textures/ScratchedGold-Normal.png": "directx",
+}
+
+
+def real_map(path: str, tmp_path: Path) -> Path:
+    """The map from $NMBAKE_TEST_MAPS (by file name) or the bevy mirror; skip where absent."""
+    folder = os.environ.get("NMBAKE_TEST_MAPS")
+    if folder and (Path(folder) / Path(path).name).is_file():
+        return Path(folder) / Path(path).name
+    if not BEVY_MIRROR.is_dir():
+        pytest.skip(f"{Path(path).name}: set NMBAKE_TEST_MAPS to a folder holding it, or fetch "
+                    "bevyengine/bevy (absent here)")
+    out = tmp_path / Path(path).name
+    with out.open("wb") as f:
+        res = subprocess.run(["git", "--git-dir", str(BEVY_MIRROR), "show", f"HEAD:{path}"],
+                             stdout=f, stderr=subprocess.DEVNULL)
+    if res.returncode != 0:
+        pytest.skip(f"{path} is not in {BEVY_MIRROR}")
+    return out
+
+
+@pytest.mark.parametrize("path", REAL_MAPS, ids=lambda p: Path(p).stem)
+def test_shipped_maps_pass(path, tmp_path):
+    px, info = read_image(real_map(path, tmp_path))
+    conv = REAL_MAPS[path]
+    rep = validate_map(px, bits=info.bits, options=ValidateOptions(convention=conv))
+    assert rep.passed, (rep.failed, rep.diagnosis)
+    for name in ("decode", "channel_order", "tangent_space", "negative_z"):
+        assert rep.check(name).status == "pass", name
+    if conv == "directx":  # read as glTF says, they fail exactly on the convention
+        assert check(px, bits=info.bits).failed == ["green_convention"]
+
+
+def test_shipped_maps_fail_the_strict_limits(tmp_path):
+    # resized maps: |n| strays up to 10% (p99) from 1, which shaders renormalise; strict fails
+    path = "assets/models/FlightHelmet/FlightHelmet_Materials_LeatherPartsMat_Normal.png"
+    px, info = read_image(real_map(path, tmp_path))
+    rep = check(px, bits=info.bits)
+    assert rep.passed and "unit_length" in rep.warned
+    assert "unit_length" in check(px, bits=info.bits, strict=True).failed
+
+
+@pytest.fixture(scope="module")
+def sphere_bakes():
+    """A latitude-longitude sphere baked from a bumpy sphere, in both spaces (8 bit)."""
+    from nmbake.analytic import bumpy_sphere, uv_sphere
+    from nmbake.bake import BakeOptions, bake_normals
+    from nmbake.mesh import make_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    p, t, n, uv = uv_sphere(16, 32)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    hp, ht, hn = bumpy_sphere(4, amplitude=0.03)
+    high = make_mesh(hp, ht, normals=hn)
+    maps = {s: encode_normals(bake_normals(low, high, options=BakeOptions(
+        width=128, height=128, space=s)).normals, bits=8) for s in ("tangent", "object")}
+    return low, maps
+
+
+@pytest.mark.parametrize("space", ["tangent", "object"])
+def test_good_bakes_pass_in_their_space_and_fail_in_the_other(sphere_bakes, space):
+    low, maps = sphere_bakes
+    rep = mesh_check(maps[space], low, space=space)
+    assert rep.passed and rep.warned == [], (rep.failed, rep.warned)
+    other = "object" if space == "tangent" else "tangent"
+    wrong = mesh_check(maps[space], low, space=other)
+    assert not wrong.passed
+    expected = "mesh_normals" if other == "object" else "tangent_space"
+    assert wrong.diagnosis.startswith(expected + ":"), wrong.diagnosis
+
+
+def test_object_space_checks(sphere_bakes):
+    low, maps = sphere_bakes
+    rep = check(maps["object"], space="object")
+    names = [c.name for c in rep.checks]
+    assert rep.passed and "tangent_space" not in names and "green_convention" not in names
+    assert "object_space" in names and "decode" in names and "unit_length" in names
+    mesh_rep = mesh_check(maps["object"], low, space="object")
+    assert mesh_rep.check("mesh_normals").detail["median_deg"] < 10  # bumps of a few degrees
+    # a tangent-space map handed over as object space looks like one: a warning
+    assert "object_space" in check(wave_normal_map(64), space="object").warned
+
+
+def test_seam_score_is_bounded_on_a_real_bake(shared_dir, tmp_path):
+    # The bundled crate: the old score read -1.8e7 here (a rate divided by a 3D distance
+    # near 0); the score is now a mean of clipped angles, 0..180.
+    low, high = REPO / "samples" / "crate_low.obj", REPO / "samples" / "crate_high.ply"
+    if not low.is_file() or not high.is_file():
+        pytest.skip("samples/crate_low.obj or crate_high.ply is absent")
+    from nmbake.bake import BakeOptions, bake_normals
+    from nmbake.io.meshes import read_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    lo, _ = mesh_with_tangents(read_mesh(low))
+    hi = read_mesh(high)
+    for size in (64, 256):
+        res = bake_normals(lo, hi, options=BakeOptions(width=size, height=size))
+        rep = mesh_check(encode_normals(res.normals, bits=8), lo)
+        seams = rep.check("seams")
+        assert 0 <= seams.value <= 180 and 0 <= seams.detail["max"] <= 180, seams
+        assert rep.passed, (size, rep.failed, rep.diagnosis)
+    # At 256 the crate's rim is several texels wide, so the seams show no excess turn; at 64
+    # it turns within the samples' spacing, which can only warn.
+    assert seams.status == "pass", seams
+
+
+def test_seam_score_range_on_the_two_chart_patch(baked, mesh):
+    good = mesh_check(baked, mesh).check("seams")
+    flipped = mesh_check(baked, mesh.replace(
+        tangents=mesh.tangents * np.array([1, 1, 1, -1], np.float32))).check("seams")
+    assert 0 <= good.value < 5 < 20 < flipped.value <= 180
+    assert good.detail["max"] <= 180 and flipped.status == "fail"
+
+
+def test_cli_space_from_the_chain_and_from_the_option(tmp_path, sphere_bakes):
+    from nmbake.cli.validate import run_validate
+    from nmbake.pipeline import Asset, NormalMap
+
+    low, maps = sphere_bakes
+    asset = Asset(mesh=low, normal_map=NormalMap(pixels=maps["object"], bits=8,
+                                                 space="object"))
+    out = run_validate(asset, None, None, convention=None, signed=False, heatmap_path=None,
+                       thresholds={})
+    rep = out.reports[-1]
+    assert rep["passed"] and rep["space"] == "object", rep["diagnosis"]
+    as_tangent = run_validate(asset.replace(normal_map=NormalMap(pixels=maps["object"],
+                                                                 bits=8)),
+                              None, None, convention=None, signed=False, heatmap_path=None,
+                              thresholds={})
+    assert not as_tangent.reports[-1]["passed"]
+    mp = write_image(tmp_path / "object_n.png", maps["object"])
+    assert invoke("validate", mp).exit_code == 1
+    res = invoke("validate", mp, "--space", "object")
+    assert res.exit_code == 0 and "object space" in res.output, res.output
+
+
+def test_cli_reads_the_mesh_in_world_space_and_reports_the_read(tmp_path, baked, mesh):
+    mp = write_image(tmp_path / "baked.png", baked)
+    glb = tmp_path / "m.glb"
+    write_mesh(glb, mesh)
+    res = invoke("--json", "validate", mp, "--mesh", glb)
+    assert res.exit_code == 0, res.output
+    step = json.loads(res.output)["steps"][0]
+    assert step["read"]["bytes"] == glb.stat().st_size and step["read"]["seconds"] >= 0
+
+
+def test_cli_strict_and_warnings(tmp_path, gl8, truth):
+    px = truncated(gl8, truth)[0]
+    mp = write_image(tmp_path / "trunc.png", px)
+    res = invoke("validate", mp)
+    assert res.exit_code == 0 and "with warnings (unit_length, rounding)" in res.output
+    assert "WARN" in res.output
+    res = invoke("validate", mp, "--strict")
+    assert res.exit_code == 1 and "rounding" in res.output
