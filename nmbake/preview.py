@@ -2,7 +2,8 @@
 
 :func:`dot3` lights the map flat: decode, normalise, ``albedo * max(0, n . l)``. Lights are
 given in tangent space, opengl axes (x right, y up the image, z out of it); the default comes
-from the upper left. :func:`turntable` circles the light and :func:`contact_sheet` lays the
+from the upper left (an object-space map is lit the same way, the light then in the map's
+object axes). :func:`turntable` circles the light and :func:`contact_sheet` lays the
 frames out. :func:`render_mesh` draws the mesh itself, orthographic, with a z-buffer from
 :mod:`nmbake.raster`, shaded with the map through the mesh's interpolated tangent frames
 (DESIGN.md), so a map that disagrees with the frames shows its seams.
@@ -182,15 +183,17 @@ def render_mesh(
     elevation_deg: float = 25.0,
     up: str = "y",
     ambient: float = 0.05,
+    space: str = "tangent",
 ) -> npt.NDArray[np.float32]:
     """Render ``mesh`` orthographically, shaded with the normal map through its frames.
 
     Parameters
     ----------
     mesh : nmbake.mesh.Mesh
-        With UVs; tangents are computed (MikkTSpace) when it has none.
+        With UVs, in world space; tangents are computed (MikkTSpace) when it has none and
+        the map is in tangent space.
     normals : (H, W, 3) float
-        The decoded map, opengl axes.
+        The decoded map, opengl axes (tangent space), or the mesh's axes (object space).
     size : int
         Picture width and height in pixels.
     light : (3,) float
@@ -198,6 +201,9 @@ def render_mesh(
     albedo : (h, w, 3) float 0..1 texture, or a grey level
     azimuth_deg, elevation_deg, up : camera, see :func:`view_basis`
     ambient : float
+    space : str
+        ``tangent``: each texel goes through the interpolated frame (DESIGN.md);
+        ``object``: the texel is the shaded normal itself.
 
     Returns
     -------
@@ -207,7 +213,9 @@ def render_mesh(
 
     if mesh.uvs is None:
         raise ValueError("the mesh has no UVs, so the map cannot be put on it")
-    if mesh.tangents is None:
+    if space not in ("tangent", "object"):
+        raise ValueError(f"space must be 'tangent' or 'object', not {space!r}")
+    if space == "tangent" and mesh.tangents is None:
         from nmbake.tangents import mesh_with_tangents
 
         mesh, _ = mesh_with_tangents(mesh)
@@ -219,13 +227,22 @@ def render_mesh(
     centre = np.array([(sx.max() + sx.min()) / 2, (sy.max() + sy.min()) / 2])
     screen = (np.stack([sx, sy], axis=1) - centre) / span + 0.5
     r = rasterize(screen, mesh.triangles, size, size, depth=depth)
+    if mesh.normals is None:
+        from nmbake.mesh import smooth_normals
+
+        mesh = mesh.replace(normals=smooth_normals(mesh.positions, mesh.triangles))
     out = np.full((size * size, 3), BACKGROUND, np.float32)
     if r.n_covered == 0:
         return out.reshape(size, size, 3)
     uv = r.interpolate(mesh.uvs, mesh.triangles)
-    t, b, nn = interpolate_frames(r, mesh.triangles, mesh.normals, mesh.tangents)
     nmap = sample_nearest(np.asarray(normals, np.float32), uv)
-    s = shade(nmap, t, b, nn)
+    if space == "object":
+        nn = r.interpolate(mesh.normals, mesh.triangles)
+        length = np.sqrt(np.einsum("ij,ij->i", nmap, nmap))
+        s = nmap / np.maximum(length, np.float32(1e-20))[:, None]
+    else:
+        t, b, nn = interpolate_frames(r, mesh.triangles, mesh.normals, mesh.tangents)
+        s = shade(nmap, t, b, nn)
     # Two-sided: a surface seen from behind is lit as seen from its front.
     s = np.where((nn @ to_viewer.astype(np.float32) < 0)[:, None], -s, s)
     lv = _unit(light).astype(np.float64)
@@ -238,6 +255,24 @@ def render_mesh(
         col = sample_nearest(_albedo(albedo, np.shape(albedo)[:2]), uv)
     out[r.index] = col * (np.float32(ambient) + np.float32(1 - ambient) * lam)[:, None]
     return out.reshape(size, size, 3)
+
+
+def first_nonfinite(pixels: npt.NDArray[Any]) -> tuple[int, tuple[int, int] | None]:
+    """How many texels have a NaN or infinite channel, and the first (row, col) of them.
+
+    >>> p = np.zeros((2, 3, 3), np.float32); p[1, 2, 0] = np.nan
+    >>> first_nonfinite(p)
+    (1, (1, 2))
+    """
+    p = np.asarray(pixels)
+    if not np.issubdtype(p.dtype, np.floating):
+        return 0, None
+    bad = ~np.isfinite(p).all(axis=-1) if p.ndim == 3 else ~np.isfinite(p)
+    count = int(bad.sum())
+    if not count:
+        return 0, None
+    r, c = np.argwhere(bad)[0]
+    return count, (int(r), int(c))
 
 
 def to_8bit(picture: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:

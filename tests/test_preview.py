@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -183,3 +185,71 @@ def test_cli_preview_of_the_chains_mesh(tmp_path, mesh_and_map):
     assert res.exit_code == 3 and "no mesh" in res.output and not (tmp_path / "x.png").exists()
     res = invoke("preview", mp, "-o", tmp_path / "x.png", "--chain-mesh", "--mesh", mfile)
     assert res.exit_code == 2
+
+
+def test_cli_preview_of_nan_texels_is_exit_3_naming_the_count_and_the_first(tmp_path):
+    px = np.full((16, 16, 3), 0.5, np.float32)
+    px[..., 2] = 1.0
+    px[4, 7] = np.nan
+    px[9, 2, 1] = np.inf
+    mp = write_image(tmp_path / "nan.exr", px)
+    res = run_nmbake("preview", mp, "-o", tmp_path / "lit.png")
+    assert res.returncode == 3, res.stderr
+    assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+    assert "nan.exr" in res.stderr and "2 texel(s)" in res.stderr
+    assert "row 4, column 7" in res.stderr
+    assert not (tmp_path / "lit.png").exists()
+
+
+@pytest.fixture(scope="module")
+def sphere_maps():
+    """A latitude-longitude sphere baked from a bumpy sphere in both spaces (16 bit)."""
+    from nmbake.analytic import bumpy_sphere, uv_sphere
+    from nmbake.bake import BakeOptions, bake_normals
+    from nmbake.mesh import make_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    p, t, n, uv = uv_sphere(16, 32)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    hp, ht, hn = bumpy_sphere(4, amplitude=0.05)
+    high = make_mesh(hp, ht, normals=hn)
+    maps = {s: encode_normals(bake_normals(low, high, options=BakeOptions(
+        width=128, height=128, space=s)).normals, bits=16) for s in ("tangent", "object")}
+    return low, maps
+
+
+def test_object_space_map_on_its_mesh_looks_like_the_tangent_space_bake(sphere_maps):
+    # The same high surface baked both ways: shaded through the frames or taken as it is,
+    # the pictures agree; read as tangent space, the object-space map does not.
+    low, maps = sphere_maps
+    ts = render_mesh(low, decode_normals(maps["tangent"], bits=16), size=96)
+    obj = render_mesh(low, decode_normals(maps["object"], bits=16), size=96, space="object")
+    wrong = render_mesh(low, decode_normals(maps["object"], bits=16), size=96)
+    lit = ts > 0.12
+    assert lit.mean() > 0.2
+    assert np.abs(ts - obj)[lit].mean() < 0.01
+    assert np.abs(ts - wrong)[lit].mean() > 5 * np.abs(ts - obj)[lit].mean()
+
+
+def test_cli_preview_takes_the_space_from_the_chain_or_the_option(tmp_path, sphere_maps):
+    from nmbake.cli.preview import run_preview
+    from nmbake.pipeline import Asset, NormalMap
+
+    low, maps = sphere_maps
+    asset = Asset(mesh=low, normal_map=NormalMap(pixels=maps["object"], bits=16,
+                                                 space="object"))
+    out = run_preview(asset, None, tmp_path / "a.png", albedo_path=None, light=None,
+                      turntable=None, mesh_path=None, size=64, view=(30, 25), up="y",
+                      convention=None, signed=False, chain_mesh=True)
+    assert out.reports[-1]["space"] == "object"
+    mp = write_image(tmp_path / "obj_n.png", maps["object"])
+    glb = tmp_path / "sphere.glb"
+    write_mesh(glb, low)
+    res = CliRunner().invoke(cli, ["--json", "preview", str(mp), "-o", str(tmp_path / "b.png"),
+                                   "--mesh", str(glb), "--space", "object", "--size", "64"])
+    assert res.exit_code == 0, res.output
+    step = json.loads(res.output)["steps"][0]
+    assert step["space"] == "object" and step["read"]["bytes"] == glb.stat().st_size
+    a, _ = read_image(tmp_path / "a.png")
+    b, _ = read_image(tmp_path / "b.png")
+    assert np.abs(a.astype(int) - b.astype(int)).mean() < 2  # chain and file agree

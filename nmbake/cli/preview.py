@@ -62,10 +62,13 @@ Examples:
 @click.option("--convention", type=click.Choice(["opengl", "directx"]), default=None,
               help="Green channel of the map (default: the chain's, else opengl).")
 @click.option("--signed", is_flag=True, help="Float maps hold raw -1..1, not 0..1.")
+@click.option("--space", type=click.Choice(["tangent", "object"]), default=None,
+              help="The map's space (default: the chain's map's, else tangent). Object-space "
+                   "maps are lit directly: on a mesh in its axes, flat with the light in them.")
 def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
                     light: str | None, turntable: int | None, mesh_path: Path | None,
                     chain_mesh: bool, size: int, view: str, up: str, convention: str | None,
-                    signed: bool) -> Step:
+                    signed: bool, space: str | None) -> Step:
     """The classic dot3 shader: decode each texel, dot it with the light, times the albedo.
 
     NORMALMAP defaults to the map the previous command wrote. With --mesh (or --chain-mesh),
@@ -85,7 +88,8 @@ def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
     def step(asset: Asset) -> Asset:
         return run_preview(asset, normalmap, output, albedo_path=albedo, light=lt,
                            turntable=turntable, mesh_path=mesh_path, chain_mesh=chain_mesh,
-                           size=size, view=az_el, up=up, convention=convention, signed=signed)
+                           size=size, view=az_el, up=up, convention=convention, signed=signed,
+                           space=space)
 
     return step
 
@@ -93,7 +97,8 @@ def preview_command(normalmap: Path | None, output: Path, albedo: Path | None,
 def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_path: Path | None,
                 light: tuple[float, ...] | None, turntable: int | None,
                 mesh_path: Path | None, size: int, view: tuple[float, ...], up: str,
-                convention: str | None, signed: bool, chain_mesh: bool = False) -> Asset:
+                convention: str | None, signed: bool, chain_mesh: bool = False,
+                space: str | None = None) -> Asset:
     """Read, light, write."""
     import numpy as np
 
@@ -101,7 +106,8 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
     from nmbake.encoding import decode_normals
     from nmbake.errors import InputError
     from nmbake.io.images import check_image_output, read_image, write_image
-    from nmbake.io.meshes import read_mesh
+    from nmbake.io.meshes import read_mesh, read_report
+    from nmbake.mesh import to_world
 
     t0 = time.perf_counter()
     check_image_output(output, 8)
@@ -116,14 +122,22 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
         is_float = bool(np.issubdtype(pixels.dtype, np.floating))
         convention = convention or nm.convention
         signed = signed or nm.signed
+        space = space or nm.space
     else:
         raise InputError("preview: no normal map; give one (nmbake preview MAP.png -o OUT.png)"
                          " or put a command that writes one before it")
+    name = source if source is not None else "the chain's normal map"
     if pixels.shape[2] < 3:
-        raise InputError(f"{source}: {pixels.shape[2]} channel(s); a normal map needs RGB")
+        raise InputError(f"{name}: {pixels.shape[2]} channel(s); a normal map needs RGB")
+    count, first = pv.first_nonfinite(pixels[..., :3])
+    if first is not None:
+        raise InputError(f"{name}: {count} texel(s) NaN or infinite, the first at row "
+                         f"{first[0]}, column {first[1]}; replace them in the source (e.g. "
+                         "with the flat normal)")
     conv = convention or "opengl"
-    n = decode_normals(np.nan_to_num(pixels[..., :3]), bits=32 if is_float else bits,
-                       convention=conv, signed=signed)
+    space = space or "tangent"
+    n = decode_normals(pixels[..., :3], bits=32 if is_float else bits, convention=conv,
+                       signed=signed)
     albedo = None
     if albedo_path is not None:
         apx, _ = read_image(albedo_path)
@@ -132,10 +146,10 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
             albedo = pv.resample_nearest(albedo, n.shape[0], n.shape[1])
     lights = ([light or pv.DEFAULT_LIGHT] if turntable is None
               else pv.turntable_lights(turntable))
-    mesh = None
-    mesh_name = mesh_path
+    mesh, mesh_name, read = None, mesh_path, None
     if mesh_path is not None:
         mesh = read_mesh(mesh_path)
+        read = read_report(mesh)
     elif chain_mesh:
         if asset.mesh is None:
             raise InputError("preview --chain-mesh: the chain has no mesh; put unwrap, tangents"
@@ -147,20 +161,26 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
         if mesh.uvs is None:
             raise InputError(f"{mesh_name}: the mesh has no UVs, so the map cannot be put on "
                              f"it; run `nmbake unwrap {mesh_name} tangents ...` first")
+        mesh = to_world(mesh)  # DESIGN.md: preview works in world space
         frames = [pv.render_mesh(mesh, n, size=size, light=lt, albedo=albedo,
-                                 azimuth_deg=view[0], elevation_deg=view[1], up=up)
+                                 azimuth_deg=view[0], elevation_deg=view[1], up=up,
+                                 space=space)
                   for lt in lights]
     else:
         frames = [pv.dot3(n, light=lt, albedo=albedo) for lt in lights]
     picture = frames[0] if len(frames) == 1 else pv.contact_sheet(frames)
     write_image(output, pv.to_8bit(picture), inputs=inputs)
     report = {"step": "preview", "input": source, "output": output, "mesh": mesh_name,
-              "albedo": albedo_path, "convention": conv,
+              "read": read, "albedo": albedo_path, "convention": conv, "space": space,
+              "light_space": ("view" if mesh is not None else
+                              "object" if space == "object" else "tangent"),
               "lights": [[round(float(c), 4) for c in lt] for lt in lights],
               "size": [int(picture.shape[1]), int(picture.shape[0])],
               "seconds": round(time.perf_counter() - t0, 4)}
     say(f"preview: {source if source is not None else 'normal map'} -> {output} "
         f"({picture.shape[1]} x {picture.shape[0]}, {len(lights)} light"
         f"{'s' if len(lights) > 1 else ''}" + (f", mesh {mesh_name}" if mesh is not None else "")
+        + (", object space" + ("" if mesh is not None else ", light in object axes")
+           if space == "object" else "")
         + f", {report['seconds']:.2f} s)")
     return asset.with_report(report)
