@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.errors import InputError, NmbakeError, OutputError, StepError
+from nmbake.errors import InputError, NmbakeError, OptionError, OutputError, StepError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from nmbake.mesh import Mesh
@@ -102,7 +102,8 @@ class ChainStep:
 
     :func:`run_chain` checks a chain of these as a whole before the first step runs, so a
     chain that cannot finish writes nothing. ``needs`` and ``makes`` hold :data:`KINDS`;
-    ``hints`` says per needed kind how to give it on the command line.
+    ``hints`` says per needed kind how to give it on the command line; ``stdin`` and ``stdout``
+    say that it reads standard input or writes standard output (``-``).
     """
 
     run: Step
@@ -112,6 +113,8 @@ class ChainStep:
     reads: tuple[Path, ...] = ()
     writes: tuple[Path, ...] = ()
     hints: tuple[tuple[str, str], ...] = ()
+    stdin: bool = False
+    stdout: bool = False
 
     def __call__(self, asset: Asset) -> Asset:
         return self.run(asset)
@@ -153,6 +156,12 @@ def check_chain(steps: list[Step], asset: Asset | None = None) -> None:
     """
     start = asset or Asset()
     have = {k for k, v in (("mesh", start.mesh), ("map", start.normal_map)) if v is not None}
+    for flag, stream in (("stdin", "standard input"), ("stdout", "standard output")):
+        users = [i for i, st in enumerate(steps) if getattr(st, flag, False)]
+        if len(users) > 1:
+            raise _refusal(steps[users[1]], users[1], OptionError(
+                f"{step_name(steps[users[1]])}: only one step can use {stream} (-); "
+                "give the others files"))
     made: set[str] = set()  # the files earlier steps write
     for i, step in enumerate(steps):
         name = step_name(step)

@@ -404,7 +404,7 @@ def distortion(positions: npt.ArrayLike, uvs: npt.ArrayLike, triangles: npt.Arra
     values. Area stretch is ``s1 * s2`` divided by the whole atlas's uv-to-surface area ratio
     and folded to ``>= 1`` (``max(a, 1/a)``); angle distortion is ``s1 / s2`` (1 = conformal).
     Means are weighted by surface area; worst is the maximum (None when infinite: a face with
-    zero uv area).
+    zero uv area; ``zero_uv_area_triangles`` counts those).
 
     Examples
     --------
@@ -443,7 +443,8 @@ def distortion(positions: npt.ArrayLike, uvs: npt.ArrayLike, triangles: npt.Arra
     total3, total_uv = float(area3.sum()), float((det * area3).sum())
     if not len(area3) or total_uv <= 0:
         return {"area_stretch_mean": None, "area_stretch_worst": None,
-                "angle_distortion_mean": None, "angle_distortion_worst": None}
+                "angle_distortion_mean": None, "angle_distortion_worst": None,
+                "zero_uv_area_triangles": len(area3)}
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = det / (total_uv / total3)
         stretch = np.where(ratio > 0, np.maximum(ratio, 1 / ratio), np.inf)
@@ -459,7 +460,8 @@ def distortion(positions: npt.ArrayLike, uvs: npt.ArrayLike, triangles: npt.Arra
         return round(m, 4) if math.isfinite(m) else None
 
     return {"area_stretch_mean": mean(stretch), "area_stretch_worst": worst(stretch),
-            "angle_distortion_mean": mean(angle), "angle_distortion_worst": worst(angle)}
+            "angle_distortion_mean": mean(angle), "angle_distortion_worst": worst(angle),
+            "zero_uv_area_triangles": int(np.count_nonzero(np.isinf(stretch) | np.isinf(angle)))}
 
 
 @dataclasses.dataclass(frozen=True)

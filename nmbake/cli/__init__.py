@@ -34,11 +34,12 @@ class Settings:
     json: bool = False
     quiet: bool = False
     debug: bool = False
+    stdout_taken: bool = False  # a step writes its output to standard output (``-o -``)
 
     @property
     def show_progress(self) -> bool:
         # Progress bars only for a person watching: never with --json/--quiet or into a pipe.
-        return not (self.json or self.quiet) and sys.stdout.isatty()
+        return not (self.json or self.quiet or self.stdout_taken) and sys.stdout.isatty()
 
 
 def settings() -> Settings:
@@ -69,6 +70,16 @@ def input_mesh(asset: Any, path: Any, command: str, usage: str) -> tuple[Any, An
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
 
+    if path is not None and str(path) == "-":
+        from nmbake.io.files import stdin_file
+        from nmbake.io.meshes import READ_FORMATS
+
+        with stdin_file(READ_FORMATS, "a mesh") as tmp:
+            try:
+                mesh = read_mesh(tmp)
+            except InputError as exc:
+                raise InputError(str(exc).replace(str(tmp), "-")) from None
+        return mesh, path
     if path is not None:
         return read_mesh(path), path
     if asset.mesh is not None:
@@ -78,10 +89,11 @@ def input_mesh(asset: Any, path: Any, command: str, usage: str) -> tuple[Any, An
 
 
 def say(message: str) -> None:
-    """Print a human-readable line (to stdout), unless --quiet or --json."""
+    """Print a human-readable line (to stdout; to stderr while an output goes to stdout),
+    unless --quiet or --json."""
     s = settings()
     if not (s.quiet or s.json):
-        click.echo(message)
+        click.echo(message, err=s.stdout_taken)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +116,7 @@ class StepIO:
         """``run`` as a :class:`~nmbake.pipeline.ChainStep` for these ``params``."""
         from pathlib import Path
 
+        from nmbake.io.files import is_stdio
         from nmbake.pipeline import ChainStep
 
         cond = dict(self.only_if)
@@ -113,13 +126,17 @@ class StepIO:
 
         def files(names: tuple[str, ...]) -> tuple[Path, ...]:
             return tuple(Path(params[n]) for n in names
-                         if params.get(n) is not None and str(params[n]) != "-")
+                         if params.get(n) is not None and not is_stdio(params[n]))
 
         needs = frozenset(k for k, arg in self.needs
                           if holds(k) and (arg is None or params.get(arg) is None))
+        stdio = [n for n in (*self.reads, *self.writes)
+                 if params.get(n) is not None and is_stdio(params[n])]
         return ChainStep(run=run, name=name, needs=needs,
                          makes=frozenset(k for k in self.makes if holds(k)),
-                         reads=files(self.reads), writes=files(self.writes), hints=self.hints)
+                         reads=files(self.reads), writes=files(self.writes), hints=self.hints,
+                         stdin=any(n in self.reads for n in stdio),
+                         stdout=any(n in self.writes for n in stdio))
 
 
 CHAIN_IO: dict[str, StepIO] = {
@@ -267,6 +284,11 @@ def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
     from nmbake.pipeline import ChainError, run_chain
 
     s = settings()
+    s.stdout_taken = any(getattr(step, "stdout", False) for step in steps)
+    if s.stdout_taken and s.json:
+        click.echo("nmbake: error: --json and -o - both write to standard output; drop one, "
+                   "or write the output to a file", err=True)
+        ctx.exit(EXIT_USAGE)
     try:
         asset = run_chain(list(steps))
     except ChainError as exc:

@@ -23,19 +23,21 @@ Examples:
   nmbake tangents crate.obj -o crate.glb
   nmbake unwrap crate.obj tangents -o crate.glb
   nmbake --json tangents scene.gltf -o frames.npz --method lengyel
+  cat crate.obj | nmbake tangents - -o - > crate.glb
 """,
 )
 @click.argument("mesh", required=False, type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Mesh to write: .glb or .gltf (TANGENT, NORMAL, TEXCOORD_0) or .npz "
-                   "(per-vertex arrays). OBJ and PLY cannot hold tangents.")
+                   "(per-vertex arrays); - for standard output (GLB; gltf:- or npz:- name "
+                   "another). OBJ and PLY cannot hold tangents.")
 @click.option("--method", type=click.Choice(METHODS), default=METHODS[0], show_default=True,
               help="mikktspace (what renderers use), lengyel (per-vertex sum), face (flat).")
 def tangents_command(mesh: Path | None, output: Path | None, method: str) -> Step:
     """Compute MikkTSpace tangent frames (per corner, vertices split at mirror seams).
 
-    MESH (.obj, .ply, .gltf, .glb) needs UVs; without MESH the mesh of the previous command
-    is used.
+    MESH (.obj, .ply, .gltf, .glb; - reads standard input, its format told from its bytes)
+    needs UVs; without MESH the mesh of the previous command is used.
     """
     def step(asset: Asset) -> Asset:
         return run_tangents(asset, mesh, output, method=method)
@@ -43,19 +45,29 @@ def tangents_command(mesh: Path | None, output: Path | None, method: str) -> Ste
     return step
 
 
+def output_extension(output: Path) -> str:
+    """The format ``output`` is written in: its extension; GLB for standard output (``-``),
+    or ``FORMAT`` of ``FORMAT:-`` (``gltf:-``, ``npz:-``)."""
+    from nmbake.io.files import is_stdio, stdio_extension
+
+    return stdio_extension(output, ".glb") if is_stdio(output) else output.suffix.lower()
+
+
 def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
                  method: str) -> Asset:
     """Read (or take the chain's mesh), compute frames, write, report."""
     from nmbake.errors import InputError
-    from nmbake.io.meshes import write_mesh
+    from nmbake.io.files import is_stdio, stdout_output
+    from nmbake.io.meshes import read_report, write_mesh
     from nmbake.jit import preload
 
     t0 = time.perf_counter()
     preload()  # numba's start-up runs while the mesh is read
-    if output is not None and output.suffix.lower() not in TANGENT_FORMATS:
+    ext = None if output is None else output_extension(output)
+    if output is not None and ext not in TANGENT_FORMATS:
         from nmbake.errors import OutputError
 
-        kind = output.suffix.lower()[1:].upper() or "a file without an extension"
+        kind = (ext or "")[1:].upper() or "a file without an extension"
         raise OutputError(f"{output}: {kind} cannot hold tangents; write .glb, .gltf or .npz")
     mesh, source = input_mesh(asset, mesh_path, "tangents", "nmbake tangents MESH -o OUT.glb")
     name = source if source is not None else "mesh"
@@ -69,12 +81,17 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
     t_write = 0.0
     if output is not None:
         t1 = time.perf_counter()
-        write_mesh(output, out_mesh, inputs=[source])
+        if is_stdio(output):
+            with stdout_output(str(ext)) as tmp:
+                write_mesh(tmp, out_mesh)
+        else:
+            write_mesh(output, out_mesh, inputs=[source])
         t_write = time.perf_counter() - t1
     report = {
         "step": "tangents", "input": source, "output": output, **report,
         "normals_generated": mesh.normals_generated,
         "normals_repaired": mesh.normals_repaired,
+        **({"read": read_report(mesh)} if mesh_path is not None else {}),
         "read_seconds": round(t_read, 4), "write_seconds": round(t_write, 4),
         "total_seconds": round(time.perf_counter() - t0, 4),
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -86,7 +87,7 @@ def unwrap_command(mesh: Path | None, output: Path | None, **flags: object) -> S
 def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
                options: UnwrapOptions) -> Asset:
     """Read (or take the chain's mesh), unwrap, write, report."""
-    from nmbake.io.meshes import write_mesh
+    from nmbake.io.meshes import read_report, write_mesh
     from nmbake.unwrap import unwrap_mesh
 
     t0 = time.perf_counter()
@@ -102,22 +103,42 @@ def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
         t_write = time.perf_counter() - t1
     report = {"step": "unwrap", "input": source, "output": output, **report,
               "normals_generated": mesh.normals_generated,
+              **({"read": read_report(mesh)} if mesh_path is not None else {}),
               "read_seconds": round(t_read, 4), "write_seconds": round(t_write, 4),
               "total_seconds": round(time.perf_counter() - t0, 4)}
+    say(summary(report, name, output))
+    zero = report.get("zero_uv_area_triangles") or 0
+    if zero:
+        click.echo(f"nmbake: warning: unwrap: {name}: {zero} of {report['triangles_out']} "
+                   "triangles have zero UV area (no texel maps to them, their stretch is "
+                   "infinite: reported as n/a)", err=True)
+    return asset.with_report(report, mesh=out_mesh,
+                             mesh_path=output if output is not None else source)
+
+
+def _worst(value: float | None, zero: int) -> str:
+    """A worst-case figure: the number, or n/a when zero-area UV triangles make it infinite."""
+    if value is not None:
+        return f"{value}"
+    return f"n/a ({zero} zero-area UV triangles)" if zero else "n/a"
+
+
+def summary(report: dict[str, Any], name: str, output: Path | None) -> str:
+    """The one-line human summary of an unwrap report."""
     where = output if output is not None else "(not written)"
+    zero = int(report.get("zero_uv_area_triangles") or 0)
+    stretch = (f"area stretch {report['area_stretch_mean']} mean / "
+               f"{_worst(report['area_stretch_worst'], zero)} worst, angle "
+               f"{report['angle_distortion_mean']} / "
+               f"{_worst(report['angle_distortion_worst'], zero)}")
     if report["kept_existing_uvs"]:
-        say(f"unwrap: {name} -> {where}: the mesh has UVs ({report['charts']} charts), kept "
-            "them exactly; --force replaces them")
-    else:
-        removed = {k: v for k, v in report["removed"].items() if v}
-        say(f"unwrap: {name} -> {where}: {report['charts']} charts in "
+        return (f"unwrap: {name} -> {where}: the mesh has UVs ({report['charts']} charts, "
+                f"{stretch}), kept them exactly; --force replaces them")
+    removed = {k: v for k, v in report["removed"].items() if v}
+    return (f"unwrap: {name} -> {where}: {report['charts']} charts in "
             f"{report['atlas_width']}x{report['atlas_height']} ({report['padding']} texels "
-            f"padding), {100 * report['utilization']:.1f}% used, area stretch "
-            f"{report['area_stretch_mean']} mean / {report['area_stretch_worst']} worst, angle "
-            f"{report['angle_distortion_mean']} / {report['angle_distortion_worst']}, "
+            f"padding), {100 * report['utilization']:.1f}% used, {stretch}, "
             f"{report['triangles_out']} triangles"
             + (", removed " + ", ".join(f"{v} {k.replace('_', ' ')}"
                                         for k, v in removed.items()) if removed else "")
             + f", {report['seconds']:.2f} s")
-    return asset.with_report(report, mesh=out_mesh,
-                             mesh_path=output if output is not None else source)

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
+import sys
 import tempfile
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
-from nmbake.errors import OutputError
+from nmbake.errors import InputError, OutputError
 
 T = TypeVar("T")
 
@@ -63,14 +65,15 @@ def free_space(folder: Path) -> str:
     return f"{_size(free)} free in {folder}"
 
 
-def write_failed(target: Path, why: str | OSError) -> OutputError:
-    """The one-line error for an output that could not be written completely."""
+def write_failed(target: Path, why: str | OSError, *, folder: Path | None = None) -> OutputError:
+    """The one-line error for an output that could not be written completely (``folder``:
+    where it was being written, when not beside ``target``)."""
     if isinstance(why, OSError):
         text = os.strerror(why.errno) if why.errno else str(why)
     else:
         text = why
     text = " ".join(text.split()) or "the writer failed"
-    folder = Path(target).parent
+    folder = Path(target).parent if folder is None else folder
     return OutputError(f"{target}: could not be written ({text}; {free_space(folder)}); "
                        "free some space or choose another folder")
 
@@ -153,3 +156,85 @@ def atomic_output(path: Path, *, inputs: Iterable[Path | None] = ()) -> Iterator
     except BaseException:
         _remove(tmp)
         raise
+
+
+# --------------------------------------------------------------------------------------------
+# Standard input and output: ``-`` (or ``FORMAT:-`` to name the format of an output)
+# --------------------------------------------------------------------------------------------
+
+STDIO_NAME = "standard input/output"
+
+
+def is_stdio(path: object) -> bool:
+    """True for ``-`` and ``FORMAT:-`` (``png:-``, ``glb:-``): standard input or output."""
+    text = str(path)
+    return text == "-" or re.fullmatch(r"[A-Za-z0-9]{2,5}:-", text) is not None
+
+
+def stdio_extension(path: object, default: str) -> str:
+    """The extension standard output is written as: ``FORMAT`` of ``FORMAT:-``, else
+    ``default``."""
+    text = str(path)
+    return f".{text[:-2].lower()}" if text.endswith(":-") and len(text) > 2 else default
+
+
+def sniff_format(head: bytes) -> str | None:
+    """The extension of a file from its first bytes (None: not a format nmbake can tell)."""
+    magic = {b"\x89PNG\r\n\x1a\n": ".png", b"\x76\x2f\x31\x01": ".exr", b"II*\x00": ".tif",
+             b"MM\x00*": ".tif", b"\xff\xd8\xff": ".jpg", b"glTF": ".glb", b"ply": ".ply"}
+    for prefix, ext in magic.items():
+        if head.startswith(prefix):
+            return ext
+    text = head.lstrip()
+    if text.startswith(b"{"):
+        return ".gltf"
+    if re.search(rb"^(v|vt|vn|f|o|g|mtllib|usemtl)[ \t]", head, re.MULTILINE):
+        return ".obj"
+    return None
+
+
+@contextlib.contextmanager
+def stdin_file(formats: Iterable[str], what: str) -> Iterator[Path]:
+    """Standard input spooled into a temporary file named by its format (one of ``formats``,
+    told from its bytes), removed after the block; readers then read it as any file.
+    ``what`` names the kind for a message (``"an image"``)."""
+    folder = Path(tempfile.mkdtemp(prefix="nmbake-stdin-"))
+    try:
+        spool = folder / "stdin"
+        with open(spool, "wb") as fh:
+            shutil.copyfileobj(sys.stdin.buffer, fh)
+        with open(spool, "rb") as fh:
+            head = fh.read(4096)
+        if not head:
+            raise InputError(f"-: standard input is empty; pipe {what} into it")
+        ext = sniff_format(head)
+        allowed = tuple(formats)
+        if ext not in allowed:
+            raise InputError(f"-: standard input is not {what} nmbake can tell from its bytes "
+                             f"({', '.join(allowed)}); give a file instead")
+        path = spool.rename(folder / f"stdin{ext}")
+        yield path
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def stdout_output(ext: str) -> Iterator[Path]:
+    """Yield a temporary ``.ext`` path; when the block succeeds, copy the file to standard
+    output (the whole file or nothing: a failed writer leaves standard output untouched)."""
+    folder = Path(tempfile.mkdtemp(prefix="nmbake-stdout-"))
+    try:
+        tmp = folder / f"out{ext}"
+        yield tmp
+        sys.stdout.flush()
+        try:
+            with open(tmp, "rb") as fh:
+                shutil.copyfileobj(fh, sys.stdout.buffer)
+            sys.stdout.buffer.flush()
+        except OSError as exc:
+            raise OutputError(f"-: standard output could not be written "
+                              f"({os.strerror(exc.errno) if exc.errno else exc})") from None
+    except OSError as exc:
+        raise write_failed(Path("-"), exc, folder=folder.parent) from exc
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)

@@ -20,7 +20,15 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError, OutputError
-from nmbake.io.files import atomic_output, interruptible, write_failed
+from nmbake.io.files import (
+    atomic_output,
+    interruptible,
+    is_stdio,
+    stdin_file,
+    stdio_extension,
+    stdout_output,
+    write_failed,
+)
 
 # zlib level 1: on a 2K normal map it is ~7x faster than level 6 (0.15 s against 1 s) for a
 # file ~25% larger, and encoding, not filtering, dominates a run (docs/height2normal.md).
@@ -80,6 +88,15 @@ def _first_line(text: str) -> str:
     return "unknown error"
 
 
+def _error_line(get: Any) -> str:
+    """OpenImageIO's error message, first line; its text may quote bytes of a damaged file
+    that are not UTF-8 (the binding then raises instead of returning it)."""
+    try:
+        return _first_line(get())
+    except UnicodeDecodeError:
+        return "a damaged header"
+
+
 def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
     """Read an image file.
 
@@ -99,6 +116,8 @@ def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
     """
     import OpenImageIO as oiio
 
+    if str(path) == "-":
+        return _read_stdin()
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file; check the path")
@@ -112,7 +131,7 @@ def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
         config.attribute("oiio:UnassociatedAlpha", 1)
         inp = oiio.ImageInput.open(str(p), config)
         if inp is None:
-            why = _first_line(oiio.geterror())
+            why = _error_line(oiio.geterror)
             raise InputError(f"{p}: not a readable image ({why}); re-export it as PNG, TIFF or EXR")
         try:
             spec = inp.spec()
@@ -129,7 +148,7 @@ def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
                 raise InputError(f"{p}: image has zero size; give an image with pixels in it")
             pixels = inp.read_image(0, 0, 0, spec.nchannels, want)
             if pixels is None or inp.has_error:
-                why = _first_line(inp.geterror() or oiio.geterror())
+                why = _error_line(inp.geterror) if inp.has_error else _error_line(oiio.geterror)
                 raise InputError(f"{p}: image data is damaged or truncated ({why}); re-export it")
         finally:
             inp.close()
@@ -150,13 +169,32 @@ def read_image(path: str | Path) -> tuple[npt.NDArray[Any], ImageInfo]:
     return pixels, info
 
 
+STDIN_FORMATS = (".png", ".exr", ".tif", ".jpg")
+"""Image formats standard input may hold (told from the bytes; TGA has no signature)."""
+
+
+def _read_stdin() -> tuple[npt.NDArray[Any], ImageInfo]:
+    with stdin_file(STDIN_FORMATS, "an image") as tmp:
+        try:
+            pixels, info = read_image(tmp)
+        except InputError as exc:
+            raise InputError(str(exc).replace(str(tmp), "-")) from None
+    return pixels, dataclasses.replace(info, path=Path("-"))
+
+
+def image_extension(path: str | Path) -> str:
+    """The format ``path`` is written in: its extension; for standard output (``-``) PNG,
+    or the ``FORMAT`` of ``FORMAT:-`` (``exr:-``)."""
+    return stdio_extension(path, ".png") if is_stdio(path) else Path(path).suffix.lower()
+
+
 def output_bits(path: str | Path, requested: int | None, input_bits: int) -> int:
     """The depth to write: ``requested``, else what the input holds and the format can store.
 
     8-bit input gives 8 bit, 16-bit or float input 16 bit (DESIGN.md); an EXR holds half
     (16) for integer input and float (32) for float input.
     """
-    ext = Path(path).suffix.lower()
+    ext = image_extension(path)
     if requested is not None:
         return requested
     if ext == ".exr":
@@ -169,12 +207,12 @@ def output_bits(path: str | Path, requested: int | None, input_bits: int) -> int
 def compute_bits(path: str | Path, bits: int) -> int:
     """The depth to compute in for ``bits`` at ``path``: EXR half is computed as float and
     stored as half (:func:`as_stored`), every other depth as it is."""
-    return 32 if Path(path).suffix.lower() == ".exr" else bits
+    return 32 if image_extension(path) == ".exr" else bits
 
 
 def as_stored(pixels: npt.NDArray[Any], path: str | Path, bits: int) -> npt.NDArray[Any]:
     """Pixels computed at :func:`compute_bits` in the dtype ``path`` stores ``bits`` as."""
-    if Path(path).suffix.lower() == ".exr" and bits == 16:
+    if image_extension(path) == ".exr" and bits == 16:
         return pixels.astype(np.float16)
     return pixels
 
@@ -182,7 +220,7 @@ def as_stored(pixels: npt.NDArray[Any], path: str | Path, bits: int) -> npt.NDAr
 def check_image_output(path: str | Path, bits: int) -> None:
     """Raise :class:`OutputError` unless ``path``'s extension can hold ``bits``."""
     p = Path(path)
-    ext = p.suffix.lower()
+    ext = image_extension(p)
     if ext not in WRITERS:
         kinds = ", ".join(sorted(WRITERS))
         raise OutputError(f"{p}: unknown image extension {ext or '(none)'!r}; use one of {kinds}")
@@ -225,7 +263,7 @@ def write_image(
         bits, fmt = 16, oiio.HALF
     else:
         bits, fmt = 32, oiio.FLOAT
-    ext = p.suffix.lower()
+    ext = image_extension(p)
     if ext == ".exr" and pixels.dtype == np.uint16:
         raise OutputError(
             f"{p}: .exr holds half or float data; use --bits 32 or a .png/.tif output"
@@ -254,7 +292,8 @@ def write_image(
     for key, value in (attributes or {}).items():
         spec.attribute(key, str(value))
     data = np.ascontiguousarray(pixels)
-    with atomic_output(p, inputs=inputs) as tmp, _quiet_stderr():
+    target = stdout_output(ext) if is_stdio(p) else atomic_output(p, inputs=inputs)
+    with target as tmp, _quiet_stderr():
         why = interruptible(lambda: _oiio_write(tmp, spec, data))
         if why is not None:
             raise write_failed(p, why.replace(str(tmp), str(p)))
