@@ -48,11 +48,11 @@ def _halve_axis(a: Array, axis: int) -> Array:
         return a
     half = n // 2
     if axis == 0:
-        total = a[: 2 * half].reshape(half, 2, *a.shape[1:]).sum(axis=1)
+        total = a[0 : 2 * half : 2] + a[1 : 2 * half : 2]
         if n % 2:
             total[-1] += a[-1]
     else:
-        total = a[:, : 2 * half].reshape(a.shape[0], half, 2, *a.shape[2:]).sum(axis=2)
+        total = a[:, 0 : 2 * half : 2] + a[:, 1 : 2 * half : 2]
         if n % 2:
             total[:, -1] += a[:, -1]
     return total
@@ -85,20 +85,33 @@ def box_halve(a: npt.ArrayLike) -> Array:
     return total
 
 
+def length_squared(v: npt.ArrayLike) -> Array:
+    """``x² + y² + z²`` of vectors along the last axis (three strided products: faster than
+    ``einsum`` or ``norm`` on a (..., 3) array)."""
+    a = np.asarray(v, dtype=np.float32)
+    x, y, z = a[..., 0], a[..., 1], a[..., 2]
+    out = x * x
+    out += y * y
+    out += z * z
+    return out
+
+
 def normalise(v: npt.ArrayLike) -> Array:
     """Unit vectors along the last axis; a zero vector (normals that cancel) becomes +z."""
-    arr = np.array(v, dtype=np.float32, copy=True)
-    out = arr.reshape(-1, arr.shape[-1])
-    length2 = np.einsum("ij,ij->i", out, out)
-    zero = length2 <= 0
-    length2[zero] = 1
-    out *= (1 / np.sqrt(length2))[:, None]
+    out = np.array(v, dtype=np.float32, copy=True, ndmin=2)
+    scale = length_squared(out)
+    zero = scale <= 0
+    scale[zero] = 1
+    np.sqrt(scale, out=scale)
+    np.divide(np.float32(1), scale, out=scale)
+    out *= scale[..., None]
     if zero.any():
         out[zero] = (0.0, 0.0, 1.0)
-    return arr
+    return out.reshape(np.shape(v))
 
 
-def mip_chain(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> list[Array]:
+def mip_chain(unit_normals: npt.ArrayLike, *, levels: int | None = None,
+              unit: bool = False) -> list[Array]:
     """The renormalised mip chain of a normal map, level 0 (the input, renormalised) first.
 
     Parameters
@@ -107,6 +120,8 @@ def mip_chain(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> list
         Unit vectors (tangent space, any convention: the chain does not look at signs).
     levels : int, optional
         How many levels (1 = the input only); default: all, down to 1x1.
+    unit : bool
+        The input already is unit length: level 0 is the input itself (not copied).
 
     Returns
     -------
@@ -116,7 +131,7 @@ def mip_chain(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> list
     if n.ndim != 3 or n.shape[2] != 3:
         raise ValueError(f"unit_normals must be (H, W, 3), not {n.shape}")
     count = len(level_sizes(*n.shape[:2])) if levels is None else levels
-    chain = [normalise(n)]
+    chain = [n if unit else normalise(n)]
     for _ in range(count - 1):
         chain.append(normalise(box_halve(chain[-1])))
     return chain
@@ -133,7 +148,7 @@ def mean_lengths(unit_normals: npt.ArrayLike, *, levels: int | None = None) -> l
     means, out = n, [np.ones(n.shape[:2], dtype=np.float32)]
     for _ in range(count - 1):
         means = box_halve(means)
-        out.append(np.linalg.norm(means, axis=-1).astype(np.float32))
+        out.append(np.sqrt(length_squared(means)))
     return out
 
 

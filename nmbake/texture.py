@@ -19,7 +19,14 @@ from nmbake.blocks import FORMATS, NORMAL_FORMATS, decode_normal_levels, encode_
 from nmbake.encoding import CONVENTIONS
 from nmbake.errors import InputError, OptionError
 from nmbake.io.dds import Texture
-from nmbake.mips import angles_deg, box_halve, level_sizes, mip_chain, roughness_mips
+from nmbake.mips import (
+    angles_deg,
+    box_halve,
+    length_squared,
+    level_sizes,
+    mip_chain,
+    roughness_mips,
+)
 
 MIPS = ("full", "none")
 
@@ -53,9 +60,12 @@ class TextureOptions:
 def check_normals(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float) -> None:
     """Raise :class:`InputError` unless ``vectors`` (decoded, not renormalised) look like a
     tangent-space normal map that ``fmt`` can hold. ``bound`` is the depth's rounding bound."""
-    length = np.linalg.norm(vectors, axis=-1)
-    off = float(np.mean(np.abs(length - 1) > LENGTH_TOLERANCE + bound))
-    if not np.all(np.isfinite(vectors)) or off > NOT_UNIT_SHARE:
+    # Compare squared lengths with the squared band: one pass, no square roots.
+    length2 = length_squared(vectors)
+    low, high = (1 - LENGTH_TOLERANCE - bound) ** 2, (1 + LENGTH_TOLERANCE + bound) ** 2
+    off = 1 - float(np.count_nonzero((length2 >= low) & (length2 <= high))) / length2.size
+    if off > NOT_UNIT_SHARE:
+        length = np.sqrt(length2)
         raise InputError(
             f"not a normal map: {off:.0%} of texels do not decode to unit vectors (median "
             f"length {float(np.nanmedian(length)):.2f}); give a tangent-space normal map "

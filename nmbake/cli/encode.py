@@ -150,7 +150,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         return _write_image(asset, n, output, conv, src, target, t0)
     options = TextureOptions(fmt=fmt or "bc5", mips=kw["mips"], convention=conv,
                              measure=not kw["no_measure"])
-    chain = mip_chain(n, levels=None if options.mips == "full" else 1)
+    chain = mip_chain(n, levels=None if options.mips == "full" else 1, unit=True)
     rough = None
     if kw["roughness_path"] is not None:
         rough = _roughness(kw["roughness_path"], chain, options.fmt)
