@@ -211,3 +211,125 @@ def test_exit_after_compiled_kernels_keeps_output_and_status(tmp_path):
                         tmp_path / "n.png", "--size", "32")
     assert failed.returncode == 3 and not (tmp_path / "n.png").exists()
     assert len(failed.stderr.strip().splitlines()) == 1 and "missing.ply" in failed.stderr
+
+
+# --- standard input and output -------------------------------------------------------------
+
+
+def run_bytes(*args, stdin: bytes = b""):
+    """The real command line with binary standard input and output."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "nmbake", *map(str, args)], input=stdin,
+                          capture_output=True, timeout=300)
+
+
+def test_height2normal_reads_stdin_and_writes_stdout(tmp_path, height_png):
+    piped = run_bytes("height2normal", "-", "-o", "-", "--strength", "4",
+                      stdin=height_png.read_bytes())
+    assert piped.returncode == 0, piped.stderr
+    out = tmp_path / "n.png"
+    assert invoke("height2normal", height_png, "-o", out, "--strength", "4").exit_code == 0
+    assert piped.stdout == out.read_bytes()  # the same file, and nothing else on stdout
+    assert b"height2normal: - -> -" in piped.stderr  # the summary moved to stderr
+
+
+def test_stdout_format_by_name(tmp_path, height_png):
+    piped = run_bytes("height2normal", height_png, "-o", "exr:-")
+    assert piped.returncode == 0, piped.stderr
+    assert piped.stdout[:4] == b"\x76\x2f\x31\x01"  # OpenEXR's magic number
+    back = tmp_path / "back.exr"
+    back.write_bytes(piped.stdout)
+    assert read_image(back)[1].is_float
+
+
+def test_tangents_reads_stdin_and_writes_glb_to_stdout(tmp_path):
+    from nmbake.analytic import uv_sphere
+    from nmbake.io.meshes import write_mesh
+    from nmbake.mesh import make_mesh
+
+    p, t, n, uv = uv_sphere(6, 12)
+    # named stdin.obj: a mesh read from standard input is named "stdin" in the glTF
+    src = write_mesh(tmp_path / "stdin.obj", make_mesh(p, t, normals=n, uvs=uv))
+    piped = run_bytes("tangents", "-", "-o", "-", stdin=src.read_bytes())
+    assert piped.returncode == 0, piped.stderr
+    out = tmp_path / "x.glb"
+    assert invoke("tangents", src, "-o", out).exit_code == 0
+    assert piped.stdout == out.read_bytes()
+    as_gltf = run_bytes("tangents", out, "-o", "gltf:-")
+    doc = json.loads(as_gltf.stdout)
+    assert "TANGENT" in doc["meshes"][0]["primitives"][0]["attributes"]
+
+
+@pytest.mark.parametrize("args, stdin, code, words", [
+    (["height2normal", "-", "-o", "x.png"], b"hello, not an image\n", 3, "standard input"),
+    (["height2normal", "-", "-o", "x.png"], b"", 3, "empty"),
+    (["tangents", "-", "-o", "x.glb"], b"\x00\x01 binary junk", 3, "standard input"),
+    (["--json", "height2normal", "IN", "-o", "-"], b"", 2, "--json"),
+    (["tangents", "IN", "-o", "ply:-"], b"", 3, "cannot hold tangents"),
+])
+def test_stdio_errors_are_one_line(tmp_path, height_png, args, stdin, code, words):
+    args = [str(height_png) if a == "IN" else a for a in args]
+    res = run_bytes(*args, stdin=stdin)
+    assert res.returncode == code, res.stderr
+    err = res.stderr.decode()
+    assert len(err.strip().splitlines()) == 1 and words in err and "Traceback" not in err
+    assert res.stdout == b""
+
+
+def test_sniff_format_tells_formats_from_their_bytes():
+    from nmbake.io.files import is_stdio, sniff_format, stdio_extension
+
+    assert sniff_format(b"\x89PNG\r\n\x1a\n....") == ".png"
+    assert sniff_format(b"II*\x00...") == sniff_format(b"MM\x00*...") == ".tif"
+    assert sniff_format(b"glTF\x02\x00\x00\x00") == ".glb"
+    assert sniff_format(b'  {"asset": {"version": "2.0"}}') == ".gltf"
+    assert sniff_format(b"ply\nformat ascii 1.0\n") == ".ply"
+    assert sniff_format(b"# made by hand\nv 0 0 0\nv 1 0 0\nf 1 2 3\n") == ".obj"
+    assert sniff_format(b"hello") is None
+    assert is_stdio("-") and is_stdio("exr:-") and not is_stdio("a-") and not is_stdio("x.png")
+    assert stdio_extension("-", ".png") == ".png" and stdio_extension("EXR:-", ".png") == ".exr"
+
+
+# --- unwrap and tangents reports -----------------------------------------------------------
+
+
+def _two_triangles(tmp_path, collapsed: bool):
+    from nmbake.io.meshes import write_mesh
+    from nmbake.mesh import make_mesh
+
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [3, 0, 0], [2, 1, 0]], float)
+    uv = np.array([[0, 0], [0.4, 0], [0, 0.4], [0.5, 0.5], [0.9, 0.5], [0.5, 0.9]], float)
+    if collapsed:
+        uv[3:] = [0.7, 0.7]  # the second triangle's UVs are one point: zero UV area
+    nrm = np.tile([0.0, 0.0, 1.0], (6, 1))
+    return write_mesh(tmp_path / "two.obj",
+                      make_mesh(pos, np.array([[0, 1, 2], [3, 4, 5]]), normals=nrm, uvs=uv))
+
+
+def test_unwrap_reports_zero_area_uv_triangles_not_none(tmp_path):
+    src = _two_triangles(tmp_path, collapsed=True)
+    res = invoke("unwrap", src)
+    assert res.exit_code == 0, res.output
+    assert "None" not in res.stdout and "n/a (1 zero-area UV triangles)" in res.stdout
+    assert "warning" in res.stderr and "1 of 2 triangles have zero UV area" in res.stderr
+    report = json.loads(invoke("--json", "unwrap", src).stdout)["steps"][0]
+    assert report["zero_uv_area_triangles"] == 1 and report["area_stretch_worst"] is None
+    good = json.loads(invoke("--json", "unwrap", _two_triangles(tmp_path, collapsed=False)
+                             ).stdout)["steps"][0]
+    # two congruent right triangles with UVs of one scale: no distortion at all
+    assert good["zero_uv_area_triangles"] == 0
+    assert good["area_stretch_worst"] == pytest.approx(1.0)
+    assert good["angle_distortion_worst"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("command", ["unwrap", "tangents"])
+def test_mesh_commands_report_the_read(tmp_path, command):
+    src = _two_triangles(tmp_path, collapsed=False)
+    step = json.loads(invoke("--json", command, src).stdout)["steps"][0]
+    assert step["read"]["bytes"] == src.stat().st_size and step["read"]["triangles"] == 2
+    assert step["read"]["seconds"] >= 0
+    # a mesh from the chain was not read by this step: no read report
+    chained = json.loads(invoke("--json", "unwrap", src, command).stdout)["steps"][1]
+    assert "read" not in chained
