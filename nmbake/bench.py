@@ -23,6 +23,15 @@ from typing import Any
 import numpy as np
 
 from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_field
+from nmbake.bench_peers import (
+    as_fast,
+    blender_note,
+    gltf_transform_tangents,
+    markdown_gltf_transform,
+    markdown_nvtt,
+    nvtt_accuracy,
+    xatlas_alone,
+)
 from nmbake.heightmap import NormalOptions, height_to_normal
 
 H2N_FILTERS = ("auto", "central", "central4", "sobel", "scharr", "prewitt", "fft")
@@ -180,7 +189,10 @@ def run_height2normal(*, quick: bool = False, size: int | None = None,
                        time_size=256 if quick else 1024)
     say("height2normal end to end")
     e2e = h2n_end_to_end(size=512 if quick else 2048, repeats=1 if quick else 3)
-    return {"speed": speed, "accuracy": acc, "end_to_end": e2e}
+    say("height2normal peer: nvcompress")
+    nvtt = nvtt_accuracy(size=128 if quick else 256,
+                         wavelengths=(8, 16) if quick else (4, 8, 16, 32))
+    return {"speed": speed, "accuracy": acc, "end_to_end": e2e, "peers": {"nvcompress": nvtt}}
 
 
 def markdown_height2normal(res: dict[str, Any]) -> str:
@@ -204,8 +216,8 @@ def markdown_height2normal(res: dict[str, Any]) -> str:
     lines += ["", f"End to end, {e['size']} x {e['size']} 8-bit PNG: nmbake "
               f"{e['nmbake_seconds']:.3f} s (start-up {e['startup_seconds']:.3f} s)"]
     if e.get("nvcompress_seconds"):
-        lines[-1] += (f", nvcompress -tonormal {e['nvcompress_seconds']:.3f} s: "
-                      f"{e['speedup_vs_nvcompress']:.1f} x faster.")
+        lines[-1] += (f", nvcompress -tonormal {e['nvcompress_seconds']:.3f} s: nmbake is "
+                      f"{as_fast(e['nmbake_seconds'], e['nvcompress_seconds'])} nvcompress.")
     else:
         lines[-1] += f"; {e.get('note', '')}."
     lines += ["", "Accuracy: RMS / p99 angular error (degrees) against the analytic normal of "
@@ -226,172 +238,7 @@ def markdown_height2normal(res: dict[str, Any]) -> str:
             cells.append(label)
         ms = next(x["ms_per_mpx"] for x in acc if x["filter"] == name)
         lines.append(f"| {name} | {ms:.1f} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _chart(path: Path, title: str, xlabel: str, ylabel: str,
-           draw: Callable[[Any], None]) -> Path | None:
-    """A log-log speed/accuracy chart: ``draw(ax)`` plots; None where matplotlib is absent."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    draw(ax)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def chart_height2normal(res: dict[str, Any], path: Path) -> Path | None:
-    """Time per megapixel against RMS error, one point per filter and input depth."""
-    acc = [r for r in res["accuracy"] if r["filter"] != "auto"]
-    lam = 8 if any(r["wavelength"] == 8 for r in acc) else acc[0]["wavelength"]
-
-    def draw(ax: Any) -> None:
-        for bits, marker in ((8, "o"), (16, "s")):
-            pts = [r for r in acc if r["wavelength"] == lam and r["input_bits"] == bits]
-            ax.scatter([r["ms_per_mpx"] for r in pts], [max(r["rms_deg"], 1e-4) for r in pts],
-                       marker=marker, label=f"{bits}-bit heights")
-            for r in pts:
-                ax.annotate(r["filter"], (r["ms_per_mpx"], max(r["rms_deg"], 1e-4)),
-                            textcoords="offset points", xytext=(4, 3), fontsize=8)
-
-    return _chart(path, "height2normal: speed against accuracy",
-                  "time per megapixel (ms, 16-bit in, 8-bit out)",
-                  f"RMS normal error (degrees), wavelengths >= {lam:g} texels", draw)
-
-
-def _h2n_cell(fn: Callable[[], tuple[np.ndarray, dict[str, Any]]],
-              judge: Callable[[np.ndarray, dict[str, Any]], str]) -> str:
-    """Run one stability case: ``ok ...``, ``fallback ...`` or ``fails: ...`` (with why)."""
-    from nmbake.errors import NmbakeError
-
-    try:
-        out, report = fn()
-    except NmbakeError as exc:
-        return f"refused (exit {exc.exit_code}): {str(exc).split(';')[0]}"
-    except Exception as exc:  # a crash is what this table exists to show
-        return f"fails: {type(exc).__name__}: {exc}"
-    if not np.isfinite(out).all():
-        return "fails: non-finite output"
-    return judge(out, report)
-
-
-def h2n_stability(
-    filters: tuple[str, ...] = (*H2N_FILTERS, "scales 2"),
-) -> dict[str, dict[str, str]]:
-    """Every height2normal filter on the cases where derivative filters break.
-
-    Each case runs for real; a cell says ``ok`` with what was measured, ``fallback`` with the
-    rule that applied, or ``fails`` / ``refused`` with how.
-    """
-    rng = np.random.default_rng(0)
-    flat_code = np.array([128, 128, 255], np.uint8)
-
-    def flat_judge(out: np.ndarray, _: dict[str, Any]) -> str:
-        return "ok: exactly (128, 128, 255)" if (out == flat_code).all() else "fails: not flat"
-
-    def err_judge(truth: np.ndarray, limit: float, crop: int = 0) -> Callable[
-            [np.ndarray, dict[str, Any]], str]:
-        inner = (slice(None), slice(crop, truth.shape[1] - crop))
-
-        def judge(out: np.ndarray, _: dict[str, Any]) -> str:
-            e = angle_deg(out[inner], truth[inner])
-            rms = float(np.sqrt((e**2).mean()))
-            word = "ok" if rms <= limit else "poor"
-            return f"{word}: RMS {rms:.2f} deg, max {float(e.max()):.2f} deg"
-        return judge
-
-    def seam_judge(tiled: np.ndarray, single: np.ndarray) -> str:
-        diff = np.abs(tiled.astype(np.int64) - np.tile(single, (2, 2, 1)).astype(np.int64))
-        if diff.max() == 0:
-            return "ok: tiles exactly (16-bit codes)"
-        return f"ok: tiles within {diff.max()} code(s) at {(diff > 0).mean():.1e} of texels"
-
-    def valid_judge(out: np.ndarray, report: dict[str, Any]) -> str:
-        lengths = np.linalg.norm(out.astype(np.float64), axis=-1)
-        if np.abs(lengths - 1).max() > 1e-4 or (out[..., 2] < 0).any():
-            return "fails: non-unit or back-facing normals"
-        clipped = report.get("clipped_min_z", 0)
-        if clipped:
-            return f"fallback: --min-z clamped {clipped} texels"
-        return f"ok: unit, max tilt {report['max_tilt_deg']:.1f} deg"
-
-    # a smooth ramp (0.3 of an 8-bit step per texel) stored at 8 bit: banding
-    ramp = np.tile(np.arange(512) * (0.3 / 255), (64, 1))
-    ramp_truth = normals_from_gradients(np.full(ramp.shape, 0.3 / 255 * 40),
-                                        np.zeros(ramp.shape))
-    h, _, _, s = wave_field(64, min_wavelength=8, seed=11)
-    bump = np.exp(-((np.arange(64) - 32.0) ** 2)[:, None] / 50 - ((np.arange(64) - 32.0)
-                                                                   ** 2)[None, :] / 50)
-    noise = rng.random((33, 47)).astype(np.float32)
-    nan = np.zeros((16, 16), np.float32)
-    nan[5, 5] = np.nan
-
-    def opts(name: str, **kw: Any) -> NormalOptions:
-        edges = kw.pop("edges", "wrap" if name == "fft" else "clamp")
-        if name.startswith("scales "):
-            bands = tuple((float(b), 1.0) for b in name.split()[1].split(","))
-            return NormalOptions(scales=bands, edges=edges, **kw)
-        return NormalOptions(filter=name, edges=edges, **kw)
-
-    table: dict[str, dict[str, str]] = {}
-    for name in filters:
-        row: dict[str, str] = {}
-        row["flat (constant) height"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.full((32, 32), 77, np.uint8),
-                                            options=opts(n, bits=8)), flat_judge)
-        row["8-bit banding (smooth ramp)"] = _h2n_cell(
-            lambda n=name: height_to_normal(quantise(ramp, 8), options=opts(
-                n, strength=40.0, bits=32, signed=True)),
-            err_judge(ramp_truth, 1.0, crop=8))
-        row["extreme strength (S = 1e5)"] = _h2n_cell(
-            lambda n=name: height_to_normal(bump.astype(np.float32), options=opts(
-                n, strength=1e5, bits=32, signed=True)), valid_judge)
-        row["extreme strength with --min-z 0.2"] = _h2n_cell(
-            lambda n=name: height_to_normal(bump.astype(np.float32), options=opts(
-                n, strength=1e5, min_z=0.2, bits=32, signed=True)), valid_judge)
-        row["1 x 1 image"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.zeros((1, 1), np.uint8), options=opts(n)),
-            valid_judge)
-        row["odd, non-square (33 x 47)"] = _h2n_cell(
-            lambda n=name: height_to_normal(noise, options=opts(n, bits=32, signed=True)),
-            valid_judge)
-        row["thin (1 x 64)"] = _h2n_cell(
-            lambda n=name: height_to_normal(noise[:1], options=opts(n, bits=32, signed=True)),
-            valid_judge)
-        row["wrap seam (tiled 2 x 2 vs tiled output)"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.tile(quantise(h, 16), (2, 2)), options=opts(
-                n, edges="wrap", strength=s, bits=16)),
-            lambda out, _r, n=name: seam_judge(out, height_to_normal(quantise(h, 16), options=opts(
-                n, edges="wrap", strength=s, bits=16))[0]))
-        row["NaN in float heights"] = _h2n_cell(
-            lambda n=name: height_to_normal(nan, options=opts(n)), valid_judge)
-        table[name] = row
-    return table
-
-
-def markdown_stability(title: str, table: dict[str, dict[str, str]]) -> str:
-    """A method-by-case table (methods as rows)."""
-    cases = list(next(iter(table.values())))
-    lines = [f"## {title}", "", "| method | " + " | ".join(cases) + " |",
-             "| --- | " + " | ".join("---" for _ in cases) + " |"]
-    for method, row in table.items():
-        cells = [row[c].replace("|", "/") for c in cases]
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + markdown_nvtt(res, keys)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,73 +332,6 @@ def tan_reference(reference: Path | None = None) -> list[dict[str, Any]] | None:
     return rows
 
 
-def tan_stability() -> dict[str, dict[str, str]]:
-    """Every tangent method on the inputs where tangent frames break."""
-    from nmbake.errors import NmbakeError
-    from nmbake.mesh import make_mesh
-    from nmbake.tangents import mesh_with_tangents
-
-    quad_p = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
-    quad_t = [[0, 1, 2], [0, 2, 3]]
-    up = [[0, 0, 1]] * 4
-    cases: dict[str, dict[str, Any]] = {
-        "zero UV area": dict(positions=quad_p, triangles=quad_t, normals=up,
-                             uvs=[[0.5, 0.5]] * 4),
-        "zero-UV triangle beside a good one": dict(
-            positions=quad_p, triangles=quad_t, normals=up,
-            uvs=[[0, 0], [1, 0], [1, 1], [1, 1]]),
-        "sliver (collinear positions)": dict(
-            positions=[[0, 0, 0], [1, 0, 0], [2, 0, 0]], triangles=[[0, 1, 2]],
-            normals=[[0, 0, 1]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
-        "coincident vertices": dict(
-            positions=[[0, 0, 0], [0, 0, 0], [0, 1, 0]], triangles=[[0, 1, 2]],
-            normals=[[0, 0, 1]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
-        "normal parallel to the tangent": dict(
-            positions=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], triangles=[[0, 1, 2]],
-            normals=[[1, 0, 0]] * 3, uvs=[[0, 0], [1, 0], [0, 1]]),
-        "mirrored UVs (both halves)": dict(
-            positions=[[-1, 0, 0], [0, 0, 0], [0, 1, 0], [-1, 1, 0], [1, 0, 0], [1, 1, 0]],
-            triangles=[[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]],
-            normals=[[0, 0, 1]] * 6,
-            uvs=[[1, 0], [0, 0], [0, 1], [1, 1], [1, 0], [1, 1]]),
-        "NaN in UVs": dict(positions=quad_p, triangles=quad_t, normals=up,
-                           uvs=[[0, 0], [1, 0], [np.nan, 1], [0, 1]]),
-        "Inf in positions": dict(positions=[[0, 0, 0], [1, 0, 0], [1, np.inf, 0], [0, 1, 0]],
-                                 triangles=quad_t, normals=up,
-                                 uvs=[[0, 0], [1, 0], [1, 1], [0, 1]]),
-    }
-    table: dict[str, dict[str, str]] = {}
-    for method in TAN_METHODS:
-        row = {}
-        for case, kw in cases.items():
-            try:
-                mesh = make_mesh(**kw, name=case)
-                out, rep = mesh_with_tangents(mesh, method=method)
-            except NmbakeError as exc:
-                row[case] = f"refused (exit {exc.exit_code}): {str(exc).split(';')[0]}"
-                continue
-            except Exception as exc:  # what this table exists to show
-                row[case] = f"fails: {type(exc).__name__}: {exc}"
-                continue
-            t = out.tangents
-            n = out.normals / np.linalg.norm(out.normals, axis=1, keepdims=True)
-            valid = (np.isfinite(t).all() and np.allclose(np.linalg.norm(t[:, :3], axis=1), 1,
-                                                          atol=1e-5)
-                     and np.abs((t[:, :3] * n).sum(1)).max() < 1e-5
-                     and set(np.unique(t[:, 3]).tolist()) <= {-1.0, 1.0})
-            if not valid:
-                row[case] = "fails: invalid frame (zero, NaN, non-unit or w not +-1)"
-            elif rep["fallback_frames"]:
-                row[case] = (f"fallback: {rep['fallback_frames']} corner(s) "
-                             f"({rep.get('fallback_from_neighbours', 0)} from neighbours, "
-                             f"{rep.get('fallback_from_axes', 0)} from axes)")
-            else:
-                signs = sorted({int(x) for x in t[:, 3]})
-                row[case] = f"ok: w in {signs}, {rep['seams_split']} split"
-        table[method] = row
-    return table
-
-
 def run_tangents(*, quick: bool = False, reference: Path | None = None,
                  progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     say = progress or (lambda _msg: None)
@@ -560,7 +340,11 @@ def run_tangents(*, quick: bool = False, reference: Path | None = None,
                        time_quads=64 if quick else 512)
     say("tangents against the C reference")
     ref = tan_reference(reference)
-    return {"accuracy": acc, "reference": ref}
+    say("tangents peer: gltf-transform")
+    peer = gltf_transform_tangents(refinements=(16, 32) if quick else (16, 32, 64, 128),
+                                   time_quads=64 if quick else 512, repeats=1 if quick else 3,
+                                   nmbake_exe=[sys.executable, "-m", "nmbake"])
+    return {"accuracy": acc, "reference": ref, "peers": {"gltf_transform": peer}}
 
 
 def markdown_tangents(res: dict[str, Any]) -> str:
@@ -575,6 +359,7 @@ def markdown_tangents(res: dict[str, Any]) -> str:
         rs = [next(r for r in acc if r["method"] == m and r["quads_around"] == n) for n in ns]
         lines.append(f"| {m} | {rs[0]['seconds_per_mtri']:.2f} | "
                      + " | ".join(f"{r['rms_deg']:.3f} / {r['max_deg']:.3f}" for r in rs) + " |")
+    lines += markdown_gltf_transform(res, ns)
     ref = res.get("reference")
     lines.append("")
     if ref:
@@ -588,30 +373,6 @@ def markdown_tangents(res: dict[str, Any]) -> str:
     else:
         lines.append("The C MikkTSpace reference (shared/reference/mikktspace) was not found.")
     return "\n".join(lines) + "\n"
-
-
-def chart_tangents(res: dict[str, Any], path: Path) -> Path | None:
-    """Time per million triangles against the RMS angle to the analytic dP/du."""
-    acc = res["accuracy"]
-
-    def draw(ax: Any) -> None:
-        for m in dict.fromkeys(r["method"] for r in acc):
-            rs = [r for r in acc if r["method"] == m]
-            ax.plot([r["seconds_per_mtri"] for r in rs], [max(r["rms_deg"], 1e-5) for r in rs],
-                    "o-", label=m)
-            for r in rs:
-                ax.annotate(f"{r['quads_around']}",
-                            (r["seconds_per_mtri"], max(r["rms_deg"], 1e-5)),
-                            textcoords="offset points", xytext=(4, 3), fontsize=7)
-        for r in res.get("reference") or []:
-            t = next(x["seconds_per_mtri"] for x in acc if x["method"] == r["method"])
-            ax.scatter([t], [max(r["mean_deg"], 1e-5)], marker="x", color="k")
-            ax.annotate(f"{r['method']} vs C reference (mean)", (t, max(r["mean_deg"], 1e-5)),
-                        textcoords="offset points", xytext=(4, -10), fontsize=7)
-
-    return _chart(path, "tangents: speed against accuracy",
-                  "seconds per million triangles (computation)",
-                  "RMS angle to the analytic dP/du (degrees); labels: quads around", draw)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -675,6 +436,7 @@ def bake_accuracy(*, size: int = 512, subdivisions: int = 6) -> list[dict[str, A
     from nmbake.bake import BakeOptions, bake_normals
 
     low, high = bake_spheres(subdivisions=subdivisions)
+    bake_normals(low, high, options=BakeOptions(width=16, height=8))  # loads the compiled loops
     rows = []
     for projection in ("averaged", "hard"):
         for samples in (1, 4, 9):
@@ -766,22 +528,8 @@ def markdown_bake(res: dict[str, Any]) -> str:
     for r in res["accuracy"]:
         lines.append(f"| {r['projection']} | {r['samples']} | {r['mean_deg']:.4f} | "
                      f"{r['p99_deg']:.4f} | {r['missed']} | {r['ms_per_mtexel']:.0f} |")
+    lines += ["", f"Peer: {blender_note('Cycles bake')}."]
     return "\n".join(lines) + "\n"
-
-
-def chart_bake(res: dict[str, Any], path: Path) -> Path | None:
-    """Bake time per megatexel against the mean angle to the analytic normal."""
-    def draw(ax: Any) -> None:
-        for proj in ("averaged", "hard"):
-            rs = [r for r in res["accuracy"] if r["projection"] == proj]
-            ax.plot([r["ms_per_mtexel"] for r in rs], [max(r["mean_deg"], 1e-5) for r in rs],
-                    "o-", label=f"{proj} projection")
-            for r in rs:
-                ax.annotate(f"{r['samples']} spp", (r["ms_per_mtexel"], max(r["mean_deg"], 1e-5)),
-                            textcoords="offset points", xytext=(4, 3), fontsize=8)
-
-    return _chart(path, "bake: speed against accuracy", "bake time per megatexel (ms)",
-                  "mean angle to the analytic normal (degrees)", draw)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -819,8 +567,12 @@ def run_unwrap(*, quick: bool = False, progress: Callable[[str], None] | None = 
     say = progress or (lambda _msg: None)
     say("unwrap distortion and speed")
     if quick:
-        return {"accuracy": unwrap_accuracy(quads=32, chunks=(256, 1_024), resolution=256)}
-    return {"accuracy": unwrap_accuracy()}
+        acc = unwrap_accuracy(quads=32, chunks=(256, 1_024), resolution=256)
+    else:
+        acc = unwrap_accuracy()
+    say("unwrap peer: xatlas alone")
+    peer = xatlas_alone(quads=32 if quick else 100, resolution=256 if quick else 1024)
+    return {"accuracy": acc, "peers": {"xatlas": peer}}
 
 
 def markdown_unwrap(res: dict[str, Any]) -> str:
@@ -836,19 +588,12 @@ def markdown_unwrap(res: dict[str, Any]) -> str:
                      f"{r['area_stretch_mean']:.3f} / {r['area_stretch_worst']:.3f} | "
                      f"{r['angle_distortion_mean']:.3f} | {r['atlas'][0]} x {r['atlas'][1]} | "
                      f"{r['utilization']:.2f} |")
+    peer = res.get("peers", {}).get("xatlas") or {}
+    for r in peer.get("rows", []):
+        lines.append(f"| xatlas alone (peer), one call | {r['triangles']} | 1 | {r['charts']} | "
+                     f"{r['seconds_per_mtri']:.1f} | {r['area_stretch_mean']:.3f} / "
+                     f"{r['area_stretch_worst']:.3f} | {r['angle_distortion_mean']:.3f} | "
+                     f"{r['atlas'][0]} x {r['atlas'][1]} | - |")
+    if peer.get("absent"):
+        lines.append(f"\nPeer not measured (absent here): {peer['absent']}.")
     return "\n".join(lines) + "\n"
-
-
-def chart_unwrap(res: dict[str, Any], path: Path) -> Path | None:
-    """Time per million triangles against the mean area stretch above 1, per cluster size."""
-    def draw(ax: Any) -> None:
-        rs = res["accuracy"]
-        xs = [r["seconds_per_mtri"] for r in rs]
-        ys = [max(r["area_stretch_mean"] - 1, 1e-4) for r in rs]
-        ax.plot(xs, ys, "o-", label="xatlas via nmbake")
-        for r, x, y in zip(rs, xs, ys, strict=True):
-            ax.annotate(f"{r['chunk_triangles']} per cluster", (x, y),
-                        textcoords="offset points", xytext=(4, 3), fontsize=8)
-
-    return _chart(path, "unwrap: speed against distortion", "seconds per million triangles",
-                  "mean area stretch - 1", draw)

@@ -59,7 +59,7 @@ def test_bench_speed_rows_are_ratios_to_an_in_run_baseline(quick_bench):
 
 
 def test_stability_table_is_made_by_running_each_case(quick_bench):
-    from nmbake.bench import h2n_stability
+    from nmbake.bench_stability import h2n_stability
 
     out, _ = quick_bench
     text = (out / "stability.md").read_text()
@@ -104,7 +104,7 @@ def test_bake_numbers_make_sense(quick_bench):
 
 
 def test_tangent_stability_never_gives_an_invalid_frame():
-    from nmbake.bench import tan_stability
+    from nmbake.bench_stability import tan_stability
 
     for method, row in tan_stability().items():
         for case, cell in row.items():
@@ -122,3 +122,89 @@ def test_unwrap_numbers_make_sense(quick_bench):
         assert 0 < r["utilization"] <= 1
     rows = {r["chunk_triangles"]: r for r in results["unwrap"]["accuracy"]}
     assert rows[256]["clusters"] > rows[1024]["clusters"] == 1
+
+
+def drawn_texts(fig):
+    """Every text the renderer draws (tick labels, axis labels, titles, annotations, legend
+    entries, notes) with its extent in pixels: recorded as each is drawn, so texts that are
+    set but not shown (ticks outside the view, empty labels) do not count."""
+    from unittest import mock
+
+    from matplotlib.text import Text
+
+    seen = []
+    original = Text.draw
+
+    def record(self, renderer):
+        original(self, renderer)
+        if self.get_visible() and self.get_text().strip():
+            seen.append((self.get_text(), Text.get_window_extent(self, renderer)))
+
+    with mock.patch.object(Text, "draw", record):
+        fig.canvas.draw()
+    return seen
+
+
+@pytest.mark.parametrize("task", ["height2normal", "tangents", "bake", "unwrap"])
+def test_chart_text_stays_inside_and_never_overlaps(quick_bench, task):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from nmbake import bench_charts
+
+    _, results = quick_bench
+    fig = getattr(bench_charts, f"figure_{task}")(results[task])
+    try:
+        texts = drawn_texts(fig)
+        frame = fig.bbox
+        assert len(texts) >= 8  # ticks, labels, title, legend at least
+        for text, box in texts:
+            assert (box.x0 >= frame.x0 - 0.5 and box.y0 >= frame.y0 - 0.5
+                    and box.x1 <= frame.x1 + 0.5 and box.y1 <= frame.y1 + 0.5), (
+                f"{text!r} leaves the figure: {box} not in {frame}")
+        for i, (ta, a) in enumerate(texts):
+            for tb, b in texts[i + 1:]:
+                w = min(a.x1, b.x1) - max(a.x0, b.x0)
+                h = min(a.y1, b.y1) - max(a.y0, b.y0)
+                assert w <= 0.5 or h <= 0.5, f"{ta!r} overlaps {tb!r}"
+    finally:
+        plt.close(fig)
+
+
+def test_peers_are_on_the_charts_or_named_as_absent(quick_bench):
+    out, results = quick_bench
+    md = (out / "results.md").read_text()
+    peers = (("height2normal", "nvcompress"), ("tangents", "gltf_transform"), ("unwrap", "xatlas"))
+    for task, name in peers:
+        peer = results[task]["peers"][name]
+        assert peer.get("absent") or peer["rows"], (task, name)
+        if peer.get("absent"):
+            assert peer["absent"] in md
+    assert "Blender" in md  # Cycles is named: on the chart or as absent
+    assert "x faster" not in md  # a ratio of speeds is said as "N x as fast as"
+
+
+def test_speed_ratio_wording():
+    from nmbake.bench_peers import as_fast
+
+    assert as_fast(1.0, 2.2) == "2.20x as fast as"
+    assert as_fast(2.2, 1.0).startswith("0.45x as fast as (it takes 2.20x the time")
+
+
+def test_bench_without_matplotlib_fails_at_once(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name == "matplotlib" or name.startswith("matplotlib."):
+            raise ImportError("No module named 'matplotlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    out = tmp_path / "bench"
+    res = CliRunner().invoke(cli, ["bench", "unwrap", "-o", str(out), "--quick"])
+    assert res.exit_code == 3
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "matplotlib" in lines[0], res.output
+    assert not out.exists()  # nothing measured, nothing written

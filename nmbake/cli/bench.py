@@ -10,7 +10,8 @@ import click
 from nmbake.cli import cli, progress, say
 from nmbake.pipeline import Asset, Step
 
-# task: (runner, markdown, chart, stability table), names in nmbake.bench
+# task: (runner and markdown in nmbake.bench, chart in nmbake.bench_charts, stability table
+# in nmbake.bench_stability)
 TASK_TABLE = (
     ("height2normal", "run_height2normal", "markdown_height2normal", "chart_height2normal",
      "h2n_stability"),
@@ -42,12 +43,16 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
     def step(asset: Asset) -> Asset:
         import json
 
-        from nmbake import bench
+        from nmbake import bench, bench_charts, bench_stability
         from nmbake.pipeline import jsonable
 
+        bench_charts.pyplot()  # charts are what this is for: no matplotlib, no run
         outdir.mkdir(parents=True, exist_ok=True)
         results: dict[str, Any] = {"machine": bench.machine(), "quick": quick}
-        md = ["# nmbake bench", "", f"Machine: {results['machine']}", ""]
+        run_line = f"nmbake bench {task} -o {outdir}" + (" --quick" if quick else "")
+        md = ["# nmbake bench", "", f"Made by `{run_line}` ("
+              + ("quick: small sizes, for CI" if quick else "full sizes") + ").", "",
+              f"Machine: {results['machine']}", ""]
         charts = []
         stability: list[str] = []
         chosen = [t for t in TASK_TABLE if task in (t[0], "all")]
@@ -60,15 +65,15 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
                 res = getattr(bench, run)(quick=quick, progress=note, **kw)
                 results[name] = res
                 md.append(getattr(bench, markdown)(res))
-                made = getattr(bench, chart)(res, outdir / f"speed_accuracy_{name}.png")
-                if made:
-                    charts.append(made)
+                made = getattr(bench_charts, chart)(res, outdir / f"speed_accuracy_{name}.png")
+                charts.append(made)
+                md.append(f"![{name}: speed against accuracy]({made.name})\n")
                 if bar:
                     bar(1)
                 if stable:
                     note(f"{name} stability")
-                    stability.append(bench.markdown_stability(
-                        f"{name} (method by failure case)", getattr(bench, stable)()))
+                    stability.append(bench_stability.markdown_stability(
+                        f"{name} (method by failure case)", getattr(bench_stability, stable)()))
                     if bar:
                         bar(1)
         (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")

@@ -1,0 +1,221 @@
+"""The peers of ``nmbake bench``: other tools measured in the same run, on the same inputs.
+
+Each function returns ``{"rows": [...]}`` when its tool runs here, or ``{"rows": [],
+"absent": "<tool> (<how to install it>)"}`` when it does not, so the chart can name it in a
+note. Accuracy is measured as nmbake's is (the same analytic surfaces, the same truth); time
+is the tool's whole command (a process that reads and writes files), beside nmbake's whole
+command on the same file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_field
+
+# nvcompress's fixed strength: n = normalize(Gx, Gy, 1/16) with a kernel of gain 187/104
+# (docs/compat-nvtt.md); it has no strength option.
+NVTT_STRENGTH = 16 * 187 / 104
+
+
+def _best(fn: Callable[[], Any], repeats: int) -> float:
+    best = float("inf")
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _run(cmd: list[str]) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
+        raise RuntimeError(f"{Path(cmd[0]).name} failed (exit {proc.returncode}): {tail[0]}")
+
+
+def _read_rgb8(path: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise RuntimeError(f"{path}: {oiio.geterror()}")
+    try:
+        return np.asarray(inp.read_image(format=oiio.UINT8))[..., :3]
+    finally:
+        inp.close()
+
+
+def nvtt_accuracy(*, size: int, wavelengths: tuple[float, ...], depths: tuple[int, ...] = (8, 16)
+                  ) -> dict[str, Any]:
+    """``nvcompress -tonormal -rgb -nomips -repeat`` on h2n_accuracy's surfaces.
+
+    nvcompress has no strength: the heights are scaled about 0.5 so that its fixed strength
+    gives the slopes nmbake's filters are judged at (where that needs more than the 0..1
+    range, the row is skipped). Its red is +dh/dcol and its map sits one texel up and left
+    (docs/compat-nvtt.md): both are undone before the angle is taken, so what is left is its
+    filter and its 8-bit truncating encoding. It reads the high byte of 16-bit heights.
+    """
+    exe = shutil.which("nvcompress")
+    if exe is None:
+        return {"rows": [], "absent": "nvcompress (apt-get install libnvtt-bin)"}
+    from nmbake.io.images import write_image
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dds = Path(tmp) / "h.png", Path(tmp) / "n.dds"
+        for lam in wavelengths:
+            h, dcol, drow, s = wave_field(size, min_wavelength=lam, slope=0.5, seed=int(lam))
+            if s > NVTT_STRENGTH:
+                continue
+            truth = normals_from_gradients(s * dcol, s * drow)
+            for bits in depths:
+                write_image(src, quantise(0.5 + (h - 0.5) * (s / NVTT_STRENGTH), bits)[..., None])
+                _run([exe, "-tonormal", "-rgb", "-nomips", "-repeat", str(src), str(dds)])
+                n = _read_rgb8(dds).astype(np.float64) / 255 * 2 - 1
+                n[..., 0] *= -1
+                n = np.roll(n, (1, 1), axis=(0, 1))
+                err = angle_deg(n / np.linalg.norm(n, axis=-1, keepdims=True), truth)
+                rows.append({"filter": "nvcompress", "wavelength": lam, "input_bits": bits,
+                             "rms_deg": float(np.sqrt((err**2).mean())),
+                             "p99_deg": float(np.percentile(err, 99))})
+    return {"rows": rows}
+
+
+def _torus_glb(path: Path, quads: int) -> int:
+    from nmbake.analytic import torus
+    from nmbake.io.meshes import write_mesh
+    from nmbake.mesh import make_mesh
+
+    p, n, uv, tri, _, _ = torus(quads, quads // 2)
+    write_mesh(path, make_mesh(p, tri, normals=n, uvs=uv))
+    return len(tri)
+
+
+def _torus_tangent_error(path: Path) -> np.ndarray:
+    """Angles between a torus file's tangents and the exact dP/du (from each position: the
+    torus of :func:`nmbake.analytic.torus` turns about z), off the u seam."""
+    from nmbake.io.meshes import read_mesh
+
+    m = read_mesh(path)
+    if m.tangents is None or m.uvs is None:
+        raise RuntimeError(f"{path.name}: no tangents written")
+    theta = np.arctan2(m.positions[:, 1].astype(np.float64), m.positions[:, 0])
+    dpdu = np.stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)], 1)
+    t = m.tangents[:, :3].astype(np.float64)
+    ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(t, dpdu), axis=1), (t * dpdu).sum(1)))
+    u = m.uvs[:, 0]
+    return ang[(u > 0) & (u < 1)]
+
+
+def gltf_transform_tangents(*, refinements: tuple[int, ...], time_quads: int, repeats: int,
+                            nmbake_exe: list[str]) -> dict[str, Any]:
+    """``gltf-transform tangents IN.glb OUT.glb`` (MikkTSpace in WebAssembly) on the torus of
+    tan_accuracy: the angle to dP/du per refinement, and its whole command against
+    ``nmbake tangents`` on the same GLB (seconds per million triangles)."""
+    exe = shutil.which("gltf-transform")
+    if exe is None:
+        return {"rows": [], "absent": "gltf-transform (npm install -g @gltf-transform/cli)"}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        big = d / "big.glb"
+        tris = _torus_glb(big, time_quads)
+        theirs = _best(lambda: _run([exe, "tangents", str(big), str(d / "g.glb")]), repeats)
+        ours = _best(lambda: _run([*nmbake_exe, "tangents", str(big), "-o", str(d / "n.glb")]),
+                     repeats)
+        for n in refinements:
+            src, out = d / f"t{n}.glb", d / f"t{n}_out.glb"
+            ntri = _torus_glb(src, n)
+            _run([exe, "tangents", str(src), str(out)])
+            err = _torus_tangent_error(out)
+            rows.append({"method": "gltf-transform", "quads_around": n, "triangles": ntri,
+                         "rms_deg": float(np.sqrt((err**2).mean())), "max_deg": float(err.max()),
+                         "seconds_per_mtri": theirs / (tris / 1e6)})
+    return {"rows": rows, "time_triangles": tris,
+            "nmbake_command_seconds_per_mtri": ours / (tris / 1e6),
+            "peer_command_seconds_per_mtri": theirs / (tris / 1e6)}
+
+
+def xatlas_alone(*, quads: int, resolution: int, padding: int = 8) -> dict[str, Any]:
+    """xatlas called directly (in this process, one call on the whole torus, its default chart
+    options): time per million triangles and the same distortion measures as nmbake's rows."""
+    if importlib.util.find_spec("xatlas") is None:
+        return {"rows": [], "absent": "xatlas (pip install xatlas)"}
+    import xatlas
+
+    from nmbake.analytic import torus
+    from nmbake.unwrap import distortion
+
+    p, n, _, tri, _, _ = torus(quads, quads // 2)
+    t0 = time.perf_counter()
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(p.astype(np.float32), tri.astype(np.uint32), n.astype(np.float32))
+    pack = xatlas.PackOptions()
+    pack.resolution = resolution
+    pack.padding = (padding + 1) // 2  # xatlas pads each chart: half the gap each side
+    atlas.generate(xatlas.ChartOptions(), pack)
+    vmap, ind, uv = atlas.get_mesh(0)
+    secs = time.perf_counter() - t0
+    d = distortion(p[vmap], uv, ind)
+    return {"rows": [{"method": "xatlas", "triangles": len(tri), "charts": atlas.chart_count,
+                      "seconds_per_mtri": secs / (len(tri) / 1e6), **d,
+                      "atlas": [atlas.width, atlas.height]}]}
+
+
+def blender_note(what: str) -> str:
+    """The chart note for a Blender peer (``what``: "Cycles bake", "MikkTSpace tangents"),
+    which ``nmbake bench`` does not run itself: bpy is 370 MB and slow to start."""
+    if importlib.util.find_spec("bpy") is None:
+        return f"Blender's {what} (pip install bpy): not installed here"
+    return f"Blender's {what}: measured by docs/bench_bake_blender.py, not in this run"
+
+
+def as_fast(ours: float, theirs: float) -> str:
+    """``"2.2x as fast as"`` / ``"0.45x as fast as (2.2x the time of)"``: a ratio of speeds,
+    said so that it cannot be misread."""
+    ratio = theirs / ours
+    if ratio >= 1:
+        return f"{ratio:.2f}x as fast as"
+    return f"{ratio:.2f}x as fast as (it takes {ours / theirs:.2f}x the time of)"
+
+
+def markdown_nvtt(res: dict[str, Any], keys: list[tuple[float, int]]) -> str:
+    """The nvcompress row (the peer), or the note that it is absent."""
+    peer = res.get("peers", {}).get("nvcompress") or {}
+    if peer.get("absent"):
+        return f"\nPeer not measured (absent here): {peer['absent']}.\n"
+    rows = {(r["wavelength"], r["input_bits"]): r for r in peer.get("rows", [])}
+    cells = [f"{rows[k]['rms_deg']:.3f} / {rows[k]['p99_deg']:.3f}" if k in rows else "-"
+             for k in keys]
+    return ("| nvcompress -tonormal (peer) | whole command | " + " | ".join(cells) + " |\n\n"
+            "nvcompress has no strength option: its heights are scaled about 0.5 to the same "
+            "slopes (\"-\" where that needs more than the 0..1 range); its one-texel shift and "
+            "red sign are undone; its output is 8-bit and truncated, and it reads the high byte "
+            "of 16-bit heights.\n")
+
+
+def markdown_gltf_transform(res: dict[str, Any], ns: list[int]) -> list[str]:
+    """gltf-transform's row (the peer) and both whole commands, or the note that it is absent."""
+    peer = res.get("peers", {}).get("gltf_transform") or {}
+    if peer.get("absent"):
+        return ["", f"Peer not measured (absent here): {peer['absent']}."]
+    if not peer.get("rows"):
+        return []
+    rows = {r["quads_around"]: r for r in peer["rows"]}
+    ours, theirs = peer["nmbake_command_seconds_per_mtri"], peer["peer_command_seconds_per_mtri"]
+    return [f"| gltf-transform tangents (peer), whole command | {theirs:.2f} | " + " | ".join(
+        f"{rows[n]['rms_deg']:.3f} / {rows[n]['max_deg']:.3f}" if n in rows else "-"
+        for n in ns) + " |", "",
+        f"Whole commands on a {peer['time_triangles']}-triangle GLB (read, compute, write): "
+        f"`nmbake tangents` {ours:.2f} s per M triangles, `gltf-transform tangents` "
+        f"{theirs:.2f}: nmbake is {as_fast(ours, theirs)} gltf-transform."]
