@@ -163,16 +163,17 @@ def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, cou
     if count is not None and len(arr) != count:
         raise InputError(f"{name}: {len(arr)} {what} for {count} vertices; each vertex needs "
                          f"one, re-export the file with matching {what}")
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
+    # one pass over all values first: the per-row test is ~10x slower, so only for the report
+    if not np.isfinite(arr).all():
+        bad = ~np.isfinite(arr).all(axis=1)
         raise InputError(f"{name}: {int(bad.sum())} {what} are NaN or infinite (vertices "
                          f"{_where(bad)}); fix them in the source file")
     if arr.dtype == np.float32:
         return arr.copy()
     with np.errstate(over="ignore"):
         out = arr.astype(np.float32)
-    bad = ~np.isfinite(out).all(axis=1)
-    if bad.any():
+    if not np.isfinite(out).all():
+        bad = ~np.isfinite(out).all(axis=1)
         raise InputError(f"{name}: {int(bad.sum())} {what} overflow float32 (vertices "
                          f"{_where(bad)}); rescale the mesh")
     return out

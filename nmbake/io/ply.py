@@ -107,7 +107,8 @@ def elements_prop(elements: list[_Element], words: list[str], where: str, raw: s
 
 
 Columns = dict[str, Any]
-"""Property name -> values (scalars) or (counts, flat items) (lists), for one element."""
+"""Property name -> values (scalars) or (counts, items) (lists), for one element; items are
+(rows, k) where every row has k of them, else flat."""
 
 
 def _gather(data: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64],
@@ -149,7 +150,7 @@ def _binary_element(data: bytes, at: int, el: _Element, order: str, name: str,
             cols: Columns = {}
             for j, pr in enumerate(el.props):
                 col = table[f"p{j}"]
-                cols[pr.name] = col if pr.count is None else (table[f"n{j}"], col.reshape(-1))
+                cols[pr.name] = col if pr.count is None else (table[f"n{j}"], col)
             return cols, at + dt.itemsize * el.rows
     if all(pr.count is None for pr in el.props):
         _past_end(name, el, (len(data) - at) // max(dt.itemsize, 1))
@@ -231,7 +232,7 @@ def _ascii_element(values: npt.NDArray[np.float64], at: int, el: _Element, name:
                 continue
             k = int(table[0, c]) if el.rows else 0
             uniform = uniform and bool((table[:, c] == k).all())
-            cols[pr.name] = (table[:, c], table[:, c + 1:c + 1 + k].reshape(-1))
+            cols[pr.name] = (table[:, c], table[:, c + 1:c + 1 + k])
             c += 1 + k
         if uniform:
             return cols, end
@@ -293,6 +294,23 @@ def _where(mask: npt.NDArray[np.bool_]) -> str:
     return ", ".join(str(i) for i in idx[:_SHOW]) + (", ..." if len(idx) > _SHOW else "")
 
 
+def _adjacent(*columns: npt.NDArray[Any]) -> npt.NDArray[Any] | None:
+    """The columns as one (rows, k) view when they lie side by side in memory, in order and
+    of one native float type (x, y, z as files store them); None otherwise."""
+    first = columns[0]
+    dt = first.dtype
+    if dt not in (np.dtype(np.float32), np.dtype(np.float64)) or first.ndim != 1:
+        return None
+    base = first.__array_interface__["data"][0]
+    for k, c in enumerate(columns):
+        if c.dtype != dt or c.strides != first.strides or \
+                c.__array_interface__["data"][0] != base + k * dt.itemsize:
+            return None
+    return np.lib.stride_tricks.as_strided(first, shape=(len(first), len(columns)),
+                                           strides=(first.strides[0], dt.itemsize),
+                                           writeable=False)
+
+
 def read_ply(p: Path) -> Mesh:
     """A PLY file's vertex and face elements as a mesh (one part)."""
     name = str(p)
@@ -304,6 +322,9 @@ def read_ply(p: Path) -> Mesh:
     def cols(*names: str) -> npt.NDArray[Any] | None:
         if not all(n in vert and not isinstance(vert[n], tuple) for n in names):
             return None
+        block = _adjacent(*(vert[n] for n in names))
+        if block is not None:
+            return block  # a view: make_mesh copies (and checks) it in one pass
         # float32 stays float32 (make_mesh keeps it as it is), anything else is widened
         single = all(vert[n].dtype.kind == "f" and vert[n].dtype.itemsize == 4 for n in names)
         out = np.empty((len(vert[names[0]]), len(names)),
@@ -321,23 +342,20 @@ def read_ply(p: Path) -> Mesh:
     if key is None or not len(face[key][0]):
         raise InputError(f"{name}: the mesh has no faces (only points); nmbake needs "
                          "polygons, export the surface")
-    sizes, flat = face[key]
-    sizes = np.asarray(sizes, dtype=np.int64)
+    sizes, items = face[key]
     small = sizes < 3
     if small.any():
         raise InputError(f"{name}: {int(small.sum())} faces have fewer than 3 corners (faces "
                          f"{_where(small)}); remove them or re-export the file")
-    if flat.dtype.kind == "f" and not (flat == np.floor(flat)).all():
-        raise InputError(f"{name}: face vertex indices are not whole numbers; the file is "
-                         "corrupt")
-    if flat.dtype.kind == "f":
-        if (np.abs(flat) >= 2.0**62).any():
-            raise InputError(f"{name}: face vertex indices out of range; the file is corrupt")
-        flat = flat.astype(np.int64)
-    if (sizes == 3).all():  # all triangles: the fan rule is the identity
-        tri = flat.reshape(-1, 3)
+    if items.dtype.kind == "f":
+        if not (items == np.floor(items)).all() or (np.abs(items) >= 2.0**62).any():
+            raise InputError(f"{name}: face vertex indices are not whole numbers in range; "
+                             "the file is corrupt")
+        items = items.astype(np.int64)
+    if items.ndim == 2 and items.shape[1] == 3:  # all triangles: the fan rule is the identity
+        tri = items
     else:
-        tri = fan_triangulate(sizes, flat)
+        tri = fan_triangulate(sizes, items.reshape(-1))
     return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name)
 
 
