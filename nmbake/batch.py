@@ -134,6 +134,8 @@ def load_manifest(path: Path) -> list[dict[str, Any]]:
     of jobs.
     """
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, not a manifest; give a JOBS.toml or JOBS.json file")
     if not p.is_file():
         raise InputError(f"{p}: no such manifest; check the path")
     try:

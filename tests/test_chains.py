@@ -98,6 +98,7 @@ def test_a_missing_input_later_in_the_chain_runs_nothing(files):
     ["validate", "{dir}"],
     ["bake", "--high", "{dir}", "--low", "{mesh}", "-o", "{root}/b.png"],
     ["height2normal", "{h}", "-o", "{root}/n.png", "preview", "-o", "{dir}"],
+    ["batch", "{dir}"],
 ])
 def test_a_folder_where_a_file_belongs_is_one_line_exit_3(files, args):
     words = [w.format(**files) for w in args]
