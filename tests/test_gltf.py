@@ -208,6 +208,61 @@ def test_written_parts_pass_the_khronos_validator(tmp_path: Path) -> None:
         assert r.returncode == 0, r.stdout[:2000] + r.stderr[:500]
 
 
+OBJ_PARTS = """\
+mtllib a.mtl
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+o crate
+usemtl wood
+f 1/1 2/2 3/3 4/4
+usemtl glass
+f 5/1 6/2 7/3
+o lid
+usemtl wood
+f 5/1 7/3 1/4
+"""
+MTL = "newmtl wood\nKd 0.5 0.25 0.125\nnewmtl glass\nKd 0.8 0.8 0.8\nd 0.5\n"
+
+
+def test_an_obj_with_objects_and_materials_round_trips(tmp_path: Path) -> None:
+    (tmp_path / "a.obj").write_text(OBJ_PARTS)
+    (tmp_path / "a.mtl").write_text(MTL)
+    mesh = read_mesh(tmp_path / "a.obj")
+    if len(mesh.parts) < 2 or not mesh.material_colors:
+        pytest.skip("the OBJ reader does not give parts and material colours yet")
+    out = tmp_path / "a.glb"
+    r = CliRunner().invoke(cli, ["tangents", str(tmp_path / "a.obj"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    back = read_mesh(out)
+    assert back.parts == mesh.parts
+    assert back.part_names == mesh.part_names
+    assert back.part_materials == mesh.part_materials
+    from nmbake.io.gltf import _load_gltf
+
+    doc = _load_gltf(out).doc
+    colors = dict(mesh.material_colors)
+    for mat in doc["materials"]:
+        assert mat["pbrMetallicRoughness"]["baseColorFactor"] == list(colors[mat["name"]])
+        assert (mat.get("alphaMode") == "BLEND") == (colors[mat["name"]][3] < 1)
+    from test_meshes import VALIDATE_JS, find_validator
+
+    found = find_validator()
+    if found is not None:
+        node, env = found
+        r2 = subprocess.run([node, "-e", VALIDATE_JS, str(out)], env=env, capture_output=True,
+                            text=True, timeout=120)
+        assert r2.returncode == 0, r2.stdout[:2000] + r2.stderr[:500]
+
+
 # --------------------------------------------------------------------------------------------
 # malformed scenes and hostile files: one line, exit 3, nothing read or written
 

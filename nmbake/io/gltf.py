@@ -353,6 +353,8 @@ def _new_document(mesh: Mesh, n_parts: int) -> dict[str, Any]:
         mat: dict[str, Any] = {"name": m}
         if m in colors:
             mat["pbrMetallicRoughness"] = {"baseColorFactor": [float(c) for c in colors[m]]}
+            if colors[m][3] < 1:  # an OBJ's d < 1: glTF ignores alpha unless told to blend
+                mat["alphaMode"] = "BLEND"
         materials.append(mat)
     meshes, nodes = [], []
     for i in range(n_parts):
