@@ -202,13 +202,18 @@ def angles_deg(a: npt.ArrayLike, b: npt.ArrayLike, *, unit: bool = False) -> Arr
     """Angle in degrees between the vectors of ``a`` and ``b``; ``unit`` says both already
     are unit vectors (saves renormalising them).
 
+    ``atan2(|a x b|, a . b)``: accurate for small angles, where ``arccos`` of a float32 dot
+    product is off by up to 0.03 degrees.
+
     >>> float(angles_deg(np.float32([1, 0, 0]), np.float32([0, 2, 0])))
     90.0
     """
     if not unit:
         a, b = normalise(a), normalise(b)
-    cos = np.asarray(np.einsum("...i,...i->...", np.asarray(a, np.float32),
-                               np.asarray(b, np.float32)), dtype=np.float32).reshape(-1)
-    shape = np.broadcast_shapes(np.shape(a), np.shape(b))[:-1]
-    np.clip(cos, -1.0, 1.0, out=cos)
-    return np.degrees(np.arccos(cos, out=cos), out=cos).reshape(shape)
+    a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    sin = np.sqrt(cx * cx + cy * cy + cz * cz)
+    cos = ax * bx + ay * by + az * bz
+    return np.degrees(np.arctan2(sin, cos, out=sin), out=sin)
