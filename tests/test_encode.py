@@ -22,7 +22,7 @@ from nmbake.io.dds import Texture, dds_bytes, parse_dds, read_dds
 from nmbake.io.images import write_image
 from nmbake.io.ktx2 import IDENTIFIER, ktx2_bytes, parse_ktx2
 from nmbake.io.textures import read_texture, write_texture
-from nmbake.mips import angles_deg, level_sizes, mip_chain, normalise
+from nmbake.mips import angles_deg, level_sizes, normalise
 from nmbake.texture import TextureOptions, encode_texture, target_rule
 
 NORMAL_FORMATS = ("bc5", "bc7", "bc3n", "rgba8", "rg8")
