@@ -171,3 +171,34 @@ def test_a_real_process_prints_no_traceback(tmp_path: Path, ext: str) -> None:
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not list(tmp_path.glob("out*"))
     assert sys.executable  # the same interpreter runs the CLI
+
+
+def test_gltf_documents_of_the_wrong_shape(tmp_path: Path) -> None:
+    """Each value of a valid document replaced by one of the wrong type or range: the reader
+    still raises only InputError (a document is text anyone can edit)."""
+    import json
+
+    doc = json.loads(valid_file(tmp_path, ".gltf"))
+    paths: list[tuple[Any, ...]] = []
+
+    def walk(node: Any, path: tuple[Any, ...]) -> None:
+        paths.append(path)
+        items = node.items() if isinstance(node, dict) else \
+            enumerate(node) if isinstance(node, list) else ()
+        for key, value in items:
+            if key != "uri":
+                walk(value, (*path, key))
+
+    walk(doc, ())
+    rng = np.random.default_rng(SEED + 2)
+    wrong = [-1, 0, 2**40, 1.5, "x", [], {}, None, True, [0, 0], {"a": 1}, float("nan")]
+    src = tmp_path / "shape.gltf"
+    for path in paths[1:]:
+        for value in rng.choice(np.array(wrong, dtype=object), 3, replace=False):
+            mutated = json.loads(json.dumps(doc))
+            node = mutated
+            for key in path[:-1]:
+                node = node[key]
+            node[path[-1]] = value
+            src.write_text(json.dumps(mutated))
+            read_or_input_error(read_mesh, src)
