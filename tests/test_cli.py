@@ -333,3 +333,14 @@ def test_mesh_commands_report_the_read(tmp_path, command):
     # a mesh from the chain was not read by this step: no read report
     chained = json.loads(invoke("--json", "unwrap", src, command).stdout)["steps"][1]
     assert "read" not in chained
+
+
+def test_unwrap_writes_stdout_in_the_named_format(tmp_path):
+    src = _two_triangles(tmp_path, collapsed=False)
+    piped = run_bytes("unwrap", src, "-o", "obj:-")
+    assert piped.returncode == 0, piped.stderr
+    out = tmp_path / "u.obj"
+    assert invoke("unwrap", src, "-o", out).exit_code == 0
+    assert piped.stdout == out.read_bytes()
+    bad = run_bytes("unwrap", src, "-o", "foo:-")
+    assert bad.returncode == 3 and bad.stdout == b"" and b"foo:-" in bad.stderr

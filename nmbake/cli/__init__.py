@@ -256,6 +256,7 @@ Examples:
   nmbake height2normal rock_h.png -o rock_n.png
   nmbake --json height2normal h.exr -o n.png --bits 16
   nmbake unwrap crate.obj tangents -o crate.glb
+  cat rock_h.png | nmbake height2normal - -o - > rock_n.png
 """
 
 

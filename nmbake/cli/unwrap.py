@@ -30,8 +30,9 @@ Examples:
 )
 @click.argument("mesh", required=False, type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Mesh to write (.glb, .gltf, .obj, .ply, .npz); in a chain it may be left "
-                   "out and the mesh passes on.")
+              help="Mesh to write (.glb, .gltf, .obj, .ply, .npz; - for standard output as "
+                   "GLB, obj:- etc. for another); in a chain it may be left out and the mesh "
+                   "passes on.")
 @click.option("--resolution", type=click.IntRange(min=0), default=DEFAULTS.resolution,
               show_default=True, help="Atlas width and height in texels, exactly (0: sized by "
                                       "--texels-per-unit).")
@@ -87,11 +88,19 @@ def unwrap_command(mesh: Path | None, output: Path | None, **flags: object) -> S
 def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
                options: UnwrapOptions) -> Asset:
     """Read (or take the chain's mesh), unwrap, write, report."""
+    from nmbake.io.files import is_stdio, stdio_extension, stdout_output
     from nmbake.io.meshes import read_report, write_mesh
     from nmbake.unwrap import unwrap_mesh
 
     t0 = time.perf_counter()
     options.check()
+    if output is not None and is_stdio(output):
+        from nmbake.errors import OutputError
+        from nmbake.io.meshes import WRITE_FORMATS
+
+        if stdio_extension(output, ".glb") not in WRITE_FORMATS:
+            raise OutputError(f"{output}: unknown mesh format; write one of "
+                              f"{', '.join(f[1:] + ':-' for f in WRITE_FORMATS)}")
     mesh, source = input_mesh(asset, mesh_path, "unwrap", "nmbake unwrap MESH -o OUT.glb")
     name = str(source) if source is not None else "mesh"
     t_read = time.perf_counter() - t0
@@ -99,7 +108,11 @@ def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
     t_write = 0.0
     if output is not None:
         t1 = time.perf_counter()
-        write_mesh(output, out_mesh, inputs=[source])
+        if is_stdio(output):
+            with stdout_output(stdio_extension(output, ".glb")) as tmp:
+                write_mesh(tmp, out_mesh)
+        else:
+            write_mesh(output, out_mesh, inputs=[source])
         t_write = time.perf_counter() - t1
     report = {"step": "unwrap", "input": source, "output": output, **report,
               "normals_generated": mesh.normals_generated,
