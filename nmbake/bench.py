@@ -27,8 +27,10 @@ from nmbake.bench_peers import (
     as_fast,
     blender_note,
     gltf_transform_tangents,
+    gltf_transform_unwrap,
     markdown_gltf_transform,
     markdown_nvtt,
+    markdown_unwrap_peers,
     nvtt_accuracy,
     xatlas_alone,
 )
@@ -216,8 +218,8 @@ def markdown_height2normal(res: dict[str, Any]) -> str:
     lines += ["", f"End to end, {e['size']} x {e['size']} 8-bit PNG: nmbake "
               f"{e['nmbake_seconds']:.3f} s (start-up {e['startup_seconds']:.3f} s)"]
     if e.get("nvcompress_seconds"):
-        lines[-1] += (f", nvcompress -tonormal {e['nvcompress_seconds']:.3f} s: nmbake is "
-                      f"{as_fast(e['nmbake_seconds'], e['nvcompress_seconds'])} nvcompress.")
+        lines[-1] += (f", nvcompress -tonormal {e['nvcompress_seconds']:.3f} s: "
+                      f"{as_fast(e['nmbake_seconds'], e['nvcompress_seconds'], 'nvcompress')}.")
     else:
         lines[-1] += f"; {e.get('note', '')}."
     lines += ["", "Accuracy: RMS / p99 angular error (degrees) against the analytic normal of "
@@ -570,9 +572,11 @@ def run_unwrap(*, quick: bool = False, progress: Callable[[str], None] | None = 
         acc = unwrap_accuracy(quads=32, chunks=(256, 1_024), resolution=256)
     else:
         acc = unwrap_accuracy()
-    say("unwrap peer: xatlas alone")
-    peer = xatlas_alone(quads=32 if quick else 100, resolution=256 if quick else 1024)
-    return {"accuracy": acc, "peers": {"xatlas": peer}}
+    say("unwrap peers: xatlas alone, gltf-transform")
+    quads = 32 if quick else 100
+    return {"accuracy": acc, "peers": {
+        "xatlas": xatlas_alone(quads=quads, resolution=256 if quick else 1024),
+        "gltf_transform": gltf_transform_unwrap(quads=quads)}}
 
 
 def markdown_unwrap(res: dict[str, Any]) -> str:
@@ -588,12 +592,5 @@ def markdown_unwrap(res: dict[str, Any]) -> str:
                      f"{r['area_stretch_mean']:.3f} / {r['area_stretch_worst']:.3f} | "
                      f"{r['angle_distortion_mean']:.3f} | {r['atlas'][0]} x {r['atlas'][1]} | "
                      f"{r['utilization']:.2f} |")
-    peer = res.get("peers", {}).get("xatlas") or {}
-    for r in peer.get("rows", []):
-        lines.append(f"| xatlas alone (peer), one call | {r['triangles']} | 1 | {r['charts']} | "
-                     f"{r['seconds_per_mtri']:.1f} | {r['area_stretch_mean']:.3f} / "
-                     f"{r['area_stretch_worst']:.3f} | {r['angle_distortion_mean']:.3f} | "
-                     f"{r['atlas'][0]} x {r['atlas'][1]} | - |")
-    if peer.get("absent"):
-        lines.append(f"\nPeer not measured (absent here): {peer['absent']}.")
+    lines += markdown_unwrap_peers(res)
     return "\n".join(lines) + "\n"

@@ -42,7 +42,7 @@ class Series:
     label: str
     xs: list[float]
     ys: list[float]
-    marker: str = "o"
+    marker: str | None = None  # default: "o", or PEER_MARKER for a peer
     point_labels: list[str] | None = None
     line: bool = False
     peer: bool = False
@@ -148,8 +148,9 @@ def figure(title: str, xlabel: str, ylabel: str, series: list[Series],
     for s in series:
         label = textwrap.fill(s.label + (" (peer)" if s.peer and "(peer)" not in s.label
                                          else ""), 30)
-        style = {"marker": PEER_MARKER if s.peer else s.marker,
-                 "markersize": 12 if s.peer else 6, "linestyle": "-" if s.line else "none"}
+        marker = s.marker or (PEER_MARKER if s.peer else "o")
+        style = {"marker": marker, "markersize": 12 if marker == PEER_MARKER else 7,
+                 "linestyle": "-" if s.line else "none"}
         if s.peer:
             style.update(color="black", markerfacecolor="gold")
         ax.plot(s.xs, s.ys, label=label, **style)
@@ -293,13 +294,17 @@ def figure_unwrap(res: dict[str, Any]) -> Any:
                      [positive(r["area_stretch_mean"] - 1, 1e-4) for r in rs],
                      point_labels=[f"{r['chunk_triangles']} per cluster" for r in rs],
                      line=True)]
-    peer = res.get("peers", {}).get("xatlas")
-    notes = _absent(peer)
-    for r in (peer or {}).get("rows", []):
-        series.append(Series("xatlas alone, one call", [r["seconds_per_mtri"]],
-                             [positive(r["area_stretch_mean"] - 1, 1e-4)],
-                             point_labels=[f"{r['charts']} charts"], peer=True))
-    notes.append("Not measured: gltf-transform unwrap (xatlas compiled to WebAssembly).")
+    peers = res.get("peers", {})
+    notes = _absent(peers.get("xatlas"), peers.get("gltf_transform"))
+    for key, what in (("xatlas", "xatlas alone, one call"),
+                      ("gltf_transform", "gltf-transform unwrap, whole command")):
+        for r in (peers.get(key) or {}).get("rows", []):
+            series.append(Series(what, [r["seconds_per_mtri"]],
+                                 [positive(r["area_stretch_mean"] - 1, 1e-4)],
+                                 marker="D" if key == "gltf_transform" else None,
+                                 point_labels=[f"{r['charts']} charts"], peer=True))
+    notes.append("Peers: xatlas through its Python module in this process; gltf-transform "
+                 "(xatlas in WebAssembly) as a command, start-up included.")
     return figure("unwrap: speed against distortion", "seconds per million triangles",
                   "mean area stretch - 1", series, notes)
 

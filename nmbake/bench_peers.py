@@ -166,10 +166,40 @@ def xatlas_alone(*, quads: int, resolution: int, padding: int = 8) -> dict[str, 
     atlas.generate(xatlas.ChartOptions(), pack)
     vmap, ind, uv = atlas.get_mesh(0)
     secs = time.perf_counter() - t0
-    d = distortion(p[vmap], uv, ind)
+    # judged in texels of the atlas xatlas made (its UVs are normalised per axis, and it need
+    # not be square), as nmbake's own rows are
+    d = distortion(p[vmap], uv * np.array([atlas.width, atlas.height]), ind)
     return {"rows": [{"method": "xatlas", "triangles": len(tri), "charts": atlas.chart_count,
                       "seconds_per_mtri": secs / (len(tri) / 1e6), **d,
                       "atlas": [atlas.width, atlas.height]}]}
+
+
+def gltf_transform_unwrap(*, quads: int) -> dict[str, Any]:
+    """``gltf-transform unwrap IN.glb OUT.glb`` (xatlas in WebAssembly, its defaults) on the
+    torus without UVs: the whole command's time per million triangles and the distortion of
+    the UVs as written (0..1 on both axes, for a square texture)."""
+    exe = shutil.which("gltf-transform")
+    if exe is None:
+        return {"rows": [], "absent": "gltf-transform (npm install -g @gltf-transform/cli)"}
+    from nmbake.analytic import torus
+    from nmbake.io.meshes import read_mesh, write_mesh
+    from nmbake.mesh import make_mesh
+    from nmbake.unwrap import distortion
+
+    p, n, _, tri, _, _ = torus(quads, quads // 2)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, out = Path(tmp) / "in.glb", Path(tmp) / "out.glb"
+        write_mesh(src, make_mesh(p, tri, normals=n))
+        secs = _best(lambda: _run([exe, "unwrap", str(src), str(out)]), 1)
+        m = read_mesh(out)
+    if m.uvs is None:
+        raise RuntimeError("gltf-transform unwrap wrote no TEXCOORD_0")
+    from nmbake.tangents import count_uv_charts
+
+    return {"rows": [{"method": "gltf-transform", "triangles": len(tri),
+                      "charts": count_uv_charts(m.positions, m.uvs, m.triangles),
+                      "seconds_per_mtri": secs / (len(tri) / 1e6),
+                      **distortion(m.positions, m.uvs, m.triangles)}]}
 
 
 def blender_note(what: str) -> str:
@@ -180,13 +210,12 @@ def blender_note(what: str) -> str:
     return f"Blender's {what}: measured by docs/bench_bake_blender.py, not in this run"
 
 
-def as_fast(ours: float, theirs: float) -> str:
-    """``"2.2x as fast as"`` / ``"0.45x as fast as (2.2x the time of)"``: a ratio of speeds,
-    said so that it cannot be misread."""
+def as_fast(ours: float, theirs: float, peer: str) -> str:
+    """A ratio of speeds said so that it cannot be misread: ``"nmbake is 2.20x as fast as
+    nvcompress"``, or ``"... 0.45x as fast as nvcompress (it takes 2.20x as long)"``."""
     ratio = theirs / ours
-    if ratio >= 1:
-        return f"{ratio:.2f}x as fast as"
-    return f"{ratio:.2f}x as fast as (it takes {ours / theirs:.2f}x the time of)"
+    text = f"nmbake is {ratio:.2f}x as fast as {peer}"
+    return text if ratio >= 1 else f"{text} (it takes {ours / theirs:.2f}x as long)"
 
 
 def markdown_nvtt(res: dict[str, Any], keys: list[tuple[float, int]]) -> str:
@@ -218,4 +247,22 @@ def markdown_gltf_transform(res: dict[str, Any], ns: list[int]) -> list[str]:
         for n in ns) + " |", "",
         f"Whole commands on a {peer['time_triangles']}-triangle GLB (read, compute, write): "
         f"`nmbake tangents` {ours:.2f} s per M triangles, `gltf-transform tangents` "
-        f"{theirs:.2f}: nmbake is {as_fast(ours, theirs)} gltf-transform."]
+        f"{theirs:.2f}: {as_fast(ours, theirs, 'gltf-transform')}."]
+
+
+def markdown_unwrap_peers(res: dict[str, Any]) -> list[str]:
+    """The unwrap table's peer rows (xatlas alone, gltf-transform), or notes where absent."""
+    lines: list[str] = []
+    for key, what in (("xatlas", "xatlas alone (peer), one call"),
+                      ("gltf_transform", "gltf-transform unwrap (peer), whole command")):
+        peer = res.get("peers", {}).get(key) or {}
+        for r in peer.get("rows", []):
+            atlas = f"{r['atlas'][0]} x {r['atlas'][1]}" if "atlas" in r else "-"
+            worst = r["area_stretch_worst"]
+            lines.append(f"| {what} | {r['triangles']} | 1 | {r['charts']} | "
+                         f"{r['seconds_per_mtri']:.1f} | {r['area_stretch_mean']:.3f} / "
+                         f"{'n/a' if worst is None else f'{worst:.3f}'} | "
+                         f"{r['angle_distortion_mean']:.3f} | {atlas} | - |")
+        if peer.get("absent"):
+            lines.append(f"\nPeer not measured (absent here): {peer['absent']}.")
+    return lines

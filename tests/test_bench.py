@@ -174,7 +174,8 @@ def test_chart_text_stays_inside_and_never_overlaps(quick_bench, task):
 def test_peers_are_on_the_charts_or_named_as_absent(quick_bench):
     out, results = quick_bench
     md = (out / "results.md").read_text()
-    peers = (("height2normal", "nvcompress"), ("tangents", "gltf_transform"), ("unwrap", "xatlas"))
+    peers = (("height2normal", "nvcompress"), ("tangents", "gltf_transform"), ("unwrap", "xatlas"),
+             ("unwrap", "gltf_transform"))
     for task, name in peers:
         peer = results[task]["peers"][name]
         assert peer.get("absent") or peer["rows"], (task, name)
@@ -187,8 +188,28 @@ def test_peers_are_on_the_charts_or_named_as_absent(quick_bench):
 def test_speed_ratio_wording():
     from nmbake.bench_peers import as_fast
 
-    assert as_fast(1.0, 2.2) == "2.20x as fast as"
-    assert as_fast(2.2, 1.0).startswith("0.45x as fast as (it takes 2.20x the time")
+    assert as_fast(1.0, 2.2, "x") == "nmbake is 2.20x as fast as x"
+    assert as_fast(2.2, 1.0, "x") == "nmbake is 0.45x as fast as x (it takes 2.20x as long)"
+
+
+def test_peer_numbers_make_sense(quick_bench):
+    _, results = quick_bench
+    gt = results["tangents"]["peers"]["gltf_transform"]
+    if gt.get("rows"):
+        # gltf-transform runs MikkTSpace too: the same frames, so the same error
+        mikk = {r["quads_around"]: r["rms_deg"] for r in results["tangents"]["accuracy"]
+                if r["method"] == "mikktspace"}
+        for r in gt["rows"]:
+            assert r["rms_deg"] == pytest.approx(mikk[r["quads_around"]], abs=0.01)
+    nv = results["height2normal"]["peers"]["nvcompress"]
+    if nv.get("rows"):
+        # NVTT's 9 x 9 blend smooths: longer waves lose less of their slope
+        by = {(r["wavelength"], r["input_bits"]): r["rms_deg"] for r in nv["rows"]}
+        lams = sorted({lam for lam, _ in by})
+        assert by[(lams[-1], 8)] < by[(lams[0], 8)]
+    for key in ("xatlas", "gltf_transform"):
+        for r in results["unwrap"]["peers"][key].get("rows", []):
+            assert r["charts"] >= 1 and r["area_stretch_mean"] >= 1.0
 
 
 def test_bench_without_matplotlib_fails_at_once(tmp_path, monkeypatch):
