@@ -310,6 +310,58 @@ def _matrix_gradients(
     return gx, gy, 1.0
 
 
+def _decoded(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
+    """Stored texels as a reader decodes them, up to a positive scale: integer codes by
+    DESIGN.md's ``c / M * 2 - 1``, floats less ``offset`` (0.5 for the 0..1 encoding)."""
+    c = codes[..., :3].astype(np.float32)
+    if np.issubdtype(codes.dtype, np.integer):
+        c *= np.float32(2.0 / np.iinfo(codes.dtype).max)
+        c -= np.float32(1.0)
+    elif offset:
+        c -= np.float32(offset)  # the scale (0.5) cancels in every angle
+    return c
+
+
+def _tilt(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
+    """Angle (radians) of stored texels from +z, decoded by :func:`_decoded`."""
+    c = _decoded(codes, offset)
+    return np.arctan2(np.hypot(c[..., 0], c[..., 1]), c[..., 2])
+
+
+def _max_tilt(codes: npt.NDArray[Any]) -> float:
+    """The largest tilt (radians) of stored texels (N, C), 0 for none.
+
+    The tilt grows with ``(x^2 + y^2) / z^2`` while ``z > 0``, so one texel's arctangent is
+    taken, not N; texels with ``z <= 0`` (90 degrees and more) are measured directly.
+    """
+    if len(codes) == 0:
+        return 0.0
+    c = _decoded(codes)
+    r2 = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1]
+    z = c[:, 2]
+    down = z <= 0
+    if down.any():
+        return float(np.arctan2(np.sqrt(r2[down]), z[down]).max())
+    i = int(np.argmax(r2 / (z * z)))
+    return math.atan2(math.sqrt(float(r2[i])), float(z[i]))
+
+
+def written_tilt(pixels: npt.NDArray[Any], *, signed: bool = False) -> dict[str, float]:
+    """``max_tilt_deg`` and ``mean_tilt_deg`` of a stored map (for a map stored in another
+    type than computed, e.g. half floats); the mean from every 4th row and column, as the
+    report's.
+
+    >>> t = written_tilt(np.array([[[128, 128, 255], [255, 128, 128]]], np.uint8))
+    >>> round(t["max_tilt_deg"], 2)  # x = 1, y = z = 1/255: just short of 90 degrees
+    89.78
+    """
+    p = np.asarray(pixels)
+    offset = 0.0 if signed or np.issubdtype(p.dtype, np.integer) else 0.5
+    t = _tilt(p, offset)
+    return {"max_tilt_deg": math.degrees(float(t.max(initial=0.0))),
+            "mean_tilt_deg": math.degrees(float(t[::4, ::4].mean()))}
+
+
 class _Worker:
     """Computes and encodes one strip of rows; thread-safe, allocation per strip is small."""
 
@@ -324,7 +376,7 @@ class _Worker:
         self.height, self.width = src.shape
         self.local = threading.local()
         self.lock = threading.Lock()
-        self.stats = {"min_nz": 1.0, "tilt_sum": 0.0, "tilt_count": 0, "clipped": 0}
+        self.stats = {"max_tilt": 0.0, "tilt_sum": 0.0, "tilt_count": 0, "clipped": 0}
 
     def _scratch(self) -> _Scratch:
         scratch = getattr(self.local, "scratch", None)
@@ -405,34 +457,54 @@ class _Worker:
         q += z0 * z0
         np.sqrt(q, out=q)
         np.divide(np.float32(p.scale), q, out=q)
-        stats = self._stats(q, z0)
         if p.min_z > 0:
-            stats["clipped"] = self._clamp_min_z(gx, gy, q, z0)
+            clipped = self._clamp_min_z(gx, gy, q, z0)
         out = self.out[r0:r1, c0:c1]
         noise = self._noise(r0, c0, gx.shape)
         sa = 1.0 if a > 0 else -1.0
+        # Which texels may hold the written map's steepest tilt, before q is overwritten.
+        steep, steep_tilt = self._steep(q, z0)
         gx *= q
         self._encode(gx, out[..., 0], p.x_sign * sa, noise)
         gy *= q
         self._encode(gy, out[..., 1], p.y_sign * sa, noise)
         np.multiply(q, z0, out=t)
         self._encode(t, out[..., 2], 1.0, noise)
+        stats = self._stats(out, steep, steep_tilt)
         with self.lock:
-            self.stats["min_nz"] = min(self.stats["min_nz"], stats["min_nz"])
+            self.stats["max_tilt"] = max(self.stats["max_tilt"], stats["max_tilt"])
             self.stats["tilt_sum"] += stats["tilt_sum"]
             self.stats["tilt_count"] += stats["tilt_count"]
-            self.stats["clipped"] += stats.get("clipped", 0)
+            self.stats["clipped"] += clipped if p.min_z > 0 else 0
         return (r1 - r0) * (c1 - c0)
 
-    def _stats(self, q: npt.NDArray[np.float32], z0: np.float32) -> dict[str, Any]:
+    def _steep(self, q: npt.NDArray[np.float32], z0: np.float32
+               ) -> tuple[npt.NDArray[np.bool_] | None, float]:
+        """Texels whose written tilt may be the tile's largest, from the exact (pre-rounding)
+        tilt: rounding (and dither) turns a vector by at most ``eps``, so only texels within
+        ``2 eps`` of the steepest can end up steepest. Float outputs: None and the tilt."""
         k = float(z0) / self.plan.scale  # n.z = k * q
-        min_nz = float(q.min()) * k
-        # Mean tilt from every 4th row and column: acos is the one costly function here, and
-        # a 1-in-16 sample gives the mean to well under 0.1 degree on real maps.
-        sample = q[::4, ::4] * np.float32(k)
-        np.clip(sample, -1, 1, out=sample)
-        tilt = np.arccos(sample)
-        return {"min_nz": min_nz, "tilt_sum": float(tilt.sum()), "tilt_count": tilt.size}
+        top = math.acos(max(-1.0, min(1.0, float(q.min()) * k)))
+        if self.out.dtype.kind == "f":
+            return None, top
+        eps = (2 if self.plan.dither else 1) * math.sqrt(3.0) / np.iinfo(self.out.dtype).max
+        return q <= np.float32(math.cos(max(0.0, top - 2 * eps)) / k), top
+
+    def _stats(self, out: npt.NDArray[Any], steep: npt.NDArray[np.bool_] | None,
+               top: float) -> dict[str, Any]:
+        """Tilt figures of the tile as written (decoded by DESIGN.md's rule)."""
+        # Mean tilt from every 4th row and column: a 1-in-16 sample gives the mean to well
+        # under 0.1 degree on real maps.
+        sample = _tilt(out[::4, ::4], self.plan.offset)
+        if steep is None:
+            max_tilt = top
+        else:
+            # A flat index into the rows is much cheaper than a boolean gather of (N, C).
+            idx = np.flatnonzero(steep)
+            rows = out.reshape(-1, out.shape[2]) if out.flags.c_contiguous else None
+            max_tilt = _max_tilt(rows[idx] if rows is not None else out[steep])
+        return {"max_tilt": max_tilt, "tilt_sum": float(sample.sum()),
+                "tilt_count": sample.size}
 
     def _clamp_min_z(
         self,
@@ -741,7 +813,7 @@ def height_to_normal(
         "bits": bits,
         "input_bits": in_bits,
         "size": [W, H],
-        "max_tilt_deg": math.degrees(math.acos(max(-1.0, min(1.0, st["min_nz"])))),
+        "max_tilt_deg": math.degrees(st["max_tilt"]),
         "mean_tilt_deg": math.degrees(st["tilt_sum"] / max(st["tilt_count"], 1)),
         "clipped_min_z": st["clipped"],
         "dither": plan.dither,

@@ -337,3 +337,53 @@ def test_option_errors():
         run(z, signed=True, bits=8)
     with pytest.raises(OptionError):
         run(z, min_z=1.5)
+
+
+def _tilts(px, bits, signed=False):
+    """Tilt (degrees) of every texel as written, decoded by DESIGN.md's rule."""
+    n = decode_normals(px, bits=bits, signed=signed).astype(np.float64)
+    return np.degrees(np.arctan2(np.hypot(n[..., 0], n[..., 1]), n[..., 2]))
+
+
+TILT_CASES = {"steep": dict(strength=2.0), "flat": dict(strength=0.05),
+              "min_z": dict(strength=40.0, min_z=0.3), "dither": dict(strength=3.0, dither=True)}
+
+
+@pytest.mark.parametrize(("bits", "name"), [(b, n) for b in (8, 16, 32) for n in TILT_CASES
+                                            if not (b == 32 and n == "dither")])
+def test_report_tilts_describe_the_map_as_written(bits, name):
+    # The report's max tilt is the steepest written texel, after --min-z and rounding
+    case = TILT_CASES[name]
+    h, _, _, s = wave_field(128, seed=2)
+    px, rep = run(quantise(h, 16), bits=bits, **{**case, "strength": case["strength"] * s})
+    t = _tilts(px, bits)
+    assert rep["max_tilt_deg"] == pytest.approx(t.max(), abs=1e-3)
+    assert rep["mean_tilt_deg"] == pytest.approx(t[::4, ::4].mean(), abs=1e-3)
+
+
+def test_min_z_report_gives_the_clamped_tilt_not_the_unclamped_one():
+    # --min-z 0.3 clamps every tilt to acos(0.3) = 72.54 degrees (the old report said 90)
+    h, _, _, s = wave_field(64, seed=1)
+    px, rep = run(quantise(h, 16), strength=400 * s, min_z=0.3, bits=16)
+    assert rep["clipped_min_z"] > 0
+    assert rep["max_tilt_deg"] == pytest.approx(np.degrees(np.arccos(0.3)), abs=0.01)
+    assert decode_normals(px, bits=16)[..., 2].min() >= 0.3 - 1e-4
+
+
+def test_cli_warns_when_the_output_is_visually_flat(tmp_path):
+    from conftest import run_nmbake
+
+    from nmbake.io.images import write_image
+
+    h, _, _, s = wave_field(64, seed=1)
+    hp = write_image(tmp_path / "h.png", quantise(h, 16)[..., None])
+    res = run_nmbake("height2normal", hp, "-o", tmp_path / "flat.png", "--strength", "0.01")
+    assert res.returncode == 0, res.stderr
+    line = [x for x in res.stderr.splitlines() if "warning" in x]
+    assert len(line) == 1 and "visually flat" in line[0] and "--strength" in line[0]
+    res = run_nmbake("height2normal", hp, "-o", tmp_path / "flat2.png", "--height-range",
+                     "0.0001", "--texture-size", "1")
+    assert "--height-range" in res.stderr and "--texture-size" in res.stderr
+    res = run_nmbake("height2normal", hp, "-o", tmp_path / "bumpy.png", "--strength",
+                     str(2 * s))
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr

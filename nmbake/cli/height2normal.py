@@ -139,7 +139,7 @@ def run_height2normal(
     from nmbake.compat import PROFILES
     from nmbake.encoding import dtype_for_bits, to_depth
     from nmbake.errors import InputError
-    from nmbake.heightmap import LUMA_709, height_to_normal, select_height
+    from nmbake.heightmap import LUMA_709, height_to_normal, select_height, written_tilt
     from nmbake.io.images import as_stored, compute_bits, write_image
     from nmbake.pipeline import NormalMap
 
@@ -175,13 +175,38 @@ def run_height2normal(
                 attributes={"nmbake:convention": report["convention"]})
     nm = NormalMap(pixels=out, bits=out_bits, convention=report["convention"],
                    signed=options.get("signed", False), path=output)
+    if out.dtype != dtype_for_bits(core_bits):  # stored narrower (half floats): re-measure
+        report.update(written_tilt(out, signed=options.get("signed", False)))
+    warnings = flat_warning(report, options)
     report = {"step": "height2normal", "input": height_path, "output": output,
               **report, "bits": out_bits, "alpha": alpha if nch == 4 else "none",
-              "seconds": round(time.perf_counter() - t0, 4)}
+              "warnings": warnings, "seconds": round(time.perf_counter() - t0, 4)}
+    for line in warnings:
+        click.echo(f"nmbake: warning: {output}: {line}", err=True)
     say(f"height2normal: {height_path} -> {output} ({report['size'][0]} x {report['size'][1]}, "
         f"filter {report['filter']}, {out_bits} bit, {report['convention']}, "
         f"max tilt {report['max_tilt_deg']:.1f} deg, {report['seconds']:.2f} s)")
     return asset.with_report(report, normal_map=nm)
+
+
+FLAT_TILT_DEG = 5.0
+"""A map whose steepest texel tilts less than this looks flat under any light."""
+
+
+def flat_warning(report: dict[str, Any], options: dict[str, Any]) -> list[str]:
+    """The warning line for a visually flat output, naming the flag to raise (or none)."""
+    tilt = float(report["max_tilt_deg"])
+    if tilt >= FLAT_TILT_DEG:
+        return []
+    if tilt == 0:
+        return ["the heights do not vary, so the map is flat (0 deg tilt) at any strength"]
+    if report.get("strength_from") == "physical":
+        flag = (f"raise --height-range (now {options['height_range']:g}) or lower "
+                f"--texture-size (now {options['texture_size']:g})")
+    else:
+        flag = f"raise --strength (now {report['strength']:g})"
+    return [f"the map is visually flat (max tilt {tilt:.1f} deg, under {FLAT_TILT_DEG:g}); "
+            f"{flag} for visible relief"]
 
 
 def run_displacement(
