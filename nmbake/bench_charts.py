@@ -48,6 +48,11 @@ class Series:
     peer: bool = False
 
 
+def link(xs: list[float], ys: list[float]) -> Series:
+    """A thin grey line between points of other series, with no legend entry."""
+    return Series("_link", xs, ys, marker="none", line=True)
+
+
 def _log_limits(values: list[float], min_ratio: float = 4.0) -> tuple[float, float]:
     """Log-axis limits around ``values`` spanning at least ``min_ratio``, with a margin, so
     some "nice" ticks always fall inside."""
@@ -146,6 +151,9 @@ def figure(title: str, xlabel: str, ylabel: str, series: list[Series],
     fig, ax = plt.subplots(figsize=FIG_SIZE, dpi=DPI)
     items = []
     for s in series:
+        if s.label == "_link":
+            ax.plot(s.xs, s.ys, color="0.7", lw=0.8, zorder=1, label="_nolegend_")
+            continue
         label = textwrap.fill(s.label + (" (peer)" if s.peer and "(peer)" not in s.label
                                          else ""), 30)
         marker = s.marker or (PEER_MARKER if s.peer else "o")
@@ -204,11 +212,19 @@ def figure_height2normal(res: dict[str, Any]) -> Any:
     lam = 8 if any(r["wavelength"] == 8 for r in acc) else acc[0]["wavelength"]
     at = [r for r in acc if r["wavelength"] == lam]
     series = []
+    names = list(dict.fromkeys(r["filter"] for r in at if r["filter"] != "auto"))
     for bits, marker in ((8, "o"), (16, "s")):
-        pts = [r for r in at if r["input_bits"] == bits and r["filter"] != "auto"]
+        pts = [next(r for r in at if r["input_bits"] == bits and r["filter"] == n)
+               for n in names]
         series.append(Series(f"{bits}-bit heights, in memory", [r["ms_per_mpx"] for r in pts],
                              [positive(r["rms_deg"], 1e-4) for r in pts], marker,
-                             [r["filter"] for r in pts]))
+                             # one label per filter, at its 8-bit point; a grey line joins
+                             # that to its 16-bit point (the same time)
+                             names if bits == 8 else None))
+    for n in names:
+        rs = [r for r in at if r["filter"] == n]
+        series.append(link([r["ms_per_mpx"] for r in rs], [positive(r["rms_deg"], 1e-4)
+                                                            for r in rs]))
     e2e = res["end_to_end"]
     mpx = e2e["size"] ** 2 / 1e6
     auto8 = next(r for r in at if r["filter"] == "auto" and r["input_bits"] == 8)
