@@ -9,6 +9,7 @@ command on the same file.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import shutil
 import subprocess
@@ -25,6 +26,25 @@ from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_fi
 # nvcompress's fixed strength: n = normalize(Gx, Gy, 1/16) with a kernel of gain 187/104
 # (docs/compat-nvtt.md); it has no strength option.
 NVTT_STRENGTH = 16 * 187 / 104
+
+
+Peer = Callable[..., dict[str, Any]]
+
+
+def _peer(tool: str) -> Callable[[Peer], Peer]:
+    """A peer that fails here (an error exit, output nmbake cannot read) is reported as not
+    measured, with why, rather than stopping the whole bench."""
+    def wrap(fn: Peer) -> Peer:
+        @functools.wraps(fn)
+        def run(**kw: Any) -> dict[str, Any]:
+            from nmbake.errors import NmbakeError
+
+            try:
+                return fn(**kw)
+            except (RuntimeError, OSError, ValueError, NmbakeError) as exc:
+                return {"rows": [], "absent": f"{tool} (failed here: {exc})"}
+        return run
+    return wrap
 
 
 def _best(fn: Callable[[], Any], repeats: int) -> float:
@@ -55,6 +75,7 @@ def _read_rgb8(path: Path) -> np.ndarray:
         inp.close()
 
 
+@_peer("nvcompress")
 def nvtt_accuracy(*, size: int, wavelengths: tuple[float, ...], depths: tuple[int, ...] = (8, 16)
                   ) -> dict[str, Any]:
     """``nvcompress -tonormal -rgb -nomips -repeat`` on h2n_accuracy's surfaces.
@@ -117,6 +138,7 @@ def _torus_tangent_error(path: Path) -> np.ndarray:
     return ang[(u > 0) & (u < 1)]
 
 
+@_peer("gltf-transform tangents")
 def gltf_transform_tangents(*, refinements: tuple[int, ...], time_quads: int, repeats: int,
                             nmbake_exe: list[str]) -> dict[str, Any]:
     """``gltf-transform tangents IN.glb OUT.glb`` (MikkTSpace in WebAssembly) on the torus of
@@ -146,6 +168,7 @@ def gltf_transform_tangents(*, refinements: tuple[int, ...], time_quads: int, re
             "peer_command_seconds_per_mtri": theirs / (tris / 1e6)}
 
 
+@_peer("xatlas")
 def xatlas_alone(*, quads: int, resolution: int, padding: int = 8) -> dict[str, Any]:
     """xatlas called directly (in this process, one call on the whole torus, its default chart
     options): time per million triangles and the same distortion measures as nmbake's rows."""
@@ -174,6 +197,7 @@ def xatlas_alone(*, quads: int, resolution: int, padding: int = 8) -> dict[str, 
                       "atlas": [atlas.width, atlas.height]}]}
 
 
+@_peer("gltf-transform unwrap")
 def gltf_transform_unwrap(*, quads: int) -> dict[str, Any]:
     """``gltf-transform unwrap IN.glb OUT.glb`` (xatlas in WebAssembly, its defaults) on the
     torus without UVs: the whole command's time per million triangles and the distortion of

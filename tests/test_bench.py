@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from click.testing import CliRunner
@@ -229,3 +230,16 @@ def test_bench_without_matplotlib_fails_at_once(tmp_path, monkeypatch):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "matplotlib" in lines[0], res.output
     assert not out.exists()  # nothing measured, nothing written
+
+
+def test_a_peer_that_fails_is_named_not_fatal(monkeypatch):
+    from nmbake import bench_peers
+
+    false = shutil.which("false")
+    if false is None:
+        pytest.skip("no `false` command")
+    monkeypatch.setattr(bench_peers.shutil, "which", lambda _name: false)
+    res = bench_peers.gltf_transform_unwrap(quads=8)
+    assert res["rows"] == [] and "failed here" in res["absent"]
+    res = bench_peers.nvtt_accuracy(size=16, wavelengths=(8,))
+    assert res["rows"] == [] and res["absent"].startswith("nvcompress (failed here")
