@@ -124,19 +124,22 @@ class StepIO:
         def holds(kind: str) -> bool:
             return kind not in cond or bool(params.get(cond[kind]))
 
-        def files(names: tuple[str, ...]) -> tuple[Path, ...]:
+        def stdio(name: str, *, out: bool) -> bool:  # "-"; outputs also "FORMAT:-"
+            value = params.get(name)
+            return value is not None and (is_stdio(value) if out else str(value) == "-")
+
+        def files(names: tuple[str, ...], *, out: bool) -> tuple[Path, ...]:
             return tuple(Path(params[n]) for n in names
-                         if params.get(n) is not None and not is_stdio(params[n]))
+                         if params.get(n) is not None and not stdio(n, out=out))
 
         needs = frozenset(k for k, arg in self.needs
                           if holds(k) and (arg is None or params.get(arg) is None))
-        stdio = [n for n in (*self.reads, *self.writes)
-                 if params.get(n) is not None and is_stdio(params[n])]
         return ChainStep(run=run, name=name, needs=needs,
                          makes=frozenset(k for k in self.makes if holds(k)),
-                         reads=files(self.reads), writes=files(self.writes), hints=self.hints,
-                         stdin=any(n in self.reads for n in stdio),
-                         stdout=any(n in self.writes for n in stdio))
+                         reads=files(self.reads, out=False),
+                         writes=files(self.writes, out=True), hints=self.hints,
+                         stdin=any(stdio(n, out=False) for n in self.reads),
+                         stdout=any(stdio(n, out=True) for n in self.writes))
 
 
 CHAIN_IO: dict[str, StepIO] = {
