@@ -624,3 +624,21 @@ def test_cli_strict_and_warnings(tmp_path, gl8, truth):
     assert "WARN" in res.output
     res = invoke("validate", mp, "--strict")
     assert res.exit_code == 1 and "rounding" in res.output
+
+
+def test_cli_chain_bake_object_space_then_validate(tmp_path, sphere_bakes):
+    # the chain's map carries its space: an object-space bake gets the object-space checks
+    from nmbake.analytic import bumpy_sphere
+    from nmbake.mesh import make_mesh
+
+    low, _ = sphere_bakes
+    hp, ht, hn = bumpy_sphere(4, amplitude=0.03)
+    write_mesh(tmp_path / "low.obj", low)
+    write_mesh(tmp_path / "high.ply", make_mesh(hp, ht, normals=hn))
+    res = invoke("--json", "bake", "--high", tmp_path / "high.ply", "--low",
+                 tmp_path / "low.obj", "-o", tmp_path / "n.png", "--size", "64", "--bits", "8",
+                 "--space", "object", "validate")
+    assert res.exit_code == 0, res.output
+    step = json.loads(res.output)["steps"][-1]
+    assert step["space"] == "object" and step["passed"], step["diagnosis"]
+    assert "mesh_normals" in [c["name"] for c in step["checks"]]
