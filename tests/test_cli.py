@@ -312,7 +312,8 @@ def test_unwrap_reports_zero_area_uv_triangles_not_none(tmp_path):
     src = _two_triangles(tmp_path, collapsed=True)
     res = invoke("unwrap", src)
     assert res.exit_code == 0, res.output
-    assert "None" not in res.stdout and "n/a (1 zero-area UV triangles)" in res.stdout
+    assert "None" not in res.stdout and "n/a worst" in res.stdout
+    assert "(1 zero-area UV triangle)" in res.stdout
     assert "warning" in res.stderr and "1 of 2 triangles have zero UV area" in res.stderr
     report = json.loads(invoke("--json", "unwrap", src).stdout)["steps"][0]
     assert report["zero_uv_area_triangles"] == 1 and report["area_stretch_worst"] is None

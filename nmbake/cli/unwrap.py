@@ -129,11 +129,9 @@ def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
                              mesh_path=output if output is not None else source)
 
 
-def _worst(value: float | None, zero: int) -> str:
+def _worst(value: float | None) -> str:
     """A worst-case figure: the number, or n/a when zero-area UV triangles make it infinite."""
-    if value is not None:
-        return f"{value}"
-    return f"n/a ({zero} zero-area UV triangles)" if zero else "n/a"
+    return "n/a" if value is None else f"{value}"
 
 
 def summary(report: dict[str, Any], name: str, output: Path | None) -> str:
@@ -141,9 +139,10 @@ def summary(report: dict[str, Any], name: str, output: Path | None) -> str:
     where = output if output is not None else "(not written)"
     zero = int(report.get("zero_uv_area_triangles") or 0)
     stretch = (f"area stretch {report['area_stretch_mean']} mean / "
-               f"{_worst(report['area_stretch_worst'], zero)} worst, angle "
-               f"{report['angle_distortion_mean']} / "
-               f"{_worst(report['angle_distortion_worst'], zero)}")
+               f"{_worst(report['area_stretch_worst'])} worst, angle "
+               f"{report['angle_distortion_mean']} / {_worst(report['angle_distortion_worst'])}")
+    if zero:
+        stretch += f" ({zero} zero-area UV triangle{'s' if zero != 1 else ''})"
     if report["kept_existing_uvs"]:
         return (f"unwrap: {name} -> {where}: the mesh has UVs ({report['charts']} charts, "
                 f"{stretch}), kept them exactly; --force replaces them")
