@@ -3,31 +3,50 @@
 For every texel a UV triangle of the low mesh touches, points on the low surface (one per
 sub-sample) send a ray at the high surface; the high mesh's interpolated normal at the hit is
 expressed in the low mesh's shading frame exactly as a MikkTSpace shader reconstructs it
-(DESIGN.md): ``n_ts = normalize(M^-1 n_high)`` with ``M = [T B N]`` interpolated and not
-renormalised, so that ``normalize(n.x T + n.y B + n.z N)`` in the shader gives back
+(docs/conventions.md): ``n_ts = normalize(M^-1 n_high)`` with ``M = [T B N]`` interpolated and
+not renormalised, so that ``normalize(n.x T + n.y B + n.z N)`` in the shader gives back
 ``n_high``.
 
-Ray casting is Embree's (embreex), on one BVH built once per bake, in texel order (coherent
-rays), in batches spread over worker processes forked after the BVH is built. The per-sample
-loops around it (ray set-up, shading, splatting, padding, coverage) are compiled
-(:mod:`nmbake._bake_kernels`).
+Both meshes are baked in world space (:func:`nmbake.mesh.to_world`: every glTF node applied);
+the low mesh's tangents come in each part's own space and are carried along. The work comes
+in two halves that can run side by side (:func:`prepare_low`: sampling the UV layout;
+:func:`~nmbake._bake_rays.prepare_high`: the high mesh's Embree scenes and BVH), then
+:func:`bake_prepared` casts on threads sharing the scenes (:mod:`nmbake._bake_rays`), in
+texel order, and splats, checks and pads. The per-sample loops are compiled
+(:mod:`nmbake._bake_kernels`). A bake whose rays mostly missed is an error, not a map.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.errors import InputError, OptionError
-from nmbake.mesh import Mesh, smooth_normals
-from nmbake.raster import Raster, rasterize, texel_coordinates
+from nmbake._bake_rays import (
+    MATCHES,
+    HighSurface,
+    RayJob,
+    cast_all,
+    pair_parts,
+    part_labels,
+    part_ranges,
+    prepare_high,
+    spans_of,
+)
+from nmbake._bake_rays import build_scene as _build_scene  # noqa: F401  (nmbake.bench)
+from nmbake._bake_samples import sample_points
+from nmbake.errors import InputError, OptionError, StepError
+from nmbake.mesh import Mesh, to_world
+
+__all__ = ["BakeOptions", "BakeResult", "HighSurface", "LowSamples", "bake_normals",
+           "bake_prepared", "displacement_normals", "prepare_high", "prepare_low",
+           "sample_points", "to_tangent_space"]
 
 PROJECTIONS = ("averaged", "hard")
 SPACES = ("tangent", "object")
@@ -61,10 +80,18 @@ class BakeOptions:
     padding : int
         Texels filled outward from each chart (16: enough for 4 mip levels), each gutter texel
         from its nearest covered texel, so charts never bleed into each other.
-    processes : int or None
-        Worker processes for ray casting (None: all cores).
+    threads : int or None
+        Threads casting rays on the shared scenes (None: all cores).
     batch : int
         Rays per Embree call: large batches amortise the call, and keep texel order.
+    max_missed : float
+        The largest share of covered texels whose rays may all miss (0.5). Beyond it the map is
+        useless and the bake fails: when most rays miss, the meshes do not overlap (a node
+        transform, other units, the wrong file), which a good bake never shows; a tight cage
+        misses a few percent at most, which is a warning. 1 accepts anything.
+    match : str
+        ``none`` (every low texel may hit any high surface) or ``name`` (each low part takes
+        rays only from the high part of the same name, ``_low``/``_high`` suffixes aside).
     """
 
     width: int = 2048
@@ -77,8 +104,10 @@ class BakeOptions:
     backfaces: bool = False
     space: str = "tangent"
     padding: int = 16
-    processes: int | None = None
+    threads: int | None = None
     batch: int = 1 << 18
+    max_missed: float = 0.5
+    match: str = "none"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +122,8 @@ class BakeResult:
     covered : (H, W) bool
         Texels a UV triangle touches.
     missed : (H, W) bool
-        Covered texels none of whose rays hit the high mesh.
+        Covered texels none of whose rays hit the high mesh (parts without a partner under
+        ``match="name"`` cast none, and are not counted here).
     report : dict
     """
 
@@ -113,203 +143,349 @@ def _check(o: BakeOptions) -> int:
         raise OptionError(f"--projection must be one of {', '.join(PROJECTIONS)}")
     if o.space not in SPACES:
         raise OptionError(f"--space must be one of {', '.join(SPACES)}")
+    if o.match not in MATCHES:
+        raise OptionError(f"--match must be one of {', '.join(MATCHES)}")
     for name, v in (("--extrusion", o.extrusion), ("--max-distance", o.max_front),
                     ("--max-distance", o.max_rear)):
         if v is not None and not (v >= 0 and math.isfinite(v)):
             raise OptionError(f"{name} must be a finite distance >= 0")
     if o.padding < 0:
         raise OptionError("--padding must be >= 0")
+    if not 0 <= o.max_missed <= 1:
+        raise OptionError("--max-missed is a fraction of the covered texels, 0 to 1")
     return n
 
 
 # ---------------------------------------------------------------------------------------------
-# Where to sample: sub-sample centres inside triangles, plus conservative coverage.
+# The low half: where the rays start.
 
 
-def _touched_texels(
-    uvs: npt.NDArray[np.float32],
-    triangles: npt.NDArray[np.int64],
-    width: int,
-    height: int,
-    skip: npt.NDArray[np.bool_],
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
-    """Texels a triangle's area overlaps although their sample points lie outside it.
+def _named(name: str | None, message: str) -> str:
+    return f"{name}: {message}" if name else message
 
-    Per triangle and texel row, the columns whose squares overlap the triangle (its x-extent
-    within the row's strip) minus those whose centres lie strictly inside it (its extent on
-    the row's centre line): only a few texels at each end of each row, so the cost follows
-    the charts' outlines, not their areas. Texels in ``skip`` (already sampled) are dropped;
-    each remaining texel takes the point of the triangle nearest its centre, from the nearest
-    triangle (ties: the lowest index), so thin charts get no holes.
 
-    Returns flat texel index, triangle and barycentrics (N, 3), one row per texel.
+@dataclasses.dataclass(frozen=True, eq=False)
+class LowSamples:
+    """The low mesh's half of a bake, in world space: its samples and what rays start from.
+
+    Attributes
+    ----------
+    texel, tri, bary
+        Per sample: flat texel index, low triangle and barycentrics (:func:`sample_points`).
+    n_fine : int
+        Samples from the sub-sample raster (the rest are conservative coverage).
+    uv_overlap : int
+        Sub-samples two or more UV triangles cover.
+    table : (V, C) float32
+        Per-vertex columns: position, normal, ray source, tangent (:mod:`nmbake._bake_kernels`).
+    triangles : (F, 3) int64
+    face_n : (F, 3) float32 or None
+        Face normals (``hard`` projection).
+    mode : int
+        :data:`~nmbake._bake_kernels.AVERAGED`, ``HARD`` or ``CAGE``.
+    extrusion, front, rear, diag : float
+    bbox : (2, 3) float64
+    part_of_tri : (F,) int64
+        The part each triangle belongs to.
+    part_names : tuple of str
+    seconds : float
+        Sampling and the table.
     """
+
+    texel: npt.NDArray[np.int64]
+    tri: npt.NDArray[np.int64]
+    bary: npt.NDArray[np.float32]
+    n_fine: int
+    uv_overlap: int
+    table: npt.NDArray[np.float32]
+    triangles: npt.NDArray[np.int64]
+    face_n: npt.NDArray[np.float32] | None
+    mode: int
+    extrusion: float
+    front: float
+    rear: float
+    diag: float
+    bbox: npt.NDArray[np.float64]
+    part_of_tri: npt.NDArray[np.int64]
+    part_names: tuple[str, ...]
+    seconds: float
+
+
+def _check_low(low: Mesh, o: BakeOptions, cage: Mesh | None, name: str | None) -> None:
+    if low.uvs is None:
+        raise InputError(_named(name, "the low mesh has no UVs; run `nmbake unwrap LOW "
+                                      "tangents bake ...`"))
+    if low.normals is None:
+        raise InputError(_named(name, "the low mesh has no normals"))
+    if o.space == "tangent" and low.tangents is None:
+        raise InputError(_named(name, "the low mesh has no tangents; run `nmbake tangents` "
+                                      "before `bake`"))
+    if cage is not None and (cage.positions.shape != low.positions.shape or
+                             not np.array_equal(cage.triangles, low.triangles)):
+        raise InputError(_named(name, "the cage must have the low mesh's topology (same "
+                                      "vertices and triangles); export it from the low mesh"))
+
+
+def prepare_low(low: Mesh, *, options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen
+                cage: Mesh | None = None, name: str | None = None) -> LowSamples:
+    """The low mesh's samples and ray table, in world space.
+
+    ``low`` has ``uvs`` and ``normals`` (and ``tangents``, in each part's own space, for
+    tangent space); ``cage`` has its topology. ``name`` names the low mesh in errors.
+
+    Raises
+    ------
+    InputError
+        Missing UVs, normals or tangents; a cage of another topology; UVs that cover no
+        texel of the map (all equal, zero area, or outside 0..1).
+    """
+    o = options
+    _check(o)
+    t0 = time.perf_counter()
+    low = to_world(low)
+    cage = None if cage is None else to_world(cage)
+    _check_low(low, o, cage, name)
+    assert low.uvs is not None and low.normals is not None
+    W, H = o.width, o.height
+    texel, tri, bary, fine = sample_points(low.uvs, low.triangles, W, H, samples=o.samples)
+    if not len(texel):
+        raise InputError(_named(name, f"the low mesh's UVs cover no texel of the {W} x {H} map "
+                                      "(all UVs equal, zero-area UV triangles, or all outside "
+                                      "0..1); give it a UV layout: `nmbake unwrap LOW --force "
+                                      "tangents bake ...`"))
+    lo, hi = low.positions.min(0).astype(np.float64), low.positions.max(0).astype(np.float64)
+    diag = float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
+    extrusion = o.extrusion if o.extrusion is not None else 0.02 * diag
     from nmbake import _bake_kernels as k
 
-    xy = texel_coordinates(uvs, width, height)  # texel centres at integers
-    tex, fc = k.touched_candidates(xy, np.ascontiguousarray(triangles, np.int64), width,
-                                   height, skip)
-    p = xy[triangles]  # (F, 3, 2)
-    if not len(tex):
-        e = np.empty(0, np.int64)
-        return e, e.copy(), np.empty((0, 3), np.float32)
-    c = np.stack([tex % width, tex // width], axis=1).astype(np.float64)
-    q, bary = _closest_point(c, p[fc])
-    dist = ((q - c) ** 2).sum(axis=1)
-    order = np.lexsort((fc, dist, tex))
-    head = np.ones(len(order), bool)
-    head[1:] = tex[order][1:] != tex[order][:-1]
-    pick = order[head]
-    return tex[pick], fc[pick], bary[pick].astype(np.float32)
-
-
-def _closest_point(
-    c: npt.NDArray[np.float64], tp: npt.NDArray[np.float64]
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Nearest point of each 2-D triangle ``tp`` (M, 3, 2) to ``c`` (M, 2), and its weights."""
-    a, b, cc = tp[:, 0], tp[:, 1], tp[:, 2]
-    v0, v1, v2 = b - a, cc - a, c - a
-    d00 = (v0 * v0).sum(1)
-    d01 = (v0 * v1).sum(1)
-    d11 = (v1 * v1).sum(1)
-    d20 = (v2 * v0).sum(1)
-    d21 = (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    wb = (d11 * d20 - d01 * d21) / den
-    wc = (d00 * d21 - d01 * d20) / den
-    bary = np.stack([1 - wb - wc, wb, wc], axis=1)
-    best = a + wb[:, None] * v0 + wc[:, None] * v1
-    outside = (bary < 0).any(axis=1)
-    if outside.any():
-        o = np.flatnonzero(outside)
-        best_d = np.full(len(o), np.inf)
-        best_q = np.zeros((len(o), 2))
-        best_b = np.zeros((len(o), 3))
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            s, e = tp[o, i], tp[o, j]
-            d = e - s
-            t = np.clip(((c[o] - s) * d).sum(1) / np.maximum((d * d).sum(1), 1e-300), 0, 1)
-            q = s + t[:, None] * d
-            dist = ((q - c[o]) ** 2).sum(1)
-            better = dist < best_d
-            best_d[better] = dist[better]
-            best_q[better] = q[better]
-            bb = np.zeros((len(o), 3))
-            bb[:, i] = 1 - t
-            bb[:, j] = t
-            best_b[better] = bb[better]
-        best[o] = best_q
-        bary[o] = best_b
-    return best, bary
-
-
-def sample_points(
-    uvs: npt.NDArray[np.float32],
-    triangles: npt.NDArray[np.int64],
-    width: int,
-    height: int,
-    *,
-    samples: int = 1,
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32], Raster]:
-    """Where to cast rays: per texel, the sub-sample centres its UV triangles contain.
-
-    Sub-samples sit on an ``n x n`` grid inside each texel (``samples = n * n``; n = 1 is the
-    centre), assigned by the rasteriser's exact top-left rule. A texel that a triangle touches
-    but none of whose sub-samples falls inside any triangle gets one sample at the nearest
-    point of the nearest triangle (conservative coverage).
-
-    Returns
-    -------
-    texel : (S,) int64
-        Flat index ``row * width + col`` of the texel each sample belongs to (sub-sample
-        raster order, then the conservative samples; with ``samples=1`` each texel once).
-    triangle : (S,) int64
-    bary : (S, 3) float32
-    fine : Raster
-        The sub-sample raster (its coverage shows UV overlaps).
-    """
-    n = round(math.sqrt(samples))
-    fine = rasterize(uvs, triangles, width * n, height * n)
-    texel = fine.index if n == 1 else (fine.rows // n) * width + fine.cols // n
-    covered = np.zeros(width * height, bool)
-    covered[texel] = True
-    t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
-    # Not sorted by texel: the raster's row-major order keeps neighbouring rays together (the
-    # few conservative samples follow), and every consumer scatters by texel index.
-    return (np.concatenate([texel, t_tex]), np.concatenate([fine.triangle, t_tri]),
-            np.concatenate([fine.bary, t_bary]), fine)
-
-
-# ---------------------------------------------------------------------------------------------
-# Ray casting.
-
-def _build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64]) -> Any:
-    from embreex.mesh_construction import TriangleMesh
-    from embreex.rtcore_scene import EmbreeScene
-
-    scene = EmbreeScene()
-    TriangleMesh(scene, np.ascontiguousarray(positions, np.float32),
-                 np.ascontiguousarray(triangles, np.int32))
-    return scene
-
-
-def _shared(n: int, dtype: Any) -> npt.NDArray[Any]:
-    import mmap
-
-    size = max(1, n * np.dtype(dtype).itemsize)
-    return np.frombuffer(mmap.mmap(-1, size), dtype=dtype, count=n)
-
-
-# ---------------------------------------------------------------------------------------------
-# The bake, chunk by chunk: interpolate, cast, step through back faces, shade; each chunk in
-# whichever worker takes it, writing its normals into shared memory.
-
-_JOB: dict[str, Any] = {}
-
-
-def _bake_chunk(span: tuple[int, int]) -> tuple[int, int, int, float]:
-    """Bake samples ``a..b`` of the job into ``out_vec`` / ``out_hit``; returns (rays cast,
-    back faces stepped through, samples done, seconds inside Embree)."""
-    from nmbake import _bake_kernels as k
-
-    a, b = span
-    j = _JOB
-    tri, bary = j["tri"][a:b], j["bary"][a:b]
-    org = np.empty((b - a, 3), np.float32)
-    drs = np.empty((b - a, 3), np.float32)
-    tmax = np.empty(b - a, np.float32)
-    k.ray_inputs(j["table"], j["low_tri"], tri, bary, j["mode"], j["front"], j["rear"],
-                 j["face_n"], org, drs, tmax)
-    t_ray = time.perf_counter()
-    # Embree's tfar is the search length (it culls the BVH beyond it); embreex writes the hit
-    # distances into that array, so give it a copy.
-    r = j["scene"].run(org, drs, dists=tmax.copy(), output=1)
-    t_ray = time.perf_counter() - t_ray
-    prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
-    rays, stepped = b - a, 0
-    if not j["backfaces"]:
-        # Step through back faces of the high mesh (a few times), unless they are wanted.
-        # Embree's Ng is cross(v1 - v0, v2 - v0): outward for counter-clockwise triangles.
-        for _ in range(4):
-            back = k.back_faces(prim, t, tmax, ng, drs)
-            if not len(back):
-                break
-            o2 = org[back] + (t[back] + j["eps"])[:, None] * drs[back]
-            t_back = time.perf_counter()
-            r2 = j["scene"].run(np.ascontiguousarray(o2, np.float32), drs[back], output=1)
-            t_ray += time.perf_counter() - t_back
-            prim[back], u[back], v[back], ng[back] = r2["primID"], r2["u"], r2["v"], r2["Ng"]
-            t[back] = np.where(r2["primID"] >= 0, t[back] + j["eps"] + r2["tfar"],
-                               np.float32(np.inf))
-            stepped += len(back)
-            rays += len(back)
-    k.shade(j["table"], j["low_tri"], tri, bary, j["high_n"], j["high_tri"], prim, u, v, t, tmax,
-            j["tangent"], j["out_vec"], j["out_hit"], a)
-    return rays, stepped, b - a, t_ray
+    # Everything interpolated per sample comes from one table of per-vertex columns:
+    # position, normal, ray source (cage position or averaged normal), tangent xyz and w.
+    cols = [low.positions, low.normals]
+    if cage is not None:
+        cols.append(cage.positions)
+    elif o.projection == "averaged":
+        cols.append(averaged_normals(low.positions, low.normals))
+    if o.space == "tangent" and low.tangents is not None:
+        cols.append(low.tangents)
+    face_n = None
+    if cage is None and o.projection == "hard":
+        p = low.positions[low.triangles].astype(np.float64)
+        face_n = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
+    ranges = part_ranges(low)
+    return LowSamples(
+        texel=texel, tri=tri, bary=bary, n_fine=fine.n_covered,
+        uv_overlap=int((fine.coverage > 1).sum()),
+        table=np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32),
+        triangles=np.ascontiguousarray(low.triangles, np.int64), face_n=face_n,
+        mode=k.CAGE if cage is not None else k.HARD if face_n is not None else k.AVERAGED,
+        extrusion=extrusion, front=o.max_front if o.max_front is not None else extrusion,
+        rear=o.max_rear if o.max_rear is not None else extrusion, diag=diag,
+        bbox=np.stack([lo, hi]),
+        part_of_tri=np.repeat(np.arange(len(ranges)), [r[3] for r in ranges]),
+        part_names=tuple(part_labels(low)), seconds=time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------------------------
 # The bake.
+
+
+def bake_normals(
+    low: Mesh,
+    high: Mesh,
+    *,
+    options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen, never mutated
+    cage: Mesh | None = None,
+    progress: Callable[[int], None] | None = None,
+    names: tuple[str | None, str | None] = (None, None),
+) -> BakeResult:
+    """Bake ``high``'s normals into ``low``'s UV layout, both in world space.
+
+    Parameters
+    ----------
+    low : Mesh
+        With ``uvs`` and ``normals``; ``tangents`` (V, 4) for tangent space, in each part's
+        own space (``instances`` place the parts).
+    high : Mesh
+        Its normals (smooth ones when the file had none) are what the map records.
+    options : BakeOptions
+    cage : Mesh, optional
+        The low mesh's topology pushed out by hand: rays run from the cage to the low surface.
+    progress : callable, optional
+        Called with the number of rays finished.
+    names : (str, str)
+        The low and high meshes' names (file names) for error messages.
+
+    Raises
+    ------
+    InputError
+        The low mesh cannot be baked (see :func:`prepare_low`), or ``match="name"`` found no
+        pair of parts.
+    StepError
+        More than ``max_missed`` of the covered texels missed the high surface.
+    """
+    _check(options)
+    # The high mesh's BVH builds in a thread while the low mesh is sampled.
+    with ThreadPoolExecutor(1, thread_name_prefix="nmbake-bvh") as pool:
+        surface = pool.submit(prepare_high, high, match=options.match)
+        prep = prepare_low(low, options=options, cage=cage, name=names[0])
+        high_surface = surface.result()
+    return bake_prepared(prep, high_surface, options=options, progress=progress, names=names)
+
+
+def _groups(low: LowSamples, high: HighSurface, o: BakeOptions,
+            names: tuple[str | None, str | None]) -> tuple[Any, dict[str, Any]]:
+    """Per sample, the scene its ray is cast against (None: scene 0 for all), sorted so each
+    scene's samples are consecutive; and what the pairing found."""
+    if o.match != "name":
+        return None, {}
+    scene_of, lonely_low, lonely_high = pair_parts(
+        list(low.part_names), high, low_label=names[0] or "the low mesh",
+        high_label=names[1] or "the high mesh")
+    g = np.asarray(scene_of, np.int64)[low.part_of_tri[low.tri]]
+    info = {"pairs": sum(s >= 0 for s in scene_of), "unmatched_low_parts": lonely_low,
+            "unmatched_high_parts": lonely_high}
+    return g, info
+
+
+def bake_prepared(
+    low: LowSamples,
+    high: HighSurface,
+    *,
+    options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen, never mutated
+    progress: Callable[[int], None] | None = None,
+    names: tuple[str | None, str | None] = (None, None),
+) -> BakeResult:
+    """Cast, shade, check and pad: the bake of :func:`prepare_low`'s samples against
+    :func:`~nmbake._bake_rays.prepare_high`'s surface (see :func:`bake_normals`)."""
+    o = options
+    _check(o)
+    groups, pairing = _groups(low, high, o, names)
+    texel, tri, bary = low.texel, low.tri, low.bary
+    if groups is not None:  # each scene's samples together, in texel order within it
+        order = np.argsort(groups, kind="stable")
+        texel, tri, bary, groups = texel[order], tri[order], bary[order], groups[order]
+    from nmbake import _bake_kernels as k
+
+    job = RayJob(table=low.table, low_tri=low.triangles, tri=tri, bary=bary, mode=low.mode,
+                 face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
+                 front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
+                 tangent=o.space == "tangent", backfaces=o.backfaces)
+    n = len(texel)
+    out_vec = np.empty((3, n), np.float32)
+    out_hit = np.zeros(n, np.bool_)
+    t0 = time.perf_counter()
+    stats = cast_all(job, high, spans_of(groups, n, o.batch), threads=o.threads,
+                     out_vec=out_vec, out_hit=out_hit, progress=progress)
+    t_cast = time.perf_counter() - t0
+    W, H = o.width, o.height
+    covered = np.zeros(W * H, bool)
+    covered[texel] = True
+    hit_tex = np.zeros(W * H, bool)
+    hit_tex[texel[out_hit]] = True
+    lonely = np.zeros(W * H, bool)
+    if groups is not None:
+        paired = np.zeros(W * H, bool)
+        paired[texel[groups >= 0]] = True
+        lonely = covered & ~paired
+    missed = covered & ~hit_tex & ~lonely
+    n_paired = int(covered.sum() - lonely.sum())
+    n_missed = int(missed.sum())
+    fraction = n_missed / max(n_paired, 1) if n_paired else 1.0
+    if fraction > o.max_missed:
+        raise StepError(_missed_message(fraction, n_missed, n_paired, o, low, high, names))
+    t1 = time.perf_counter()
+    acc = np.zeros((W * H, 3), np.float32)
+    k.splat(texel, out_hit, out_vec, acc)
+    del out_vec
+    if o.space == "object" and (missed.any() or lonely.any()):
+        # An object-space miss keeps the low surface's own normal (tangent space: flat).
+        miss = np.flatnonzero((missed | lonely)[texel])
+        nrm = _interp32(low.table[:, 3:6], low.triangles, tri[miss], bary[miss])
+        for c in range(3):
+            acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
+    k.normalise_or_flat(acc)  # gutter and misses: flat
+    img = acc.reshape(H, W, 3)
+    t2 = time.perf_counter()
+    if o.padding:
+        img = _pad(img, covered.reshape(H, W), o.padding)
+    t3 = time.perf_counter()
+    phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
+              "pad": t3 - t2}
+    report = _report(o, low, high, stats, pairing, phases, covered=int(covered.sum()), n=n,
+                     n_missed=n_missed, n_lonely=int(lonely.sum()), fraction=fraction)
+    return BakeResult(normals=img, covered=covered.reshape(H, W),
+                      missed=missed.reshape(H, W), report=report)
+
+
+def _report(o: BakeOptions, low: LowSamples, high: HighSurface, stats: dict[str, Any],
+            pairing: dict[str, Any], phases: dict[str, float], *, covered: int, n: int,
+            n_missed: int, n_lonely: int, fraction: float) -> dict[str, Any]:
+    warnings = []
+    if n_missed:
+        warnings.append(f"{100 * fraction:.2g}% of the covered texels ({n_missed}) missed the "
+                        "high mesh and are flat in the map; see them with --miss-mask, and "
+                        "raise --extrusion or --max-distance, or give a --cage")
+    if pairing.get("unmatched_low_parts") or pairing.get("unmatched_high_parts"):
+        warnings.append("--match name: parts without a partner: low "
+                        f"{', '.join(pairing['unmatched_low_parts']) or '(none)'}; high "
+                        f"{', '.join(pairing['unmatched_high_parts']) or '(none)'} (low parts "
+                        "without one are not baked: flat)")
+    embree = stats["embree_seconds"]
+    return {
+        "size": [o.width, o.height], "samples": o.samples,
+        "projection": "cage" if low.mode == 2 else o.projection, "space": o.space,
+        "extrusion": low.extrusion, "max_front": low.front, "max_rear": low.rear,
+        "padding": o.padding, "match": o.match, **pairing,
+        "texels_covered": covered, "texels_conservative": int(n - low.n_fine),
+        "texels_missed": n_missed, "texels_unmatched": n_lonely,
+        "missed_fraction": round(fraction, 6), "max_missed": o.max_missed,
+        "uv_overlap_subsamples": low.uv_overlap, "rays": int(stats["rays"]),
+        "backface_steps": int(stats["backface_steps"]), "threads": stats["threads"],
+        "high_triangles": high.n_triangles, "low_triangles": int(len(low.triangles)),
+        "bbox_low": low.bbox.tolist(), "bbox_high": high.bbox.tolist(),
+        "phases": {k: round(v, 4) for k, v in phases.items()},
+        # the names of earlier reports (nmbake bench reads them)
+        "raster_seconds": round(phases["rasterise"], 4),
+        "setup_seconds": round(phases["bvh"], 4), "trace_seconds": round(phases["cast"], 4),
+        "shade_seconds": round(phases["shade"] + phases["pad"], 4),
+        # Embree's own time, summed over threads: rays per second per busy core
+        "embree_seconds": round(embree, 4),
+        "rays_per_second_per_core": stats["rays"] / max(embree, 1e-9),
+        "warnings": warnings,
+    }
+
+
+def _box(b: npt.NDArray[np.float64]) -> str:
+    return "({:.4g}, {:.4g}, {:.4g})..({:.4g}, {:.4g}, {:.4g})".format(*b.reshape(-1))
+
+
+def _missed_message(fraction: float, n_missed: int, n_covered: int, o: BakeOptions,
+                    low: LowSamples, high: HighSurface,
+                    names: tuple[str | None, str | None]) -> str:
+    """Why most rays missed, from the two world-space bounding boxes."""
+    lname, hname = names[0] or "the low mesh", names[1] or "the high mesh"
+    d_low = float(np.linalg.norm(low.bbox[1] - low.bbox[0]))
+    d_high = float(np.linalg.norm(high.bbox[1] - high.bbox[0]))
+    ratio = d_high / max(d_low, 1e-30)
+    reach = max(low.front, low.rear)
+    apart = (low.bbox[0] - reach > high.bbox[1]).any() or (high.bbox[0] > low.bbox[1] + reach
+                                                           ).any()
+    if not 2 / 3 < ratio < 3 / 2:
+        cause = (f"their sizes differ by a factor of ~{ratio:.3g} (bounding-box diagonals "
+                 f"{d_high:.4g} and {d_low:.4g}): the units differ (100: m and cm; 2.54: inches "
+                 "and cm); scale one when exporting")
+    elif apart:
+        cause = ("they do not overlap: a node transform or the export moved one of them "
+                 "(nmbake bakes in world space, every glTF node applied), the axes differ "
+                 "(Y up against Z up), or it is the wrong file")
+    else:
+        cause = (f"the surfaces lie further apart than the search distance ({low.front:.4g} "
+                 f"out, {low.rear:.4g} in): raise --extrusion or --max-distance, or give a "
+                 "--cage")
+    return (f"{100 * fraction:.0f}% of the {n_covered} covered texels missed {hname} (more "
+            f"than --max-missed {o.max_missed:g}); {lname} spans {_box(low.bbox)}, {hname} "
+            f"{_box(high.bbox)}: {cause}; no map written")
+
 
 
 def averaged_normals(positions: npt.NDArray[np.float32],
@@ -371,156 +547,6 @@ def to_tangent_space(n: npt.NDArray[np.float32], t: npt.NDArray[np.float32],
     return out
 
 
-def bake_normals(
-    low: Mesh,
-    high: Mesh,
-    *,
-    options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen, never mutated
-    cage: Mesh | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> BakeResult:
-    """Bake ``high``'s normals into ``low``'s UV layout.
-
-    Parameters
-    ----------
-    low : Mesh
-        With ``uvs`` and ``normals``; ``tangents`` (V, 4) for tangent space.
-    high : Mesh
-        Its normals (smooth ones when the file had none) are what the map records.
-    options : BakeOptions
-    cage : Mesh, optional
-        The low mesh's topology pushed out by hand: rays run from the cage to the low surface.
-    progress : callable, optional
-        Called with the number of rays finished.
-    """
-    o = options
-    _check(o)
-    if low.uvs is None:
-        raise InputError("the low mesh has no UVs; run `nmbake unwrap LOW tangents bake ...`")
-    if low.normals is None:
-        raise InputError("the low mesh has no normals")
-    if o.space == "tangent" and low.tangents is None:
-        raise InputError("the low mesh has no tangents; run `nmbake tangents` before `bake`")
-    if cage is not None and (cage.positions.shape != low.positions.shape or
-                             not np.array_equal(cage.triangles, low.triangles)):
-        raise InputError("the cage must have the low mesh's topology (same vertices and "
-                         "triangles); export it from the low mesh")
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    W, H = o.width, o.height
-    texel, tri, bary, fine = sample_points(low.uvs, low.triangles, W, H, samples=o.samples)
-    timings["raster_seconds"] = time.perf_counter() - t0
-
-    t1 = time.perf_counter()
-    diag = float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
-    extrusion = o.extrusion if o.extrusion is not None else 0.02 * diag
-    front = o.max_front if o.max_front is not None else extrusion
-    rear = o.max_rear if o.max_rear is not None else extrusion
-    # Everything interpolated per sample comes from one table of per-vertex columns:
-    # position, normal, ray source (cage position or averaged normal), tangent xyz and w.
-    cols = [low.positions, low.normals]
-    if cage is not None:
-        cols.append(cage.positions)
-    elif o.projection == "averaged":
-        cols.append(averaged_normals(low.positions, low.normals))
-    if o.space == "tangent" and low.tangents is not None:
-        cols.append(low.tangents)
-    table = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
-    face_n = None
-    if cage is None and o.projection == "hard":
-        p = low.positions[low.triangles].astype(np.float64)
-        face_n = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
-    scene = _build_scene(high.positions, high.triangles)
-    hn = high.normals if high.normals is not None else smooth_normals(high.positions,
-                                                                       high.triangles)
-    n = len(texel)
-    procs = o.processes or os.cpu_count() or 1
-    spans = [(i, min(i + o.batch, n)) for i in range(0, n, o.batch)]
-    parallel = procs > 1 and len(spans) > 1 and hasattr(os, "fork")
-    alloc = _shared if parallel else (lambda k, dt: np.empty(k, dt))
-    out_vec = alloc(3 * n, np.float32).reshape(3, n)
-    out_hit = alloc(n, np.bool_)
-    from nmbake import _bake_kernels as k
-
-    mode = k.CAGE if cage is not None else k.HARD if face_n is not None else k.AVERAGED
-    _JOB.update(
-        scene=scene, table=table, low_tri=np.ascontiguousarray(low.triangles, np.int64),
-        tri=tri, bary=bary, mode=mode,
-        face_n=face_n if face_n is not None else np.zeros((1, 3), np.float32),
-        tangent=o.space == "tangent", front=np.float32(front),
-        rear=np.float32(rear), backfaces=o.backfaces,
-        eps=np.float32(1e-5 * max(diag, 1e-12)),
-        high_tri=np.ascontiguousarray(high.triangles, np.int64),
-        high_n=np.ascontiguousarray(hn, np.float32), out_vec=out_vec, out_hit=out_hit)
-    if parallel:
-        _bake_chunk((0, 1))  # compile (or load) the kernels once, before the workers fork
-    timings["setup_seconds"] = time.perf_counter() - t1
-    t3 = time.perf_counter()
-    rays = stepped = 0
-    embree_seconds = 0.0
-    try:
-        if parallel:
-            import multiprocessing as mp
-
-            with mp.get_context("fork").Pool(procs) as pool:
-                for r, st, done, te in pool.imap_unordered(_bake_chunk, spans):
-                    rays, stepped, embree_seconds = rays + r, stepped + st, embree_seconds + te
-                    if progress:
-                        progress(done)
-        else:
-            for span in spans:
-                r, st, done, te = _bake_chunk(span)
-                rays, stepped, embree_seconds = rays + r, stepped + st, embree_seconds + te
-                if progress:
-                    progress(done)
-    finally:
-        _JOB.clear()
-    timings["trace_seconds"] = time.perf_counter() - t3  # interpolate, cast, shade
-
-    t4 = time.perf_counter()
-    covered = np.zeros(W * H, bool)
-    covered[texel] = True
-    hit_tex = np.zeros(W * H, bool)
-    hit_tex[texel[out_hit]] = True
-    missed = covered & ~hit_tex
-    acc = np.zeros((W * H, 3), np.float32)
-    k.splat(texel, out_hit, out_vec, acc)  # the workers are done: read their output in place
-    if o.space == "object" and missed.any():
-        # An object-space miss keeps the low surface's own normal (tangent space: flat).
-        miss = np.flatnonzero(missed[texel])
-        nrm = _interp32(table[:, 3:6], low.triangles, tri[miss], bary[miss])
-        for c in range(3):
-            acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
-    k.normalise_or_flat(acc)  # gutter and misses: flat
-    img = acc.reshape(H, W, 3)
-    if o.padding:
-        img = _pad(img, covered.reshape(H, W), o.padding)
-    timings["shade_seconds"] = time.perf_counter() - t4
-    report = {
-        "size": [W, H],
-        "samples": o.samples,
-        "projection": "cage" if cage is not None else o.projection,
-        "space": o.space,
-        "extrusion": extrusion,
-        "max_front": front,
-        "max_rear": rear,
-        "padding": o.padding,
-        "texels_covered": int(covered.sum()),
-        "texels_conservative": int(len(texel) - fine.n_covered),
-        "texels_missed": int(missed.sum()),
-        "uv_overlap_subsamples": int((fine.coverage > 1).sum()),
-        "rays": int(rays),
-        "backface_steps": int(stepped),
-        "processes": procs,
-        "high_triangles": high.n_triangles,
-        "low_triangles": low.n_triangles,
-        **{k: round(v, 4) for k, v in timings.items()},
-    }
-    # Embree's own time, summed over workers: rays per second per busy core.
-    report["embree_seconds"] = round(embree_seconds, 4)
-    report["rays_per_second_per_core"] = rays / max(embree_seconds, 1e-9)
-    return BakeResult(normals=img, covered=covered.reshape(H, W),
-                      missed=missed.reshape(H, W), report=report)
 
 
 def _pad(img: npt.NDArray[np.float32], covered: npt.NDArray[np.bool_],

@@ -14,7 +14,7 @@ from nmbake.analytic import (
 from nmbake.bake import BakeOptions, bake_normals, sample_points
 from nmbake.bench import BUMP_AMPLITUDE, BUMP_FREQUENCY, bake_error_vs_analytic
 from nmbake.encoding import encode_normals
-from nmbake.errors import InputError, OptionError
+from nmbake.errors import InputError, OptionError, StepError
 from nmbake.io.images import read_image
 from nmbake.io.meshes import write_mesh
 from nmbake.mesh import make_mesh
@@ -85,7 +85,7 @@ def test_supersamples_and_tie_break_are_deterministic(spheres):
     low, _, high = spheres
     a = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4))
     b = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4,
-                                                   processes=1))
+                                                   threads=1))
     assert np.array_equal(a.normals, b.normals)
     # one ray per sub-sample inside a triangle (the 2 x 2 grid of a 128 x 64 raster), plus one
     # per texel touched but with no sub-sample inside
@@ -136,9 +136,93 @@ def test_padding_copies_a_nearest_covered_texel(seed):
 def test_misses_are_flat_and_counted(spheres):
     low, _, high = spheres
     far = make_mesh(high.positions + np.float32(10), high.triangles, normals=high.normals)
-    res = bake_normals(low, far, options=BakeOptions(width=32, height=16, padding=0))
+    res = bake_normals(low, far, options=BakeOptions(width=32, height=16, padding=0,
+                                                    max_missed=1.0))
     assert res.report["texels_missed"] == res.report["texels_covered"] > 0
+    assert res.report["missed_fraction"] == 1.0
     assert (res.normals[res.covered] == [0, 0, 1]).all()
+
+
+def test_a_bake_that_mostly_missed_is_an_error_naming_the_cause(spheres):
+    low, _, high = spheres
+    opts = BakeOptions(width=32, height=16, padding=0)
+    far = make_mesh(high.positions + np.float32(10), high.triangles, normals=high.normals)
+    with pytest.raises(StepError, match="do not overlap") as exc:
+        bake_normals(low, far, options=opts, names=("low.glb", "high.obj"))
+    msg = str(exc.value)
+    assert "low.glb spans (-1, -1, -1)..(1, 1, 1)" in msg and "high.obj (9" in msg
+    assert "100% of the" in msg
+    cm = make_mesh(high.positions * np.float32(100), high.triangles, normals=high.normals)
+    with pytest.raises(StepError, match="factor of ~100"):
+        bake_normals(low, cm, options=opts)
+
+
+def test_a_few_misses_are_a_warning_and_the_limit_is_an_option(spheres):
+    low, _, high = spheres
+    # the high sphere without its polar caps (|z| > 0.9): the pole rows of the map miss
+    keep = np.abs(high.positions[high.triangles][:, :, 2]).max(axis=1) < 0.9
+    capless = make_mesh(high.positions, high.triangles[keep], normals=high.normals)
+    res = bake_normals(low, capless, options=BakeOptions(width=64, height=32, padding=0))
+    frac = res.report["missed_fraction"]
+    assert 0.05 < frac < 0.5
+    assert frac == pytest.approx(res.missed.sum() / res.covered.sum(), abs=1e-6)
+    assert any("missed the high mesh" in w for w in res.report["warnings"])
+    whole = bake_normals(low, high, options=BakeOptions(width=64, height=32, padding=0))
+    assert whole.report["missed_fraction"] == 0 and whole.report["warnings"] == []
+    with pytest.raises(StepError):
+        bake_normals(low, capless, options=BakeOptions(width=64, height=32, padding=0,
+                                                       max_missed=frac / 2))
+    with pytest.raises(OptionError):
+        bake_normals(low, high, options=BakeOptions(max_missed=1.5))
+
+
+@pytest.mark.parametrize("how", ["equal", "zero_area", "outside"])
+def test_uvs_that_cover_no_texel_are_an_error(spheres, how):
+    low, _, high = spheres
+    uv = low.uvs.copy()
+    if how == "equal":
+        uv[:] = 0.25
+    elif how == "zero_area":
+        uv[:, 1] = 0.3  # every triangle on one line
+    else:
+        uv += np.float32(3)
+    with pytest.raises(InputError, match="cover no texel") as exc:
+        bake_normals(low.replace(uvs=uv), high, options=BakeOptions(width=32, height=16),
+                     names=("low.obj", None))
+    assert str(exc.value).startswith("low.obj: ") and "unwrap" in str(exc.value)
+
+
+def test_cli_a_useless_bake_exits_3_and_writes_nothing(tmp_path, spheres):
+    low, _, high = spheres
+    lo = write_mesh(tmp_path / "low.obj", make_mesh(low.positions, low.triangles,
+                                                    normals=low.normals, uvs=low.uvs))
+    hi = write_mesh(tmp_path / "high.ply", make_mesh(high.positions + np.float32(10),
+                                                     high.triangles, normals=high.normals))
+    out = tmp_path / "n.png"
+    res = run_nmbake("bake", "--high", hi, "--low", lo, "-o", out, "--size", "32")
+    assert res.returncode == 3, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "missed" in lines[0] and "spans" in lines[0]
+    assert str(lo) in lines[0] and str(hi) in lines[0]
+    assert not out.exists() and not list(tmp_path.glob("*.png"))
+    flat = write_mesh(tmp_path / "flat.obj", make_mesh(
+        low.positions, low.triangles, normals=low.normals, uvs=np.full_like(low.uvs, 0.5)))
+    res = run_nmbake("bake", "--high", hi, "--low", flat, "-o", out, "--size", "32")
+    assert res.returncode == 3 and "cover no texel" in res.stderr and str(flat) in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and not out.exists()
+    # the limit is an option: everything missing then is a (flat) map, with a warning
+    res = run_nmbake("--json", "bake", "--high", hi, "--low", lo, "-o", out, "--size", "32",
+                     "--max-missed", "1")
+    assert res.returncode == 0 and out.exists()
+    assert "warning" in res.stderr and "missed" in res.stderr
+    import json
+
+    rep = json.loads(res.stdout)["steps"][0]
+    assert rep["missed_fraction"] == 1.0 and rep["warnings"]
+    assert set(rep["read"]) == {"high", "low"} and rep["read"]["high"]["bytes"] > 0
+    for phase in ("read_low", "read_high", "tangents", "rasterise", "bvh", "cast", "shade",
+                  "pad", "write"):
+        assert rep["phases"][phase] >= 0
 
 
 def test_bad_options_and_inputs(spheres):

@@ -11,7 +11,7 @@ import click
 from nmbake.cli import cli, input_mesh, progress, say
 from nmbake.pipeline import Asset, Step
 
-from nmbake.bake import PROJECTIONS, SPACES, BakeOptions  # noqa: E402  isort: skip
+from nmbake.bake import MATCHES, PROJECTIONS, SPACES, BakeOptions  # noqa: E402  isort: skip
 
 DEFAULTS = BakeOptions()
 
@@ -73,10 +73,19 @@ Examples:
               help="Output depth (default 16; 8 for .tga).")
 @click.option("--convention", type=click.Choice(["opengl", "directx"]), default="opengl",
               show_default=True)
-@click.option("--processes", type=click.IntRange(1, 256), default=None,
-              help="Ray-casting worker processes (default: all cores).")
+@click.option("--threads", "--processes", "threads", type=click.IntRange(1, 256), default=None,
+              help="Threads casting rays (default: all cores; --processes is the old name).")
+@click.option("--max-missed", type=click.FloatRange(0, 1), default=DEFAULTS.max_missed,
+              show_default=True, metavar="FRACTION",
+              help="Fail when more than this share of covered texels miss the high mesh.")
+@click.option("--match", type=click.Choice(MATCHES), default=DEFAULTS.match, show_default=True,
+              help="name: each low part takes rays only from the high part of its name "
+                   "(crate_low / crate_high, or equal names).")
 def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any) -> Step:
-    """Bake a high-poly mesh's normals into the low mesh's MikkTSpace frames (or object space)."""
+    """Bake a high-poly mesh's normals into the low mesh's MikkTSpace frames (or object space).
+
+    Both meshes are baked in world space (every glTF node transform applied).
+    """
     front, rear = parse_distance(kw.pop("max_distance"))
     size = kw.pop("size")
     width = kw.pop("width") or size or DEFAULTS.width
@@ -84,7 +93,8 @@ def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any
     options = BakeOptions(
         width=width, height=height, samples=kw["samples"], projection=kw["projection"],
         extrusion=kw["extrusion"], max_front=front, max_rear=rear, backfaces=kw["backfaces"],
-        space=kw["space"], padding=kw["padding"], processes=kw["processes"],
+        space=kw["space"], padding=kw["padding"], threads=kw["threads"],
+        max_missed=kw["max_missed"], match=kw["match"],
     )
 
     def step(asset: Asset) -> Asset:
@@ -96,61 +106,108 @@ def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any
     return step
 
 
+def _load_high(path: Path, match: str) -> tuple[Any, dict[str, Any]]:
+    """Read the high mesh and build its scenes (in a thread beside the low mesh's work); the
+    mesh itself is dropped, only what the bake needs is kept."""
+    from nmbake.bake import prepare_high
+    from nmbake.io.meshes import read_mesh, read_report
+
+    mesh = read_mesh(path)
+    return prepare_high(mesh, match=match), read_report(mesh)
+
+
+def _low_with_tangents(low: Any, space: str) -> tuple[Any, str | None, float]:
+    """The low mesh with tangents (computed in each part's own space when it has none)."""
+    from nmbake.tangents import mesh_with_tangents
+
+    if space != "tangent" or low.tangents is not None:
+        return low, None, 0.0
+    t0 = time.perf_counter()
+    out, trep = mesh_with_tangents(low)
+    if low.instances and not out.instances:  # keep where the scene places the parts
+        out = out.replace(instances=low.instances)
+    note = f"tangents computed (mikktspace, {trep['fallback_frames']} fallback)"
+    return out, note, time.perf_counter() - t0
+
+
 def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path, *,
              options: BakeOptions, cage_path: Path | None, miss_mask: Path | None,
              bits: int | None, convention: str) -> Asset:
-    import numpy as np
+    from concurrent.futures import ThreadPoolExecutor
 
-    from nmbake.bake import bake_normals
-    from nmbake.encoding import encode_normals
+    from nmbake.bake import bake_prepared, prepare_low
     from nmbake.errors import InputError
-    from nmbake.io.images import (
-        as_stored,
-        check_image_output,
-        compute_bits,
-        output_bits,
-        write_image,
-    )
-    from nmbake.io.meshes import read_mesh
-    from nmbake.pipeline import NormalMap
-    from nmbake.tangents import mesh_with_tangents
+    from nmbake.io.images import check_image_output, output_bits
+    from nmbake.io.meshes import read_mesh, read_report
 
     t0 = time.perf_counter()
     out_bits = output_bits(output, bits, 16)
     check_image_output(output, out_bits)
     if miss_mask is not None:
         check_image_output(miss_mask, 8)
-    low, low_name = input_mesh(asset, low_path, "bake", "--low LOW")
-    low_name = low_name or "the chain's mesh"
-    if low.uvs is None:
-        raise InputError(f"{low_name}: the low mesh has no UVs; run `nmbake unwrap "
-                         f"{low_name} tangents bake ...` first")
-    tangents_note = None
-    if options.space == "tangent" and low.tangents is None:
-        low, trep = mesh_with_tangents(low)
-        tangents_note = f"tangents computed (mikktspace, {trep['fallback_frames']} fallback)"
-    high = read_mesh(high_path)
-    cage = read_mesh(cage_path) if cage_path is not None else None
+    # The high mesh is read and its BVH built in a thread while the low mesh is read, gets its
+    # tangents and is sampled (file reading and the compiled loops release the GIL).
+    pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
+    high_job = pool.submit(_load_high, high_path, options.match)
     try:
-        with progress("bake", options.width * options.height * options.samples) as bar:
-            result = bake_normals(low, high, options=options, cage=cage, progress=bar)
-    except InputError as exc:
-        raise InputError(f"{low_name}: {exc}") from None
-    pixels = as_stored(encode_normals(result.normals, bits=compute_bits(output, out_bits),
-                                      convention=convention), output, out_bits)
-    inputs = [high_path, low_path, cage_path]
-    write_image(output, pixels, inputs=inputs)
-    if miss_mask is not None:
-        write_image(miss_mask, (result.missed * np.uint8(255))[..., None], inputs=inputs)
+        low, low_name = input_mesh(asset, low_path, "bake", "--low LOW")
+        low_name = str(low_name or "the chain's mesh")
+        if low.uvs is None:
+            raise InputError(f"{low_name}: the low mesh has no UVs; run `nmbake unwrap "
+                             f"{low_name} tangents bake ...` first")
+        low, tangents_note, t_tangents = _low_with_tangents(low, options.space)
+        cage = read_mesh(cage_path) if cage_path is not None else None
+        prep = prepare_low(low, options=options, cage=cage, name=low_name)
+        t_wait = time.perf_counter()
+        surface, high_read = high_job.result()
+        t_wait = time.perf_counter() - t_wait
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    names = (low_name, str(high_path))
+    with progress("bake", options.width * options.height * options.samples) as bar:
+        result = bake_prepared(prep, surface, options=options, progress=bar, names=names)
+    del surface, prep
+    t_write = time.perf_counter()
+    pixels = _write_maps(result, output, miss_mask, out_bits, convention,
+                         [high_path, low_path, cage_path])
     rep = result.report
+    phases = {"read_low": low.read_seconds, "read_high": high_read["seconds"],
+              "tangents": t_tangents, **rep["phases"],
+              "write": time.perf_counter() - t_write,
+              "waiting_for_high": t_wait}
+    read = {"high": high_read, "low": read_report(low)}
+    if cage is not None:
+        read["cage"] = read_report(cage)
     report = {"step": "bake", "high": high_path, "low": low_name, "output": output,
               "miss_mask": miss_mask, "bits": out_bits, "convention": convention, **rep,
-              "tangents": tangents_note or "from the mesh",
+              "tangents": tangents_note or "from the mesh", "read": read,
+              "phases": {k: round(max(v, 0.0), 4) for k, v in phases.items()},
               "seconds": round(time.perf_counter() - t0, 4)}
+    for line in rep["warnings"]:
+        click.echo(f"nmbake: warning: {low_name}: {line}", err=True)
     say(f"bake: {high_path} -> {output} ({rep['size'][0]} x {rep['size'][1]}, {rep['space']}, "
         f"{rep['projection']}, {rep['samples']} sample(s)/texel): {rep['texels_covered']} "
         f"texels, {rep['texels_missed']} missed, {rep['rays']} rays "
         f"({rep['rays_per_second_per_core'] / 1e6:.1f} M/s/core), {report['seconds']:.2f} s")
-    nm = NormalMap(pixels=pixels, bits=out_bits, convention=convention, path=output)
+    from nmbake.pipeline import NormalMap
+
+    nm = NormalMap(pixels=pixels, bits=out_bits, convention=convention, path=output,
+                   space=options.space)
     return asset.with_report(report, normal_map=nm, mesh=low,
                              mesh_path=low_path if low_path is not None else asset.mesh_path)
+
+
+def _write_maps(result: Any, output: Path, miss_mask: Path | None, out_bits: int,
+                convention: str, inputs: list[Path | None]) -> Any:
+    """Encode and write the map (and the miss mask); returns the stored pixels."""
+    import numpy as np
+
+    from nmbake.encoding import encode_normals
+    from nmbake.io.images import as_stored, compute_bits, write_image
+
+    pixels = as_stored(encode_normals(result.normals, bits=compute_bits(output, out_bits),
+                                      convention=convention), output, out_bits)
+    write_image(output, pixels, inputs=inputs)
+    if miss_mask is not None:
+        write_image(miss_mask, (result.missed * np.uint8(255))[..., None], inputs=inputs)
+    return pixels

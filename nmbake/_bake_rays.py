@@ -1,0 +1,266 @@
+"""The bake's ray casting: the high surface as Embree scenes, parts paired by name, and the
+samples cast on threads that share those scenes.
+
+The high mesh is held once, as the bake needs it: float32 normals and int32 triangles for
+shading; its positions go to Embree (which keeps its own copy) and are dropped. embreex's
+``run`` releases the GIL, and the compiled per-sample loops are ``nogil``, so threads cast
+batches of one scene side by side: the BVH is built once and nothing is forked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from nmbake.errors import InputError
+from nmbake.mesh import Mesh, part_name, smooth_normals, to_world
+
+MATCHES = ("none", "name")
+
+_SIDE = re.compile(r"[\s._-]+(low|high)$", re.IGNORECASE)
+# The suffixes bakers pair parts by (Substance's "by mesh name", Marmoset's groups):
+# "crate_low" / "crate_high", also with ".", "-" or a space before the side.
+
+
+def match_key(name: str) -> str:
+    """The name two parts are paired by: lower case, without a ``_low``/``_high`` suffix.
+
+    >>> match_key("Crate_Low"), match_key("crate.high"), match_key("crate-low"), match_key("lid")
+    ('crate', 'crate', 'crate', 'lid')
+    """
+    return _SIDE.sub("", name.strip()).lower()
+
+
+def part_ranges(mesh: Mesh) -> list[tuple[int, int, int, int]]:
+    """``(first vertex, vertices, first triangle, triangles)`` of each part (one for a mesh
+    without ``parts``)."""
+    if not mesh.parts:
+        return [(0, mesh.n_vertices, 0, mesh.n_triangles)]
+    out, v0, t0 = [], 0, 0
+    for nv, nt in mesh.parts:
+        out.append((v0, nv, t0, nt))
+        v0, t0 = v0 + nv, t0 + nt
+    return out
+
+
+def part_labels(mesh: Mesh) -> list[str]:
+    """The name of every part of ``mesh`` (``part<i>`` where the file names none)."""
+    return [part_name(mesh, i) for i in range(len(part_ranges(mesh)))]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HighSurface:
+    """The high mesh as the bake uses it.
+
+    Attributes
+    ----------
+    scenes : tuple
+        Embree scenes, BVH built: one for the whole mesh, or one per match key.
+    prim_maps : tuple of (P,) int64 or None
+        Per scene, the row of ``triangles`` of each of its primitives (None: the same row).
+    keys : tuple of str
+        Per scene, its match key (``""`` without matching).
+    triangles : (F, 3) int32
+    normals : (V, 3) float32
+        The file's normals, or smooth ones where it had none.
+    bbox : (2, 3) float64
+        World-space minimum and maximum corner.
+    part_names : tuple of str
+    seconds : float
+        Building the scenes: Embree's upload and BVH.
+    """
+
+    scenes: tuple[Any, ...]
+    prim_maps: tuple[npt.NDArray[np.int64] | None, ...]
+    keys: tuple[str, ...]
+    triangles: npt.NDArray[np.int32]
+    normals: npt.NDArray[np.float32]
+    bbox: npt.NDArray[np.float64]
+    part_names: tuple[str, ...]
+    seconds: float
+
+    @property
+    def n_triangles(self) -> int:
+        """Triangles of the high mesh."""
+        return int(len(self.triangles))
+
+
+def build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[Any]) -> Any:
+    """An Embree scene of one triangle mesh, its BVH built (Embree builds it at the first
+    query; one ray here makes that happen now, in the caller's thread)."""
+    from embreex.mesh_construction import TriangleMesh
+    from embreex.rtcore_scene import EmbreeScene
+
+    scene = EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(positions, np.float32),
+                 np.ascontiguousarray(triangles, np.int32))
+    one = np.zeros((1, 3), np.float32)
+    scene.run(one, one + np.float32(1), output=1)
+    return scene
+
+
+def prepare_high(high: Mesh, *, match: str = "none") -> HighSurface:
+    """The high mesh in world space as Embree scenes: one, or one per match key."""
+    t0 = time.perf_counter()
+    high = to_world(high)
+    if high.n_vertices >= 2**31 or high.n_triangles >= 2**31:
+        raise InputError("the high mesh has more than 2**31 vertices or triangles; split it")
+    tri = np.ascontiguousarray(high.triangles, np.int32)
+    nrm = high.normals if high.normals is not None else smooth_normals(high.positions,
+                                                                       high.triangles)
+    names = tuple(part_labels(high))
+    bbox = np.stack([high.positions.min(0), high.positions.max(0)]).astype(np.float64)
+    if match == "none":
+        scenes: list[Any] = [build_scene(high.positions, tri)]
+        maps: list[npt.NDArray[np.int64] | None] = [None]
+        keys = [""]
+    else:
+        scenes, maps, keys = [], [], []
+        ranges = part_ranges(high)
+        for key in dict.fromkeys(match_key(n) for n in names):
+            pick = [r for r, n in zip(ranges, names, strict=True) if match_key(n) == key]
+            pos = np.concatenate([high.positions[v0:v0 + nv] for v0, nv, _, _ in pick])
+            offs = np.cumsum([0] + [nv for _, nv, _, _ in pick])[:-1]
+            sub = np.concatenate([tri[t0_:t0_ + nt] - (v0 - o)
+                                  for (v0, _, t0_, nt), o in zip(pick, offs, strict=True)])
+            scenes.append(build_scene(pos, sub))
+            maps.append(np.concatenate([np.arange(t0_, t0_ + nt) for _, _, t0_, nt in pick]))
+            keys.append(key)
+    return HighSurface(scenes=tuple(scenes), prim_maps=tuple(maps), keys=tuple(keys),
+                       triangles=tri, normals=np.ascontiguousarray(nrm, np.float32),
+                       bbox=bbox, part_names=names, seconds=time.perf_counter() - t0)
+
+
+def pair_parts(low_names: list[str], high: HighSurface, *, low_label: str, high_label: str
+               ) -> tuple[list[int], list[str], list[str]]:
+    """Per low part, the index of its high scene (-1: no partner); and the low and high parts
+    without a partner. No pair at all is an error naming the parts of each side."""
+    index = {k: i for i, k in enumerate(high.keys)}
+    scene_of = [index.get(match_key(n), -1) for n in low_names]
+    lonely_low = [n for n, s in zip(low_names, scene_of, strict=True) if s < 0]
+    used = {match_key(n) for n in low_names}
+    lonely_high = [n for n in high.part_names if match_key(n) not in used]
+    if all(s < 0 for s in scene_of):
+        raise InputError(
+            f"--match name: no part of {low_label} has a partner in {high_label} (low parts: "
+            f"{', '.join(low_names)}; high parts: {', '.join(high.part_names)}); name them "
+            "alike (crate_low / crate_high, or equal names), or bake without --match")
+    return scene_of, lonely_low, lonely_high
+
+
+# ---------------------------------------------------------------------------------------------
+# Casting: interpolate, cast, step through back faces, shade; a batch per task.
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RayJob:
+    """What every batch reads: the samples and the low mesh's per-vertex table (see
+    :mod:`nmbake._bake_kernels`), and the ray rules."""
+
+    table: npt.NDArray[np.float32]
+    low_tri: npt.NDArray[np.int64]
+    tri: npt.NDArray[np.int64]
+    bary: npt.NDArray[np.float32]
+    mode: int
+    face_n: npt.NDArray[np.float32]
+    front: float
+    rear: float
+    eps: float
+    tangent: bool
+    backfaces: bool
+
+
+def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
+                out_vec: npt.NDArray[np.float32], out_hit: npt.NDArray[np.bool_]
+                ) -> tuple[int, int, int, float]:
+    """Bake samples ``a..b`` against scene ``g`` into ``out_vec`` / ``out_hit``; returns (rays
+    cast, back faces stepped through, samples done, seconds inside Embree)."""
+    from nmbake import _bake_kernels as k
+
+    a, b, g = span
+    scene = high.scenes[g]
+    tri, bary = job.tri[a:b], job.bary[a:b]
+    org = np.empty((b - a, 3), np.float32)
+    drs = np.empty((b - a, 3), np.float32)
+    tmax = np.empty(b - a, np.float32)
+    k.ray_inputs(job.table, job.low_tri, tri, bary, job.mode, np.float32(job.front),
+                 np.float32(job.rear), job.face_n, org, drs, tmax)
+    t_ray = time.perf_counter()
+    # Embree's tfar is the search length (it culls the BVH beyond it); embreex writes the hit
+    # distances into that array, so give it a copy.
+    r = scene.run(org, drs, dists=tmax.copy(), output=1)
+    t_ray = time.perf_counter() - t_ray
+    prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
+    rays, stepped, eps = b - a, 0, np.float32(job.eps)
+    if not job.backfaces:
+        # Step through back faces of the high mesh (a few times), unless they are wanted.
+        # Embree's Ng is cross(v1 - v0, v2 - v0): outward for counter-clockwise triangles.
+        for _ in range(4):
+            back = k.back_faces(prim, t, tmax, ng, drs)
+            if not len(back):
+                break
+            o2 = org[back] + (t[back] + eps)[:, None] * drs[back]
+            t_back = time.perf_counter()
+            r2 = scene.run(np.ascontiguousarray(o2, np.float32), drs[back], output=1)
+            t_ray += time.perf_counter() - t_back
+            prim[back], u[back], v[back], ng[back] = r2["primID"], r2["u"], r2["v"], r2["Ng"]
+            t[back] = np.where(r2["primID"] >= 0, t[back] + eps + r2["tfar"],
+                               np.float32(np.inf))
+            stepped += len(back)
+            rays += len(back)
+    pm = high.prim_maps[g]
+    if pm is not None:  # the scene's own primitive numbers -> rows of the high mesh
+        prim = np.where(prim >= 0, pm[np.maximum(prim, 0)], -1)
+    k.shade(job.table, job.low_tri, tri, bary, high.normals, high.triangles, prim, u, v, t,
+            tmax, job.tangent, out_vec, out_hit, a)
+    return rays, stepped, b - a, t_ray
+
+
+def cast_all(job: RayJob, high: HighSurface, spans: list[tuple[int, int, int]], *,
+             threads: int | None, out_vec: npt.NDArray[np.float32],
+             out_hit: npt.NDArray[np.bool_], progress: Callable[[int], None] | None = None
+             ) -> dict[str, Any]:
+    """Cast every span ``(a, b, scene)`` on ``threads`` threads (None: all cores) sharing the
+    scenes; returns rays, back-face steps, threads and Embree's seconds summed over threads."""
+    n = max(1, min(threads or os.cpu_count() or 1, len(spans) or 1))
+    rays = stepped = 0
+    embree = 0.0
+    if n == 1:
+        results: Any = (_cast_batch(job, high, s, out_vec, out_hit) for s in spans)
+        pool = None
+    else:
+        pool = ThreadPoolExecutor(n, thread_name_prefix="nmbake-cast")
+        futures = [pool.submit(_cast_batch, job, high, s, out_vec, out_hit) for s in spans]
+        results = (f.result() for f in as_completed(futures))
+    try:
+        for r, st, done, te in results:
+            rays, stepped, embree = rays + r, stepped + st, embree + te
+            if progress:
+                progress(done)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return {"rays": rays, "backface_steps": stepped, "threads": n, "embree_seconds": embree}
+
+
+def spans_of(groups: npt.NDArray[np.int64] | None, n: int, batch: int
+             ) -> list[tuple[int, int, int]]:
+    """Batches ``(a, b, scene)`` of at most ``batch`` samples: samples ``0..n`` against scene
+    0 (``groups`` None), or runs of equal ``groups`` (sorted; -1: not cast)."""
+    if groups is None:
+        return [(i, min(i + batch, n), 0) for i in range(0, n, batch)]
+    out = []
+    edges = np.flatnonzero(np.diff(groups)) + 1
+    for a, b in zip(np.r_[0, edges], np.r_[edges, n], strict=True):
+        g = int(groups[a]) if b > a else -1
+        if g >= 0:
+            out += [(int(i), int(min(i + batch, b)), g) for i in range(a, b, batch)]
+    return out
