@@ -30,7 +30,7 @@ Examples:
 @click.argument("map_path", metavar="[MAP]", required=False,
                 type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Texture to write: .dds or .ktx2 (.png for --target gltf).")
+              help="Texture to write: .dds or .ktx2 (.png: an 8-bit image, e.g. for glTF).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
               help="bc5 (default: x, y; z rebuilt), bc7, bc3n (DXT5nm), rgba8, rg8.")
 @click.option("--mips", type=click.Choice(["full", "none"]), default="full", show_default=True,
@@ -76,12 +76,12 @@ def _settle(output: Path, kw: dict[str, Any]) -> tuple[str, str | None, Any]:
     if ext in (".dds", ".ktx2"):
         fmt = kw["fmt"] or (target.fmt if target is not None and target.fmt else "bc5")
         return "texture", fmt, target
-    if ext == ".png" and target is not None and target.fmt is None:
+    if ext == ".png":
         if kw["fmt"] or kw["zstd"] or kw["roughness_out"]:
             raise OptionError("--format, --zstd and --roughness-out apply to .dds/.ktx2 outputs")
         return "image", None, target
-    raise OptionError(f"{output}: encode writes .dds or .ktx2 (or .png with --target gltf), "
-                      f"not {ext or '(no extension)'}; change -o")
+    raise OptionError(f"{output}: encode writes .dds, .ktx2 or .png, not "
+                      f"{ext or '(no extension)'}; change -o")
 
 
 def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
@@ -222,17 +222,19 @@ def _summary(r: dict[str, Any]) -> str:
 
 def _write_image(asset: Asset, n: Any, output: Path, conv: str, src: Path | None, target: Any,
                  t0: float) -> Asset:
-    """A PNG for engines that take images and compress at import (glTF core)."""
+    """A PNG (8 bit, RGB) for engines that take images and compress at import (glTF core)."""
     from nmbake.encoding import encode_normals
     from nmbake.io.images import write_image
     from nmbake.pipeline import NormalMap
 
     px = encode_normals(n, bits=8, convention=conv)
     write_image(output, px, inputs=[src], attributes={"nmbake:convention": conv})
-    report = {"step": "encode", "input": src, "output": output, "target": target.name,
+    report = {"step": "encode", "input": src, "output": output,
+              "target": target.name if target is not None else None,
               "format": "png", "convention": conv, "size": [n.shape[1], n.shape[0]],
               "seconds": round(time.perf_counter() - t0, 4)}
-    say(f"encode: {src or '(chain)'} -> {output} (PNG, 8 bit, {conv}, for {target.name}; "
+    engine = f", for {target.name}" if target is not None else ""
+    say(f"encode: {src or '(chain)'} -> {output} (PNG, 8 bit, {conv}{engine}; "
         f"{report['seconds']:.2f} s)")
     return asset.with_report(report, normal_map=NormalMap(pixels=px, bits=8, convention=conv,
                                                           path=output))
