@@ -202,3 +202,27 @@ def test_gltf_documents_of_the_wrong_shape(tmp_path: Path) -> None:
             node[path[-1]] = value
             src.write_text(json.dumps(mutated))
             read_or_input_error(read_mesh, src)
+
+
+@pytest.mark.parametrize("ext", [".ply", ".ascii.ply"])
+def test_ply_headers_that_lie(tmp_path: Path, ext: str) -> None:
+    """Every element count and property type of a valid header replaced: InputError or a
+    mesh, whatever the header now claims."""
+    valid = valid_file(tmp_path, ext)
+    head, body = valid.split(b"end_header\n", 1)
+    lines = head.decode().splitlines()
+    counts = [0, 1, 3, 2**31, 10**15]
+    types = ["char", "uchar", "short", "int", "uint", "float", "double"]
+    src = tmp_path / "lie.ply"
+    for i, line in enumerate(lines):
+        words = line.split()
+        options: list[list[str]] = []
+        if words[0] == "element":
+            options = [[*words[:2], str(c)] for c in counts]
+        elif words[0] == "property":
+            options = [["property", *[t if w in types else w for w in words[1:-1]], words[-1]]
+                       for t in types]
+        for new in options:
+            text = "\n".join([*lines[:i], " ".join(new), *lines[i + 1:]]) + "\nend_header\n"
+            src.write_bytes(text.encode() + body)
+            read_or_input_error(read_mesh, src)

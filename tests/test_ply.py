@@ -205,6 +205,12 @@ def bad_files() -> list[tuple[str, bytes, str]]:
         ("no end_header", ply_bytes("ascii", els).replace(b"end_header", b"end"),
          "no end_header"),
         ("no faces", ply_bytes("ascii", els[:1]), "no faces"),
+        ("zero faces binary", ply_bytes("binary_little_endian", els, count={"face": 0}),
+         "bytes after the last element"),
+        ("a trillion faces", ply_bytes("binary_big_endian", els, count={"face": 10**12}),
+         "says 1000000000000 rows"),
+        ("a trillion faces ascii", ply_bytes("ascii", els, count={"face": 10**12}),
+         "says 1000000000000 rows"),
     ]
     return out
 

@@ -121,6 +121,11 @@ def _gather(data: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64],
 def _binary_element(data: bytes, at: int, el: _Element, order: str, name: str,
                     keep: bool) -> tuple[Columns, int]:
     """Element ``el`` from byte ``at``: its columns (when ``keep``) and the byte after it."""
+    least = sum(pr.item.itemsize if pr.count is None else pr.count.itemsize for pr in el.props)
+    if not least:
+        return {}, at  # no properties: nothing stored
+    if el.rows * least > len(data) - at:  # before sizing anything by the header's count
+        _past_end(name, el, (len(data) - at) // least)
     first: list[int] = []
     pos = at
     if el.rows:
@@ -141,12 +146,12 @@ def _binary_element(data: bytes, at: int, el: _Element, order: str, name: str,
             fields.append((f"p{j}", pr.item.newbyteorder(order)))
         else:
             fields.append((f"n{j}", pr.count.newbyteorder(order)))
-            fields.append((f"p{j}", pr.item.newbyteorder(order), (max(next(lists), 0),)))
+            fields.append((f"p{j}", pr.item.newbyteorder(order), (max(next(lists, 0), 0),)))
     dt = np.dtype(fields)
     if at + dt.itemsize * el.rows <= len(data) and min(first, default=0) >= 0:
         table = np.frombuffer(data, dt, el.rows, at)
-        if all((table[f"n{j}"] == table[f"n{j}"][0]).all() for j, pr in enumerate(el.props)
-               if pr.count is not None):
+        if not el.rows or all((table[f"n{j}"] == table[f"n{j}"][0]).all()
+                              for j, pr in enumerate(el.props) if pr.count is not None):
             cols: Columns = {}
             for j, pr in enumerate(el.props):
                 col = table[f"p{j}"]
@@ -213,6 +218,13 @@ def _ascii_element(values: npt.NDArray[np.float64], at: int, el: _Element, name:
                    keep: bool) -> tuple[Columns, int]:
     """:func:`_binary_element` for ASCII values (offsets count values)."""
     n = len(values)
+    if not el.props:
+        return {}, at
+    if el.rows * len(el.props) > n - at:  # before sizing anything by the header's count
+        raise InputError(f"{name}: element '{el.name}' needs at least {el.rows * len(el.props)}"
+                         f" values (the header, line {el.line}, says {el.rows} rows), the file "
+                         f"has {n - at} left; the file is truncated or its header's counts "
+                         "are wrong")
     width = 0
     for pr in el.props:  # row 0's size decides the layout tried first
         width += 1
