@@ -1,8 +1,8 @@
 """Compiled loops of the OBJ reader (:mod:`nmbake.io.obj`): a byte parser and the vertex welder.
 
-The file is a ``uint8`` array. :func:`scan` classifies each line by its keyword and counts
-what :func:`parse` will write, so that every array is allocated once at its final size;
-:func:`parse` then reads the numbers and face corners in the same line walk. :func:`weld`
+The file is a ``uint8`` array. :func:`parse` classifies each line by its keyword and reads
+its numbers and face corners in one walk; runs of lines of one kind (``v``, ``vt``, ``vn``,
+``f``), which are most of a file, are read in a loop of their own. :func:`weld`
 numbers one vertex per distinct ``(v, vt, vn, smoothing group)`` of a part, in order of first
 use, and fans the polygons into triangles.
 
@@ -27,15 +27,13 @@ import numpy as np
 
 from nmbake.jit import kernel
 
-# Line kinds of scan/parse.
-BLANK, V, VT, VN, F, O, G, S, USEMTL, MTLLIB, LP, OTHER = range(12)
-# Event rows of parse: (kind, text start, text end, faces so far, line).
-EVENT_KINDS = (O, G, USEMTL, MTLLIB)
+# Line kinds.
+L_BLANK, L_V, L_VT, L_VN, L_F, L_O, L_G, L_S, L_USEMTL, L_MTLLIB, L_LP, L_OTHER = range(12)
 
 # Error codes in ``info[ERR:]`` = (code, line, token start, token end, extra).
 E_STATEMENT, E_CONTINUATION, E_NUMBER, E_FEW_VALUES, E_FEW_CORNERS, E_CORNER, E_ZERO, \
     E_RANGE, E_SMOOTH, E_INTERNAL = range(1, 11)
-# Indices into scan's result: counts of v, vt, vn, faces, corners, events, s lines, l/p lines.
+# Indices into parse's info: counts of v, vt, vn, faces, corners, events, s lines, l/p lines.
 NV, NVT, NVN, NF, NC, NEV, NS, NLP = range(8)
 ERR = 8
 INFO = ERR + 5
@@ -95,30 +93,30 @@ def _keyword(b: Any, s: Any, e: Any) -> Any:
     c0 = b[s] if k > 0 else 0
     if k == 1:
         if c0 == 118:
-            return V
+            return L_V
         if c0 == 102:
-            return F
+            return L_F
         if c0 == 111:
-            return O
+            return L_O
         if c0 == 103:
-            return G
+            return L_G
         if c0 == 115:
-            return S
+            return L_S
         if c0 == 108 or c0 == 112:
-            return LP
+            return L_LP
     elif k == 2 and c0 == 118:
         if b[s + 1] == 116:
-            return VT
+            return L_VT
         if b[s + 1] == 110:
-            return VN
+            return L_VN
     elif k == 6:
         if (c0 == 117 and b[s + 1] == 115 and b[s + 2] == 101 and b[s + 3] == 109
                 and b[s + 4] == 116 and b[s + 5] == 108):
-            return USEMTL
+            return L_USEMTL
         if (c0 == 109 and b[s + 1] == 116 and b[s + 2] == 108 and b[s + 3] == 108
                 and b[s + 4] == 105 and b[s + 5] == 98):
-            return MTLLIB
-    return OTHER
+            return L_MTLLIB
+    return L_OTHER
 
 
 @kernel
@@ -132,7 +130,7 @@ def _continued(b: Any, s: Any, e: Any) -> Any:
 
 @kernel
 def _head(b: Any, i: Any, n: Any) -> Any:
-    """Start of the keyword, its end and its kind (BLANK for blank and comment lines, -1 for
+    """Start of the keyword, its end and its kind (L_BLANK for blank and comment lines, -1 for
     a line that starts with neither a word nor ``#``)."""
     i = _skip_ws(b, i, n)
     s = i
@@ -140,7 +138,7 @@ def _head(b: Any, i: Any, n: Any) -> Any:
         i += 1
     if i == s:
         if i >= n or _eol(b[i]) or b[i] == 35:
-            return s, i, BLANK
+            return s, i, L_BLANK
         return s, i, -1
     if i < n and not (_ws(b[i]) or _eol(b[i])):
         return s, i, -1
@@ -148,46 +146,16 @@ def _head(b: Any, i: Any, n: Any) -> Any:
 
 
 @kernel
-def scan(b: Any) -> Any:
-    """Counts per line kind (``info[:ERR]``) and the first statement error (``info[ERR:]``)."""
-    n = b.shape[0]
-    info = np.zeros(INFO, np.int64)
-    i = 0
-    line = 1
-    while i < n:
-        s, i, kind = _head(b, i, n)
-        e = _line_end(b, i, n)
-        if kind == -1:
-            info[ERR:ERR + 4] = (E_STATEMENT, line, s, e)
-            return info
-        if kind != BLANK and _continued(b, s, e):
-            info[ERR:ERR + 4] = (E_CONTINUATION, line, s, e)
-            return info
-        if kind == V:
-            info[NV] += 1
-        elif kind == VT:
-            info[NVT] += 1
-        elif kind == VN:
-            info[NVN] += 1
-        elif kind == F:
-            info[NF] += 1
-            j = i
-            while j < e:  # count the words before a comment
-                j = _skip_ws(b, j, e)
-                if j >= e or b[j] == 35:
-                    break
-                info[NC] += 1
-                while j < e and not _ws(b[j]):
-                    j += 1
-        elif kind == O or kind == G or kind == USEMTL or kind == MTLLIB:
-            info[NEV] += 1
-        elif kind == S:
-            info[NS] += 1
-        elif kind == LP:
-            info[NLP] += 1
-        i = _next_line(b, e, n)
-        line += 1
-    return info
+def _plain(b: Any, i: Any, n: Any, kind: Any) -> Any:
+    """The length of the plain start (``v ``, ``vt ``, ``vn ``, ``f ``) of a line of ``kind``
+    at ``b[i]``; 0 where the line starts otherwise (the general loop reads it)."""
+    if kind == L_V or kind == L_F:
+        c = 118 if kind == L_V else 102
+        return 2 if i + 1 < n and b[i] == c and b[i + 1] == 32 else 0
+    if kind == L_VT or kind == L_VN:
+        c = 116 if kind == L_VT else 110
+        return 3 if i + 2 < n and b[i] == 118 and b[i + 1] == c and b[i + 2] == 32 else 0
+    return 0
 
 
 @kernel
@@ -198,8 +166,93 @@ def _stop(b: Any, i: Any, n: Any) -> Any:
 
 @kernel
 def _float(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
-    """The float at ``b[i:]``: (value, end, status): status 0 done, 1 for Python, 2 no number."""
+    """The float at ``b[i:]``: (value, end, status): status 0 done, 1 for Python, 2 no number.
+
+    The common case (at most 18 digits) is one tight loop; longer mantissas go to
+    :func:`_float_long`."""
     s = i
+    neg = False
+    if i < n and (b[i] == 45 or b[i] == 43):
+        neg = b[i] == 45
+        i += 1
+    m = 0
+    d0 = i
+    while i < n and 48 <= b[i] <= 57:
+        m = m * 10 + (b[i] - 48)
+        i += 1
+    nd = i - d0
+    ex = 0
+    if i < n and b[i] == 46:
+        i += 1
+        f0 = i
+        while i < n and 48 <= b[i] <= 57:
+            m = m * 10 + (b[i] - 48)
+            i += 1
+        ex = f0 - i
+        nd += i - f0
+    if nd > _MANT_DIGITS:
+        return _float_long(b, s, n, p10, bits)
+    if nd == 0:  # nan, inf, infinity: Python decides
+        while i < n and ((97 <= b[i] <= 122) or (65 <= b[i] <= 90)):
+            i += 1
+        return 0.0, i, 1 if i > s and _stop(b, i, n) and i - s <= 9 else 2
+    if i < n and (b[i] == 101 or b[i] == 69):
+        i, ex, ok = _exponent(b, i + 1, n, ex)
+        if not ok:
+            return 0.0, i, 2
+    if not _stop(b, i, n):
+        return 0.0, i, 2
+    if m == 0:
+        return -0.0 if neg else 0.0, i, 0
+    if m <= 9007199254740992 and -22 <= ex <= 22:  # one exact operation
+        v = float(m) * p10[ex] if ex >= 0 else float(m) / p10[-ex]
+        return -v if neg else v, i, 0
+    v, status = _estimate(m, ex, p10, bits)
+    return -v if neg else v, i, status
+
+
+@kernel
+def _exponent(b: Any, i: Any, n: Any, ex: Any) -> Any:
+    """The exponent digits after ``e``: (end, ex plus the exponent, ok)."""
+    eneg = False
+    if i < n and (b[i] == 45 or b[i] == 43):
+        eneg = b[i] == 45
+        i += 1
+    if i >= n or not (48 <= b[i] <= 57):
+        return i, ex, False
+    e = 0
+    while i < n and 48 <= b[i] <= 57:
+        if e < 100000:
+            e = e * 10 + (b[i] - 48)
+        i += 1
+    return i, ex - e if eneg else ex + e, True
+
+
+@kernel
+def _estimate(m: Any, ex: Any, p10: Any, bits: Any) -> Any:
+    """m * 10^ex (m > 0) within a few float64 units, and 0, or 1 where its float32 rounding
+    may differ from that of the nearest float64 (Python's answer)."""
+    ndig = 1
+    t = m
+    while t >= 10:
+        t //= 10
+        ndig += 1
+    if ex + ndig > 40 or ex + ndig < -40:
+        return 0.0, 1
+    v = float(m) * p10[ex] if ex >= 0 else float(m) / p10[-ex]
+    if not (1.1754943508222875e-38 <= v < 3.4028234663852886e38):
+        return 0.0, 1
+    bits[0] = v
+    low = bits.view(np.int64)[0] & ((1 << 29) - 1)
+    if abs(low - (1 << 28)) <= _GUARD:
+        return 0.0, 1
+    return v, 0
+
+
+@kernel
+def _float_long(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
+    """:func:`_float` for mantissas of more than 18 digits: the first 18 significant digits
+    kept, the rest only counted (their value is below the estimate's error)."""
     neg = False
     if i < n and (b[i] == 45 or b[i] == 43):
         neg = b[i] == 45
@@ -207,68 +260,33 @@ def _float(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
     m = 0
     nd = 0
     ex = 0
-    seen = False
-    exact = True
     while i < n and 48 <= b[i] <= 57:
-        seen = True
-        d = b[i] - 48
         if nd < _MANT_DIGITS:
-            if m > 0 or d > 0:
-                m = m * 10 + d
+            if m > 0 or b[i] > 48:
+                m = m * 10 + (b[i] - 48)
                 nd += 1
         else:
             ex += 1
-            exact = exact and d == 0
         i += 1
     if i < n and b[i] == 46:
         i += 1
         while i < n and 48 <= b[i] <= 57:
-            seen = True
-            d = b[i] - 48
             if nd < _MANT_DIGITS:
-                if m > 0 or d > 0:
-                    m = m * 10 + d
+                if m > 0 or b[i] > 48:
+                    m = m * 10 + (b[i] - 48)
                     nd += 1
                 ex -= 1
-            else:
-                exact = exact and d == 0
             i += 1
-    if not seen:  # nan, inf, infinity: Python decides
-        while i < n and ((97 <= b[i] <= 122) or (65 <= b[i] <= 90)):
-            i += 1
-        return 0.0, i, 1 if i > s and _stop(b, i, n) and i - s <= 9 else 2
     if i < n and (b[i] == 101 or b[i] == 69):
-        i += 1
-        eneg = False
-        if i < n and (b[i] == 45 or b[i] == 43):
-            eneg = b[i] == 45
-            i += 1
-        if i >= n or not (48 <= b[i] <= 57):
+        i, ex, ok = _exponent(b, i + 1, n, ex)
+        if not ok:
             return 0.0, i, 2
-        e = 0
-        while i < n and 48 <= b[i] <= 57:
-            if e < 100000:
-                e = e * 10 + (b[i] - 48)
-            i += 1
-        ex += -e if eneg else e
     if not _stop(b, i, n):
         return 0.0, i, 2
     if m == 0:
         return -0.0 if neg else 0.0, i, 0
-    fm = float(m)
-    if exact and m <= 9007199254740992 and -22 <= ex <= 22:  # one exact operation
-        v = fm * p10[ex] if ex >= 0 else fm / p10[-ex]
-        return -v if neg else v, i, 0
-    if ex + nd > 40 or ex + nd < -40:
-        return 0.0, i, 1
-    v = fm * p10[ex] if ex >= 0 else fm / p10[-ex]
-    if not (1.1754943508222875e-38 <= v < 3.4028234663852886e38):
-        return 0.0, i, 1
-    bits[0] = v
-    low = bits.view(np.int64)[0] & ((1 << 29) - 1)
-    if abs(low - (1 << 28)) <= _GUARD:
-        return 0.0, i, 1
-    return -v if neg else v, i, 0
+    v, status = _estimate(m, ex, p10, bits)
+    return -v if neg else v, i, status
 
 
 @kernel
@@ -288,44 +306,70 @@ def _int(b: Any, i: Any, n: Any) -> Any:
 
 
 @kernel
-def _index(raw: Any, so_far: Any, total: Any) -> Any:
-    """0-based index of a 1-based or negative OBJ reference; -2 for 0, -3 out of range."""
-    if raw == 0:
-        return -2
-    k = raw - 1 if raw > 0 else so_far + raw
-    return k if 0 <= k < total else -3
-
-
-@kernel
 def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, slow: Any,
             kind: Any, line: Any, info: Any, p10: Any, bits: Any) -> Any:
     """Read up to ``want`` floats of ``b[i:e]`` into ``out[row]`` (at least ``least``); tokens
-    for Python go to ``slow``. Returns False after writing an error into ``info``."""
+    for Python go to ``slow``. Returns False after writing an error into ``info``.
+
+    Plain decimals (``-12.345678``: no exponent, at most 18 digits) are read here, inline,
+    which is most of the speed; anything else goes through :func:`_float`."""
     k = 0
     while k < want:
-        i = _skip_ws(b, i, e)
+        while i < e and (b[i] == 32 or b[i] == 9):
+            i += 1
         if i >= e or b[i] == 35:
             break
-        v, j, status = _float(b, i, e, p10, bits)
+        s = i
+        neg = b[i] == 45
+        if neg or b[i] == 43:
+            i += 1
+        m = 0
+        d0 = i
+        while i < e and 48 <= b[i] <= 57:
+            m = m * 10 + (b[i] - 48)
+            i += 1
+        nd = i - d0
+        ex = 0
+        if i < e and b[i] == 46:
+            i += 1
+            f0 = i
+            while i < e and 48 <= b[i] <= 57:
+                m = m * 10 + (b[i] - 48)
+                i += 1
+            ex = f0 - i
+            nd += i - f0
+        status = 0
+        if (0 < nd <= _MANT_DIGITS and m <= 9007199254740992 and ex >= -22
+                and (i >= e or b[i] == 32 or b[i] == 9)):
+            v = float(m) / p10[-ex]  # exact operands: the nearest float64
+            if neg:
+                v = -v
+        else:
+            v, i, status = _float(b, s, e, p10, bits)
         if status == 2:
-            info[ERR:ERR + 5] = (E_NUMBER, line, i, _stop_at(b, j, e), kind)
+            info[ERR:ERR + 5] = (E_NUMBER, line, s, _stop_at(b, i, e), kind)
             return False
         if status == 1:
-            ns = info[INFO]
-            if ns < slow.shape[0]:
-                slow[ns, 0] = kind
-                slow[ns, 1] = row * want + k
-                slow[ns, 2] = i
-                slow[ns, 3] = j
-                slow[ns, 4] = line
-            info[INFO] = ns + 1
+            _keep(slow, info, kind, row * want + k, s, i, line)
         out[row, k] = v
         k += 1
-        i = j
     if k < least:
         info[ERR:ERR + 5] = (E_FEW_VALUES, line, i, e, kind * 16 + k)
         return False
     return True
+
+
+@kernel
+def _keep(slow: Any, info: Any, kind: Any, flat: Any, s: Any, e: Any, line: Any) -> None:
+    """Note a token for Python's float() (as many as ``slow`` holds; all are counted)."""
+    ns = info[INFO]
+    if ns < slow.shape[0]:
+        slow[ns, 0] = kind
+        slow[ns, 1] = flat
+        slow[ns, 2] = s
+        slow[ns, 3] = e
+        slow[ns, 4] = line
+    info[INFO] = ns + 1
 
 
 @kernel
@@ -341,41 +385,58 @@ def _face(b: Any, i: Any, e: Any, corners: Any, c0: Any, counts: Any, info: Any,
     """Read the corners of a face line into ``corners[c0:]``; the count, or -1 after an
     error in ``info``. ``counts`` = elements so far (v, vt, vn), then their totals."""
     k = 0
+    cap = corners.shape[0]
     while True:
-        i = _skip_ws(b, i, e)
+        while i < e and (b[i] == 32 or b[i] == 9):
+            i += 1
         if i >= e or b[i] == 35:
             break
         s = i
-        if c0 + k >= corners.shape[0]:
+        if c0 + k >= cap:
             info[ERR:ERR + 4] = (E_INTERNAL, line, s, e)
             return -1
-        for slot in range(3):
-            corners[c0 + k, slot] = -1
         slot = 0
-        while True:
-            raw, j, ok = _int(b, i, e)
-            if not ok:
-                if slot == 1 and j < e and b[j] == 47:  # v//vn: no texture coordinate
+        bad = 0
+        while slot < 3:
+            neg = i < e and b[i] == 45
+            if neg:
+                i += 1
+            d0 = i
+            raw = 0
+            while i < e and 48 <= b[i] <= 57 and i - d0 < 12:
+                raw = raw * 10 + (b[i] - 48)
+                i += 1
+            if i == d0:
+                if slot == 1 and not neg and i < e and b[i] == 47:  # v//vn
+                    corners[c0 + k, 1] = -1
                     slot = 2
-                    i = j + 1
+                    i += 1
                     continue
-                info[ERR:ERR + 4] = (E_CORNER, line, s, _stop_at(b, s, e))
-                return -1
-            idx = _index(raw, counts[slot], counts[3 + slot])
-            if idx < 0:
-                code = E_ZERO if idx == -2 else E_RANGE
-                info[ERR:ERR + 5] = (code, line, s, _stop_at(b, s, e), slot)
-                return -1
+                bad = E_CORNER
+                break
+            if neg:
+                raw = -raw
+            if raw == 0:
+                bad = E_ZERO
+                break
+            idx = raw - 1 if raw > 0 else counts[slot] + raw
+            if idx < 0 or idx >= counts[3 + slot]:
+                bad = E_RANGE
+                break
             corners[c0 + k, slot] = idx
-            i = j
-            if slot < 2 and i < e and b[i] == 47:
-                slot += 1
+            slot += 1
+            if slot < 3 and i < e and b[i] == 47:
                 i += 1
                 continue
             break
-        if not _stop(b, i, e):
-            info[ERR:ERR + 4] = (E_CORNER, line, s, _stop_at(b, s, e))
+        if bad == 0 and not (i >= e or b[i] == 32 or b[i] == 9 or _stop(b, i, e)):
+            bad = E_CORNER
+        if bad:
+            info[ERR:ERR + 5] = (bad, line, s, _stop_at(b, s, e), slot)
             return -1
+        while slot < 3:
+            corners[c0 + k, slot] = -1
+            slot += 1
         k += 1
     if k < 3:
         info[ERR:ERR + 5] = (E_FEW_CORNERS, line, i, e, k)
@@ -397,71 +458,148 @@ def _smooth(b: Any, i: Any, e: Any) -> Any:
 
 
 @kernel
-def parse(b: Any, total: Any, pos: Any, tex: Any, nrm: Any, fsize: Any, corners: Any,
-          events: Any, smooth: Any, slow: Any, p10: Any) -> Any:
-    """Fill the arrays sized from :func:`scan`'s ``total``; returns ``info``: element counts,
-    the first error (``info[ERR:INFO]``) and, at ``info[INFO]``, how many tokens were left for
-    Python (their kind, flat index, start, end and line in ``slow``, as many as fit)."""
+def _parse_run(b: Any, s: Any, i: Any, n: Any, kind: Any, out: Any, fsize: Any, corners: Any,
+               counts: Any, slow: Any, line: Any, info: Any, p10: Any, bits: Any) -> Any:
+    """Read the line whose keyword spans ``b[s:i]`` and the plain lines of the same kind
+    after it: (line start, keyword end, line number, status): status 0 when the next line is
+    of another kind (start and end then both at its start), 1 after an error in ``info``, 2
+    when an array is full (the line at ``s`` is not read yet). ``counts``: v, vt, vn read,
+    their limits, faces and corners read."""
+    slot = 0 if kind == L_V else 1 if kind == L_VT else 2 if kind == L_VN else 3
+    while True:
+        e = _line_end(b, i, n)
+        if _continued(b, s, e):
+            info[ERR:ERR + 4] = (E_CONTINUATION, line, s, e)
+            return s, i, line, 1
+        if info[INFO] + 3 > slow.shape[0]:
+            return s, i, line, 2
+        if slot == 3:
+            if counts[6] >= fsize.shape[0] or counts[7] + (e - i) // 2 + 1 > corners.shape[0]:
+                return s, i, line, 2
+            k = _face(b, i, e, corners, counts[7], counts, info, line)
+            if k < 0:
+                return s, i, line, 1
+            fsize[counts[6]] = k
+            counts[6] += 1
+            counts[7] += k
+        else:
+            row = counts[slot]
+            if row >= out.shape[0]:
+                return s, i, line, 2
+            if slot == 1:
+                out[row, 1] = 0.0  # a missing v is 0, as the format says
+            least = 1 if slot == 1 else 3
+            if not _values(b, i, e, out, row, out.shape[1], least, slow, slot, line, info, p10,
+                           bits):
+                return s, i, line, 1
+            counts[slot] = row + 1
+        i = _next_line(b, e, n)
+        line += 1
+        k = _plain(b, i, n, kind)
+        if k == 0:
+            return i, i, line, 0
+        s = i
+        i += k
+
+
+@kernel
+def _grow(a: Any, rows: Any) -> Any:
+    """``a`` (2-D) with room for at least ``rows`` rows, by doubling; filled rows kept."""
+    if rows <= a.shape[0]:
+        return a
+    new = np.empty((max(rows, 2 * a.shape[0]), a.shape[1]), a.dtype)
+    new[:a.shape[0]] = a
+    return new
+
+
+@kernel
+def parse(b: Any, p10: Any) -> Any:
+    """Every record of the file ``b``: (info, positions, uvs, normals, face sizes, corners,
+    events, smoothing changes, tokens for Python).
+
+    ``info``: counts (``info[:ERR]``), the first error (``info[ERR:INFO]``). Corners are (v,
+    vt, vn), 0-based, -1 where absent; 1-based indices are not checked against the counts
+    here (a face may name a vertex given later). Events: (kind, text start, text end, faces
+    before, line) of o/g/usemtl/mtllib; smoothing: (faces before, group, 0 for off); tokens for
+    Python: (kind, flat index, start, end, line). The arrays grow by doubling from an estimate
+    of the file size; memory that is never written is never touched."""
     n = b.shape[0]
     info = np.zeros(INFO + 1, np.int64)
     bits = np.zeros(1, np.float64)
-    counts = np.zeros(6, np.int64)
-    counts[3] = total[NV]
-    counts[4] = total[NVT]
-    counts[5] = total[NVN]
-    nf = 0
-    nc = 0
+    est = n // 64 + 16
+    pos = np.empty((est, 3), np.float32)
+    tex = np.empty((est, 2), np.float32)
+    nrm = np.empty((est, 3), np.float32)
+    fsize = np.empty((est, 1), np.int64)
+    corners = np.empty((n // 16 + 16, 3), np.int32)
+    events = np.empty((16, 5), np.int64)
+    smooth = np.empty((16, 2), np.int64)
+    slow = np.empty((64, 5), np.int64)
+    counts = np.zeros(8, np.int64)
+    counts[3:6] = 2**31 - 1
     nev = 0
     ns = 0
     i = 0
     line = 1
     while i < n:
         s, i, kind = _head(b, i, n)
+        if kind == L_V or kind == L_VT or kind == L_VN or kind == L_F:
+            status = 2
+            while status == 2:
+                out = pos if kind == L_V else tex if kind == L_VT else nrm
+                s, i, line, status = _parse_run(b, s, i, n, kind, out, fsize[:, 0], corners,
+                                                counts, slow, line, info, p10, bits)
+                if status == 2:  # grow what is full, then go on at the same line
+                    slow = _grow(slow, info[INFO] + 3)
+                    if kind == L_V:
+                        pos = _grow(pos, counts[0] + 1)
+                    elif kind == L_VT:
+                        tex = _grow(tex, counts[1] + 1)
+                    elif kind == L_VN:
+                        nrm = _grow(nrm, counts[2] + 1)
+                    else:
+                        fsize = _grow(fsize, counts[6] + 1)
+                        corners = _grow(corners, counts[7] + (_line_end(b, i, n) - i) // 2 + 1)
+            if status == 1:
+                break
+            continue
         e = _line_end(b, i, n)
-        if kind == V:
-            if not _values(b, i, e, pos, counts[0], 3, 3, slow, 0, line, info, p10, bits):
-                break
-            counts[0] += 1
-        elif kind == VT:
-            tex[counts[1], 1] = 0.0  # a missing v is 0, as the format says
-            if not _values(b, i, e, tex, counts[1], 2, 1, slow, 1, line, info, p10, bits):
-                break
-            counts[1] += 1
-        elif kind == VN:
-            if not _values(b, i, e, nrm, counts[2], 3, 3, slow, 2, line, info, p10, bits):
-                break
-            counts[2] += 1
-        elif kind == F:
-            k = _face(b, i, e, corners, nc, counts, info, line)
-            if k < 0:
-                break
-            fsize[nf] = k
-            nf += 1
-            nc += k
-        elif kind == S:
+        if kind == -1:
+            info[ERR:ERR + 4] = (E_STATEMENT, line, s, e)
+            break
+        if kind != L_BLANK and _continued(b, s, e):
+            info[ERR:ERR + 4] = (E_CONTINUATION, line, s, e)
+            break
+        if kind == L_S:
             g = _smooth(b, i, e)
             if g < 0:
                 info[ERR:ERR + 4] = (E_SMOOTH, line, s, e)
                 break
-            smooth[ns, 0] = nf
+            smooth = _grow(smooth, ns + 1)
+            smooth[ns, 0] = counts[6]
             smooth[ns, 1] = g
             ns += 1
-        elif kind == O or kind == G or kind == USEMTL or kind == MTLLIB:
-            t = _skip_ws(b, i, e)
+        elif kind == L_O or kind == L_G or kind == L_USEMTL or kind == L_MTLLIB:
+            events = _grow(events, nev + 1)
             events[nev, 0] = kind
-            events[nev, 1] = t
+            events[nev, 1] = _skip_ws(b, i, e)
             events[nev, 2] = e
-            events[nev, 3] = nf
+            events[nev, 3] = counts[6]
             events[nev, 4] = line
             nev += 1
+        elif kind == L_LP:
+            info[NLP] += 1
         i = _next_line(b, e, n)
         line += 1
     info[NV] = counts[0]
     info[NVT] = counts[1]
     info[NVN] = counts[2]
-    info[NF] = nf
-    info[NC] = nc
-    return info
+    info[NF] = counts[6]
+    info[NC] = counts[7]
+    info[NEV] = nev
+    info[NS] = ns
+    return (info, pos[:counts[0]], tex[:counts[1]], nrm[:counts[2]], fsize[:counts[6], 0],
+            corners[:counts[7]], events[:nev], smooth[:ns], slow[:info[INFO]])
 
 
 @kernel
@@ -473,17 +611,18 @@ def _hash(v: Any, t: Any, m: Any, g: Any, mask: Any) -> Any:
 
 
 @kernel
-def _rehash(table: Any, tv: Any, tt: Any, tn: Any, tg: Any, count: Any, grouped: Any) -> Any:
+def _rehash(table: Any) -> Any:
+    """The table at twice the size, every entry placed again."""
     size = table.shape[0] * 2
-    new = np.zeros(size, np.int32)
+    new = np.zeros((size, 5), np.int32)
     mask = size - 1
-    for vid in range(count):
-        if grouped and tg[vid] == 0:
-            continue  # flat corners are never looked up
-        h = _hash(tv[vid], tt[vid], tn[vid], tg[vid], mask)
-        while new[h] != 0:
-            h = (h + 1) & mask
-        new[h] = vid + 1
+    for r in range(table.shape[0]):
+        if table[r, 4] != 0:
+            h = _hash(table[r, 0], table[r, 1], table[r, 2], table[r, 3], mask)
+            while new[h, 4] != 0:
+                h = (h + 1) & mask
+            for c in range(5):
+                new[h, c] = table[r, c]
     return new
 
 
@@ -493,10 +632,11 @@ def weld(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts:
     """Vertices and triangles of faces grouped into parts.
 
     ``segments`` (S, 3): (first face, face count, part), in output order (by part, then file
-    order). ``group`` (F,) int64: the face's smoothing group where corners that differ only in
-    it must not share a vertex (0: flat, every corner its own vertex), or empty.
-    Returns the vertex table's rows of ``corners`` columns (v, vt, vn), its size, the (ntri, 3)
-    fan triangles and the (vertices, triangles) of each part.
+    order). ``group`` (F,) int32: where corners that differ only in their face's smoothing
+    group must not share a vertex, that group as a number >= 0, or -1 (flat: every corner its
+    own vertex); empty otherwise. Returns the vertex table's rows of ``corners`` columns (v,
+    vt, vn), its size, the (ntri, 3) fan triangles and the (vertices, triangles) of each part.
+    The hash table holds each key beside its vertex, so a look-up costs one cache line.
     """
     nc = corners.shape[0]
     nf = fsize.shape[0]
@@ -509,8 +649,7 @@ def weld(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts:
     tv = np.empty(nc, np.int32)
     tt = np.empty(nc, np.int32)
     tn = np.empty(nc, np.int32)
-    tg = np.empty(nc, np.int64)
-    table = np.zeros(table_size, np.int32)
+    table = np.zeros((table_size, 5), np.int32)  # v, vt, vn, group, vertex + 1 (0: empty)
     tri = np.empty((ntri, 3), np.int64)
     counts = np.zeros((nparts, 2), np.int64)
     ids = np.empty(max(3, fsize.max()) if nf else 3, np.int64)
@@ -532,27 +671,107 @@ def weld(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts:
                 a = start[f] + c
                 v, t, m = corners[a, 0], corners[a, 1], corners[a, 2]
                 vid = -1
-                if g != 0 or not grouped:
+                if g >= 0:
                     if 2 * nkeys >= table.shape[0]:
-                        table = _rehash(table, tv, tt, tn, tg, nvert, grouped)
+                        table = _rehash(table)
                     mask = table.shape[0] - 1
                     h = _hash(v, t, m, g, mask)
-                    while table[h] != 0:
-                        cand = table[h] - 1
-                        if (cand >= base and tv[cand] == v and tt[cand] == t and tn[cand] == m
-                                and tg[cand] == g):
+                    while table[h, 4] != 0:
+                        cand = table[h, 4] - 1
+                        if (cand >= base and table[h, 0] == v and table[h, 1] == t
+                                and table[h, 2] == m and table[h, 3] == g):
                             vid = cand
                             break
                         h = (h + 1) & mask
                     if vid < 0:
-                        table[h] = nvert + 1
+                        table[h, 0] = v
+                        table[h, 1] = t
+                        table[h, 2] = m
+                        table[h, 3] = g
+                        table[h, 4] = nvert + 1
                         nkeys += 1
                 if vid < 0:
                     vid = nvert
                     tv[vid] = v
                     tt[vid] = t
                     tn[vid] = m
+                    nvert += 1
+                ids[c] = vid
+            for c in range(1, k - 1):
+                tri[nt, 0] = ids[0]
+                tri[nt, 1] = ids[c]
+                tri[nt, 2] = ids[c + 1]
+                nt += 1
+            counts[part, 1] += k - 2
+    if part >= 0:
+        counts[part, 0] = nvert - base
+    return tv, tt, tn, nvert, tri, counts
+
+
+_CHAIN = 64  # longest search at one position before weld_chain gives way to weld
+
+
+@kernel
+def weld_chain(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts: Any,
+               npos: Any) -> Any:
+    """:func:`weld` by a list per position of the part's vertices at it (newest first), which
+    follows the file's locality instead of a hash table's scatter: the same results, about
+    three times as fast on a real mesh. Returns ``nvert = -1`` when one position carries more
+    than ``_CHAIN`` distinct vertices (then :func:`weld` bounds the work)."""
+    nc = corners.shape[0]
+    nf = fsize.shape[0]
+    grouped = group.shape[0] > 0
+    start = np.empty(nf, np.int64)
+    acc = 0
+    for f in range(nf):
+        start[f] = acc
+        acc += fsize[f]
+    tv = np.empty(nc, np.int32)
+    tt = np.empty(nc, np.int32)
+    tn = np.empty(nc, np.int32)
+    tg = np.empty(nc, np.int32)
+    nxt = np.empty(nc, np.int32)
+    head = np.full(npos, -1, np.int32)
+    tri = np.empty((ntri, 3), np.int64)
+    counts = np.zeros((nparts, 2), np.int64)
+    ids = np.empty(max(3, fsize.max()) if nf else 3, np.int64)
+    nvert = 0
+    nt = 0
+    base = 0
+    part = -1
+    for si in range(segments.shape[0]):
+        if segments[si, 2] != part:
+            if part >= 0:
+                counts[part, 0] = nvert - base
+            part = segments[si, 2]
+            base = nvert
+        for f in range(segments[si, 0], segments[si, 0] + segments[si, 1]):
+            g = group[f] if grouped else 0
+            k = fsize[f]
+            for c in range(k):
+                a = start[f] + c
+                v, t, m = corners[a, 0], corners[a, 1], corners[a, 2]
+                vid = -1
+                if g >= 0:
+                    cand = head[v]
+                    steps = 0
+                    while cand >= base:
+                        if tt[cand] == t and tn[cand] == m and tg[cand] == g:
+                            vid = cand
+                            break
+                        cand = nxt[cand]
+                        steps += 1
+                        if steps > _CHAIN:
+                            return tv, tt, tn, -1, tri, counts
+                if vid < 0:
+                    vid = nvert
+                    tv[vid] = v
+                    tt[vid] = t
+                    tn[vid] = m
                     tg[vid] = g
+                    if g >= 0:
+                        nxt[vid] = head[v]
+                        head[v] = vid
                     nvert += 1
                 ids[c] = vid
             for c in range(1, k - 1):
@@ -576,7 +795,7 @@ def face_line(b: Any, k: Any) -> Any:
     while i < n:
         _, i, kind = _head(b, i, n)
         e = _line_end(b, i, n)
-        if kind == F:
+        if kind == L_F:
             if seen == k:
                 return line
             seen += 1

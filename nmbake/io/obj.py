@@ -34,7 +34,6 @@ import numpy.typing as npt
 from nmbake.errors import InputError
 from nmbake.mesh import Mesh, make_mesh
 
-_SLOW = 4096  # tokens for Python's float() per parse before a second, larger parse
 _MTL_MAX_BYTES = 64 << 20  # a material library is text of a few kB; refuse absurd ones
 _WHAT = ("vertex", "texture coordinate", "normal")
 
@@ -54,11 +53,14 @@ def read_obj(p: Path) -> Mesh:
     has_uv, has_n = _attributes(data, name, fsize, corners)
     segments, names, mats, mtls = _segments(data, events, nf, p.stem)
     colors = _colors(p, mtls, [m for m in mats if m is not None])
-    group = _groups(smooth, nf) if not has_n and len(smooth) else np.zeros(0, np.int64)
+    group = _groups(smooth, nf) if not has_n and len(smooth) else np.zeros(0, np.int32)
     ntri = int(fsize.sum()) - 2 * nf
-    width = max(16, int(info[K.NV]), int(info[K.NVT]), int(info[K.NVN]))
-    tv, tt, tn, nvert, tri, counts = K.weld(corners, fsize, segments, group, ntri, len(names),
-                                            1 << int(2 * width - 1).bit_length())
+    tv, tt, tn, nvert, tri, counts = K.weld_chain(corners, fsize, segments, group, ntri,
+                                                  len(names), len(pos))
+    if nvert < 0:  # a position with very many uvs/normals: the hash table bounds the work
+        width = max(16, len(pos), len(tex), len(nrm))
+        tv, tt, tn, nvert, tri, counts = K.weld(corners, fsize, segments, group, ntri,
+                                                len(names), 1 << (2 * width - 1).bit_length())
     del corners
     single = len(names) == 1
     return make_mesh(
@@ -77,27 +79,19 @@ def _parse(data: bytes, name: str) -> tuple[Any, ...]:
     from nmbake import _obj_kernels as K
 
     b = np.frombuffer(data, dtype=np.uint8)
-    total = K.scan(b)
-    if total[K.ERR]:
-        raise InputError(_message(name, data, total[K.ERR:K.INFO]))
-    pos = np.empty((total[K.NV], 3), np.float32)
-    tex = np.empty((total[K.NVT], 2), np.float32)
-    nrm = np.empty((total[K.NVN], 3), np.float32)
-    fsize = np.empty(total[K.NF], np.int64)
-    corners = np.empty((total[K.NC], 3), np.int32)
-    events = np.empty((total[K.NEV], 5), np.int64)
-    smooth = np.empty((total[K.NS], 2), np.int64)
-    if max(total[K.NV], total[K.NVT], total[K.NVN]) >= 2**31:
-        raise InputError(f"{name}: more than 2^31 vertices; split the mesh")
-    slow = np.empty((_SLOW, 5), np.int64)
-    info = K.parse(b, total, pos, tex, nrm, fsize, corners, events, smooth, slow, K.POW10)
+    info, pos, tex, nrm, fsize, corners, events, smooth, slow = K.parse(b, K.POW10)
     if info[K.ERR]:
         raise InputError(_message(name, data, info[K.ERR:K.INFO]))
-    if info[K.INFO] > len(slow):  # more unusual numbers than expected: once more, all kept
-        slow = np.empty((int(info[K.INFO]), 5), np.int64)
-        info = K.parse(b, total, pos, tex, nrm, fsize, corners, events, smooth, slow, K.POW10)
-    _python_floats(data, name, slow[:info[K.INFO]], (pos, tex, nrm))
-    return pos, tex, nrm, fsize, corners, events, smooth, total
+    _python_floats(data, name, slow, (pos, tex, nrm))
+    for col, count in enumerate((len(pos), len(tex), len(nrm))):
+        if len(corners) and corners[:, col].max() >= count:  # 1-based past the end
+            first = int(np.argmax(corners[:, col] >= count))
+            face = int(np.searchsorted(np.cumsum(fsize), first, side="right"))
+            raise InputError(f"{name}: line {K.face_line(b, face)}: a face corner refers to "
+                             f"{_WHAT[col]} {int(corners[first, col]) + 1}, which does not "
+                             f"exist (there are {count}); the file is corrupt or truncated, "
+                             "re-export it")
+    return pos, tex, nrm, fsize, corners, events, smooth, info
 
 
 def _python_floats(data: bytes, name: str, slow: npt.NDArray[np.int64],
@@ -193,24 +187,28 @@ def _segments(data: bytes, events: npt.NDArray[np.int64], nf: int, stem: str
             runs.append((keys.setdefault(key, len(keys)), start, at - start))
             start = at
         text = data[s:e].decode("utf-8", errors="replace").strip()
-        if kind == K.O:
+        if kind == K.L_O:
             obj, grp = text or None, None
-        elif kind == K.G:
+        elif kind == K.L_G:
             grp = text or None
-        elif kind == K.USEMTL:
+        elif kind == K.L_USEMTL:
             mat = text or None
-        elif kind == K.MTLLIB and text:
+        elif kind == K.L_MTLLIB and text:
             mtls.append((text, line))
     runs.sort()  # by part, then file order
     segments = np.array([(s, n, k) for k, s, n in runs], dtype=np.int64).reshape(-1, 3)
     return segments, [k[0] for k in keys], [k[1] for k in keys], mtls
 
 
-def _groups(smooth: npt.NDArray[np.int64], nf: int) -> npt.NDArray[np.int64]:
-    """Each face's smoothing group: the last ``s`` before it (0 flat), -1 before the first."""
-    values = np.concatenate([[-1], smooth[:, 1]])
+def _groups(smooth: npt.NDArray[np.int64], nf: int) -> npt.NDArray[np.int32]:
+    """Each face's smoothing group as :func:`~nmbake._obj_kernels.weld` takes it: -1 flat
+    (``s 0``/``s off``), else a number per group, the faces before the first ``s`` line
+    forming a group of their own."""
+    values = np.concatenate([[-1], smooth[:, 1]])  # -1: before the first s line
+    _, dense = np.unique(values, return_inverse=True)
+    dense = np.where(values == 0, -1, dense.reshape(-1)).astype(np.int32)
     bounds = np.concatenate([[0], smooth[:, 0], [nf]])
-    return np.repeat(values, np.diff(bounds))
+    return np.repeat(dense, np.diff(bounds))
 
 
 def _mtl_path(obj: Path, ref: str, line: int) -> Path | None:
