@@ -46,6 +46,7 @@ class Series:
     point_labels: list[str] | None = None
     line: bool = False
     peer: bool = False
+    color: str | None = None
 
 
 def link(xs: list[float], ys: list[float]) -> Series:
@@ -63,12 +64,13 @@ def _log_limits(values: list[float], min_ratio: float = 4.0) -> tuple[float, flo
 
 
 def _style_log_axis(axis: Any, lo: float, hi: float) -> None:
-    """Plain-number ticks at 1, 2, 5 per decade (1 only over wide ranges); minor ticks
-    unlabelled, so labels never crowd."""
+    """Plain-number ticks, more per decade over narrow ranges (1, 1.5, 2, 3, 5, 7) than over
+    wide ones (1, 2, 5; 1, 3; 1); minor ticks unlabelled, so labels never crowd."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     decades = math.log10(hi / lo)
-    subs = (1.0, 2.0, 5.0) if decades <= 2.5 else (1.0, 3.0) if decades <= 4.5 else (1.0,)
+    subs = ((1.0, 1.5, 2.0, 3.0, 5.0, 7.0) if decades <= 1.2 else (1.0, 2.0, 5.0)
+            if decades <= 2.5 else (1.0, 3.0) if decades <= 4.5 else (1.0,))
     axis.set_major_locator(LogLocator(base=10, subs=subs))
     axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
     axis.set_minor_locator(LogLocator(base=10, subs=tuple(range(2, 10))))
@@ -161,6 +163,8 @@ def figure(title: str, xlabel: str, ylabel: str, series: list[Series],
                  "linestyle": "-" if s.line else "none"}
         if s.peer:
             style.update(color="black", markerfacecolor="gold")
+        elif s.color:
+            style["color"] = s.color
         ax.plot(s.xs, s.ys, label=label, **style)
         if s.point_labels:
             items += list(zip(s.point_labels, s.xs, s.ys, strict=True))
@@ -230,7 +234,7 @@ def figure_height2normal(res: dict[str, Any]) -> Any:
     auto8 = next(r for r in at if r["filter"] == "auto" and r["input_bits"] == 8)
     series.append(Series(f"nmbake height2normal, whole command ({e2e['size']}² 8-bit PNG)",
                          [e2e["nmbake_seconds"] * 1e3 / mpx], [positive(auto8["rms_deg"], 1e-4)],
-                         "P", [f"auto ({auto8['chosen']})"]))
+                         "P", [f"auto ({auto8['chosen']})"], color="C4"))
     peer = res.get("peers", {}).get("nvcompress")
     nv = [r for r in (peer or {}).get("rows", []) if r["wavelength"] == lam
           and r["input_bits"] == 8]
@@ -253,17 +257,17 @@ def figure_tangents(res: dict[str, Any]) -> Any:
     down its refinements; gltf-transform (the peer) and nmbake as whole commands."""
     acc = res["accuracy"]
     series = []
-    for m in dict.fromkeys(r["method"] for r in acc):
+    methods = list(dict.fromkeys(r["method"] for r in acc))
+    colour = {m: f"C{i}" for i, m in enumerate(methods)}
+    for m in methods:
         rs = [r for r in acc if r["method"] == m]
         series.append(Series(f"{m} (computation)", [r["seconds_per_mtri"] for r in rs],
-                             [positive(r["rms_deg"]) for r in rs], line=True))
-    ref = res.get("reference") or []
-    if ref:
-        t = {r["method"]: r["seconds_per_mtri"] for r in acc}
-        series.append(Series("mean angle to the C MikkTSpace reference",
-                             [t[r["method"]] for r in ref],
-                             [positive(r["mean_deg"]) for r in ref], "x",
-                             [r["method"] for r in ref]))
+                             [positive(r["rms_deg"]) for r in rs], line=True, color=colour[m]))
+    t = {r["method"]: r["seconds_per_mtri"] for r in acc}
+    for r in res.get("reference") or []:
+        series.append(Series(f"{r['method']}: mean angle to the C MikkTSpace reference",
+                             [t[r["method"]]], [positive(r["mean_deg"])], "x",
+                             color=colour[r["method"]]))
     peer = res.get("peers", {}).get("gltf_transform")
     notes = _absent(peer)
     if peer and peer.get("rows"):
@@ -271,7 +275,7 @@ def figure_tangents(res: dict[str, Any]) -> Any:
         mk = [r for r in acc if r["method"] == "mikktspace"]
         series.append(Series("nmbake tangents, whole command", [
             peer["nmbake_command_seconds_per_mtri"]] * len(mk),
-            [positive(r["rms_deg"]) for r in mk], "P", line=True))
+            [positive(r["rms_deg"]) for r in mk], "P", line=True, color="C4"))
         series.append(Series("gltf-transform tangents, whole command",
                              [r["seconds_per_mtri"] for r in rows],
                              [positive(r["rms_deg"]) for r in rows], line=True, peer=True))
