@@ -216,4 +216,4 @@ def angles_deg(a: npt.ArrayLike, b: npt.ArrayLike, *, unit: bool = False) -> Arr
     cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     sin = np.sqrt(cx * cx + cy * cy + cz * cz)
     cos = ax * bx + ay * by + az * bz
-    return np.degrees(np.arctan2(sin, cos, out=sin), out=sin)
+    return np.degrees(np.arctan2(sin, cos)).astype(np.float32)
