@@ -55,7 +55,8 @@ class Mesh:
         The material name of each part (OBJ ``usemtl``, glTF material name); empty when none.
     material_colors : tuple of (str, (r, g, b, a))
         Base colour per material name, where the file gives one (an OBJ ``.mtl``'s ``Kd`` and
-        ``d``); glTF materials stay in ``source``.
+        ``d``, a glTF material's ``baseColorFactor``); other material data stays in
+        ``source``.
     instances : tuple of (int, (4, 4) float64, str)
         Where the scene places each part: ``(part, world matrix, name)``, one row per glTF
         node that shows it (a part may be shown several times, or not at all). Empty means

@@ -112,8 +112,9 @@ def test_part_and_instance_names(tmp_path: Path) -> None:
               {"primitives": [PRIM]}]
     nodes = [{"mesh": 0, "name": "c1"}, {"mesh": 1, "name": "b1"}, {"mesh": 1, "name": "b2"},
              {"mesh": 2}]
-    mesh = read_mesh(gltf_file(tmp_path, nodes=nodes, meshes=meshes,
-                               materials=[{"name": "wood"}]))
+    wood = {"name": "wood", "pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.25, 0, 1]}}
+    mesh = read_mesh(gltf_file(tmp_path, nodes=nodes, meshes=meshes, materials=[wood]))
+    assert mesh.material_colors == (("wood", (0.5, 0.25, 0.0, 1.0)),)
     assert mesh.part_names == ("crate", "barrel/0", "barrel/1", "mesh2")
     assert mesh.part_materials == (None, "wood", None, None)
     assert [n for _, _, n in mesh.instances] == [
@@ -122,6 +123,10 @@ def test_part_and_instance_names(tmp_path: Path) -> None:
     w = to_world(mesh)
     assert w.part_names == tuple(n for _, _, n in mesh.instances)
     assert w.part_materials == (None, "wood", None, "wood", None, None)
+    # the scene flattened and written anew keeps names, materials and colours
+    back = read_mesh(write_mesh(tmp_path / "flat.glb", w))
+    assert back.part_names == w.part_names and back.part_materials == w.part_materials
+    assert back.material_colors == mesh.material_colors
     # two nodes of the same name showing one mesh still get distinct names
     same = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0, "name": "x"},
                                                 {"mesh": 0, "name": "x"}], name="d.gltf"))

@@ -224,6 +224,12 @@ def _read_gltf(p: Path) -> Mesh:
         return str(mats[k].get("name") or f"material{k}")
 
     materials = tuple(material(mi, pi) for mi, pi in prims)
+    colors = {}
+    for k, mat in enumerate(mats):
+        factor = mat.get("pbrMetallicRoughness", {}).get("baseColorFactor")
+        if isinstance(factor, list) and len(factor) == 4 and \
+                all(isinstance(c, int | float) for c in factor):
+            colors[str(mat.get("name") or f"material{k}")] = tuple(float(c) for c in factor)
     mesh = make_mesh(
         _cat([a[0] for _, _, a in found]), _cat(tris), normals=_cat(normals),
         uvs=None if any(u is None for u in uvs) else _cat(uvs),
@@ -231,6 +237,7 @@ def _read_gltf(p: Path) -> Mesh:
         name=name, parts=tuple((len(a[0]), len(a[1])) for _, _, a in found), source=g,
         part_names=tuple(labels),
         part_materials=materials if any(m is not None for m in materials) else (),
+        material_colors=tuple((m, colors[m]) for m in dict.fromkeys(materials) if m in colors),
         instances=tuple((part, m, n) for (part, m, _), n in zip(rows, names, strict=True)))
     return mesh.replace(normals_generated=generated)
 
