@@ -1,11 +1,11 @@
 """The ``seams`` check of :mod:`nmbake.validate`: shaded normals across smooth UV seams.
 
 A map baked for the mesh's frames shades continuously across a UV seam; a map that disagrees
-with the frames (flipped green, flipped ``w``, another tool's tangents) turns there. The
-score is the mean, over sample points along every smooth seam, of how much more the shaded
-normal turns across the seam than the map turns by itself over the same distance inside each
-chart: ``max(0, across - own)`` in degrees, so it lies in 0..180 (0: no turn beyond the map's
-own detail).
+with the frames (flipped green, flipped ``w``, another tool's tangents) turns there. Each
+side's shaded normal is carried on to the seam line from two texels inside its chart; the
+score is the mean angle, in degrees, between the two sides' normals there, over sample points
+along every smooth, uncreased seam: 0..180 (0 for a field that turns continuously across the
+seam, however fast).
 """
 
 from __future__ import annotations
@@ -137,9 +137,10 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
                 o: ValidateOptions) -> Check:
     """Compare shaded normals just inside both sides of every smooth UV seam.
 
-    Across: the angle between the texels ``seam_inset`` inside each side. Own: the angle
-    between each side's texel and the one twice as far further in, the same distance in
-    texels as across; their mean is what a correct map turns over that distance anyway.
+    The score: each side's normals ``seam_inset`` and three times that inside its chart,
+    carried on to the seam line (:func:`_extrapolate`), then the angle between the sides.
+    Reported with it: *across*, the angle between the two inner texels, and *own*, each side's
+    turn between its two texels (the same distance in texels as across).
     """
     mesh, raster = g.mesh, g.raster
     pairs, ends_b, skip = seam_edges(mesh)
@@ -176,8 +177,8 @@ def check_seams(m: MapData, g: Any, shaded: npt.NDArray[np.float32],
     flat_fail[raster.index[sb[off]]] |= FAIL_SEAM
     return grade("seams", float(excess.mean()), warn=o.max_seam_deg, fail=o.fail_seam_deg,
                  strict=o.strict, nd=3,
-                 message="mean degrees (0..180) by which shaded normals turn across smooth UV "
-                         "seams beyond the map's own turn over the same distance" + skipped,
+                 message="mean angle (degrees, 0..180) between the two sides' shaded normals "
+                         "carried to smooth UV seams" + skipped,
                  edges=len(pairs), samples=int(len(across)), across_mean=_r(across.mean(), 3),
                  own_mean=_r(own.mean(), 3), p95=_r(np.percentile(excess, 95), 3),
                  max=_r(excess.max(), 3), share_over=_r(float(off.mean())),
