@@ -94,7 +94,8 @@ class ValidateOptions:
     max_backfacing, fail_backfacing : float
         Share of covered texels whose shaded normal faces into the surface.
     max_seam_deg, fail_seam_deg : float
-        Seam score, degrees (0..180): the mean excess turn across smooth UV seams.
+        Seam score, degrees (0..180): the mean angle between the two sides of smooth UV
+        seams (:mod:`nmbake.validate_seams`).
     seam_inset : float
         How far inside each side of a seam (in texels) the seam is sampled.
     max_invalid_frames, fail_invalid_frames : float
