@@ -158,6 +158,9 @@ CHAIN_IO: dict[str, StepIO] = {
                       only_if=(("mesh", "chain_mesh"),),
                       reads=("normalmap", "albedo", "mesh_path"), writes=("output",),
                       hints=(("map", "nmbake preview MAP.png -o OUT.png"),)),
+    "encode": StepIO(needs=(("map", "map_path"),), reads=("map_path", "roughness_path"),
+                     writes=("output", "roughness_out"),
+                     hints=(("map", "nmbake encode MAP -o OUT.dds"),)),
 }
 """Each command's :class:`StepIO` (a command may set its own as ``command.chain_io``); the
 chain is checked with these before its first step runs."""
