@@ -321,6 +321,7 @@ def test_cli_roughness_mips_rise_where_normals_spread(tmp_path, normal_png):
     (["--target", "gltf"], 2, "gltf does not load .dds"),
     (["--zstd", "3"], 2, "--zstd applies to .ktx2"),
     (["--roughness", "r.png"], 2, "go together"),
+    (["--roughness", "r.png", "--roughness-out", "r.png"], 2, "writes .dds or .ktx2"),
 ])
 def test_cli_usage_errors_write_nothing(tmp_path, normal_png, args, code, message):
     out = tmp_path / "out.dds"

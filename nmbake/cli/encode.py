@@ -124,6 +124,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
     from nmbake.encoding import quantisation_bound
     from nmbake.errors import InputError, OptionError
     from nmbake.io.files import check_output_path
+    from nmbake.io.textures import is_texture_path
     from nmbake.mips import mip_chain, normalise
     from nmbake.texture import TextureOptions, check_normals
 
@@ -133,8 +134,11 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         raise OptionError("--roughness and --roughness-out go together; give both or neither")
     if kw["zstd"] is not None and output.suffix.lower() != ".ktx2":
         raise OptionError(f"{output}: --zstd applies to .ktx2 outputs only")
-    if kw["roughness_out"] is not None and kw["mips"] == "none":
-        raise OptionError("--roughness-out needs mips; drop --mips none")
+    if kw["roughness_out"] is not None:
+        if kw["mips"] == "none":
+            raise OptionError("--roughness-out needs mips; drop --mips none")
+        if not is_texture_path(kw["roughness_out"]):
+            raise OptionError(f"{kw['roughness_out']}: --roughness-out writes .dds or .ktx2")
     n, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
     inputs = [src, kw["roughness_path"]]
     check_output_path(output, inputs=inputs)
