@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from conftest import run_nmbake
 
+from nmbake._bake_rays import part_ranges
 from nmbake.analytic import (
     angle_deg,
     bumpy_sphere,
@@ -360,3 +361,162 @@ def test_height2normal_with_mesh_cli(tmp_path, spheres):
     assert px.shape == (32, 64, 3) and info.bits == 16
     bad = run_nmbake("height2normal", hm, "--mesh", lo, "-o", tmp_path / "m.png")
     assert bad.returncode == 2 and "--height-range" in bad.stderr
+
+
+def test_a_node_transform_bakes_as_the_moved_vertices(spheres):
+    low, _, high = spheres
+    shift = np.eye(4)
+    shift[:3, 3] = [2.5, -1.0, 0.75]
+    moved_high = make_mesh((high.positions.astype(np.float64) + shift[:3, 3]).astype(np.float32),
+                           high.triangles, normals=high.normals)
+    # the low mesh stored at the origin, placed by its (glTF) node: tangents in its own space
+    placed = low.replace(parts=((low.n_vertices, low.n_triangles),),
+                         instances=((0, shift, "low"),))
+    moved_low = low.replace(positions=(low.positions.astype(np.float64) + shift[:3, 3])
+                            .astype(np.float32))
+    opts = BakeOptions(width=64, height=32, padding=2)
+    a = bake_normals(placed, moved_high, options=opts)
+    b = bake_normals(moved_low, moved_high, options=opts)
+    assert a.report["texels_missed"] == 0 and a.report["texels_covered"] > 1000
+    assert np.array_equal(a.covered, b.covered) and np.array_equal(a.missed, b.missed)
+    assert np.abs(a.normals - b.normals).max() < 1e-5
+    assert a.report["bbox_low"] == b.report["bbox_low"]
+    # without the node the meshes are apart: the bake fails rather than writing a flat map
+    with pytest.raises(StepError, match="do not overlap"):
+        bake_normals(low, moved_high, options=opts)
+
+
+def test_a_rotated_node_keeps_the_tangent_space_map(spheres):
+    # rotating both meshes (the low one by its node, so its tangents turn with it) leaves a
+    # tangent-space map as it was
+    low, _, high = spheres
+    c, s = np.cos(0.7), np.sin(0.7)
+    rot = np.array([[c, 0, s, 0.5], [0, 1, 0, 0], [-s, 0, c, 2.0], [0, 0, 0, 1]])
+    turned = make_mesh((high.positions.astype(np.float64) @ rot[:3, :3].T + rot[:3, 3])
+                       .astype(np.float32), high.triangles,
+                       normals=high.normals.astype(np.float64) @ rot[:3, :3].T)
+    placed = low.replace(parts=((low.n_vertices, low.n_triangles),),
+                         instances=((0, rot, "low"),))
+    opts = BakeOptions(width=64, height=32, padding=0)
+    a = bake_normals(placed, turned, options=opts)
+    b = bake_normals(low, high, options=opts)
+    assert a.report["texels_missed"] == 0 and np.array_equal(a.covered, b.covered)
+    assert angle_deg(a.normals[a.covered], b.normals[b.covered]).max() < 0.05
+
+
+def _quad(x0, x1, z, normal, uv0, uv1):
+    """A 2-triangle quad over x0..x1, y 0..1 at height z, with one normal and a UV rectangle
+    from uv0 to uv1 (u along x, v along y)."""
+    p = np.array([[x0, 0, z], [x1, 0, z], [x1, 1, z], [x0, 1, z]], np.float32)
+    uv = np.array([[uv0[0], uv0[1]], [uv1[0], uv0[1]], [uv1[0], uv1[1]], [uv0[0], uv1[1]]],
+                  np.float32)
+    return p, np.array([[0, 1, 2], [0, 2, 3]]), np.tile(np.float32(normal), (4, 1)), uv
+
+
+def _parts(quads, names):
+    ps, ts, ns, uvs = zip(*quads, strict=True)
+    offs = np.cumsum([0] + [len(p) for p in ps])[:-1]
+    return make_mesh(np.concatenate(ps), np.concatenate([t + o for t, o in zip(ts, offs,
+                                                                              strict=True)]),
+                     normals=np.concatenate(ns), uvs=np.concatenate(uvs),
+                     parts=tuple((len(p), len(t)) for p, t in zip(ps, ts, strict=True)),
+                     part_names=tuple(names))
+
+
+@pytest.fixture(scope="module")
+def crates():
+    """Two low crates side by side (A at x 0..1, B at x 2..3, each half of the map); high A
+    just above A tilts +20 degrees in x, high B tilts -20 and reaches over A too, nearer to
+    A's ray origins than high A: unmatched, A's rays catch B's surface."""
+    a, up = np.radians(20), [0, 0, 1]
+    plus, minus = [np.sin(a), 0, np.cos(a)], [-np.sin(a), 0, np.cos(a)]
+    low, _ = mesh_with_tangents(_parts(
+        [_quad(0, 1, 0, up, (0.02, 0.02), (0.48, 0.98)),
+         _quad(2, 3, 0, up, (0.52, 0.02), (0.98, 0.98))], ["CrateA_low", "crateB.low"]))
+    high = _parts([_quad(-0.5, 1.5, 0.01, plus, (0, 0), (1, 1)),
+                   _quad(-0.5, 3.5, 0.03, minus, (0, 0), (1, 1))],
+                  ["crateA_high", "crateB_high"])
+    return low, high, np.array(plus, np.float32), np.array(minus, np.float32)
+
+
+@pytest.mark.parametrize("space", ["tangent", "object"])
+def test_match_by_name_keeps_each_pair_to_its_own_surface(crates, space):
+    low, high, plus, minus = crates
+    opts = dict(width=64, height=32, padding=0, extrusion=0.1, space=space)
+    left = (np.arange(64) < 32)[None, :]
+    plain = bake_normals(low, high, options=BakeOptions(**opts))
+    paired = bake_normals(low, high, options=BakeOptions(match="name", batch=50, **opts))
+    # flat low quads with tangent +x: tangent space equals object space here
+    for res in (plain, paired):
+        assert res.report["texels_missed"] == 0
+    assert np.abs(plain.normals[plain.covered & left] - minus).max() < 1e-5  # caught by B
+    assert np.abs(paired.normals[paired.covered & left] - plus).max() < 1e-5  # its own
+    assert np.abs(paired.normals[paired.covered & ~left] - minus).max() < 1e-5
+    assert paired.report["pairs"] == 2 and paired.report["unmatched_low_parts"] == []
+
+
+def test_match_by_name_lists_parts_without_partner(crates):
+    low, high, plus, _ = crates
+    opts = BakeOptions(width=64, height=32, padding=0, extrusion=0.1, match="name")
+    lid = _parts([_quad(-0.5, 1.5, 0.01, plus, (0, 0), (1, 1)),
+                  _quad(5, 6, 0.0, [0, 0, 1], (0, 0), (1, 1))], ["crateA", "lid_high"])
+    res = bake_normals(low, lid, options=opts)
+    assert res.report["unmatched_low_parts"] == ["crateB.low"]
+    assert res.report["unmatched_high_parts"] == ["lid_high"]
+    assert res.report["texels_unmatched"] > 0 and res.report["texels_missed"] == 0
+    assert any("without a partner" in w for w in res.report["warnings"])
+    right = res.covered & (np.arange(64) >= 32)[None, :]
+    assert (res.normals[right] == [0, 0, 1]).all()  # not baked: flat
+    other = _parts([_quad(-0.5, 3.5, 0.01, plus, (0, 0), (1, 1))], ["barrel_high"])
+    with pytest.raises(InputError, match="no part") as exc:
+        bake_normals(low, other, options=opts)
+    assert all(n in str(exc.value) for n in ("CrateA_low", "crateB.low", "barrel_high"))
+
+
+def test_threads_give_the_same_map(spheres):
+    low, _, high = spheres
+    one = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4, batch=97,
+                                                     threads=1))
+    two = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4, batch=97,
+                                                     threads=2))
+    assert two.report["threads"] == 2 and one.report["threads"] == 1
+    assert np.array_equal(one.normals, two.normals) and one.report["rays"] == two.report["rays"]
+
+
+def _obj_with_parts(path, mesh):
+    """An OBJ with one ``o`` per part (names from the mesh), positions, uvs and normals."""
+    lines = []
+    for (v0, nv, t0, nt), name in zip(part_ranges(mesh), mesh.part_names, strict=True):
+        lines.append(f"o {name}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.positions[v0:v0 + nv]]
+        lines += [f"vt {u:.6f} {v:.6f}" for u, v in mesh.uvs[v0:v0 + nv]]
+        lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.normals[v0:v0 + nv]]
+        for tri in mesh.triangles[t0:t0 + nt] + 1:
+            lines.append("f " + " ".join(f"{i}/{i}/{i}" for i in tri))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cli_match_by_name(tmp_path, crates):
+    low, high, plus, minus = crates
+    lo = _obj_with_parts(tmp_path / "low.obj", low.replace(tangents=None))
+    hi = _obj_with_parts(tmp_path / "high.obj", high)
+    out = tmp_path / "n.png"
+    args = ("--high", hi, "--low", lo, "-o", out, "--size", "64", "--extrusion", "0.1",
+            "--padding", "0", "--bits", "16")
+    res = run_nmbake("--json", "bake", *args, "--match", "name")
+    assert res.returncode == 0, res.stderr
+    import json
+
+    rep = json.loads(res.stdout)["steps"][0]
+    assert rep["match"] == "name" and rep["pairs"] == 2
+    from nmbake.encoding import decode_normals
+
+    n = decode_normals(read_image(out)[0], bits=16)
+    assert np.abs(n[32, 10] - plus).max() < 1e-3 and np.abs(n[32, 50] - minus).max() < 1e-3
+    odd = _obj_with_parts(tmp_path / "odd.obj", high.replace(part_names=("x1", "x2")))
+    out2 = tmp_path / "m.png"
+    res = run_nmbake("bake", "--high", odd, "--low", lo, "-o", out2, "--match", "name")
+    assert res.returncode == 3 and not out2.exists()
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert all(n in res.stderr for n in ("CrateA_low", "crateB.low", "x1", "x2"))
