@@ -321,10 +321,12 @@ def test_cli_roughness_mips_rise_where_normals_spread(tmp_path, normal_png):
     (["--target", "gltf"], 2, "gltf does not load .dds"),
     (["--zstd", "3"], 2, "--zstd applies to .ktx2"),
     (["--roughness", "r.png"], 2, "go together"),
-    (["--roughness", "r.png", "--roughness-out", "r.png"], 2, "writes .dds or .ktx2"),
+    (["--roughness", "r.png", "--roughness-out", "r_aa.png"], 2, "writes .dds or .ktx2"),
 ])
 def test_cli_usage_errors_write_nothing(tmp_path, normal_png, args, code, message):
     out = tmp_path / "out.dds"
+    write_image(tmp_path / "r.png", np.full((64, 64, 1), 51, np.uint8))
+    args = [str(tmp_path / a) if a.endswith(".png") else a for a in args]
     res = invoke("encode", normal_png, "-o", out, *args)
     assert res.exit_code == code and message in res.output
     assert len(res.output.strip().splitlines()) == 1 and not out.exists()
