@@ -520,3 +520,30 @@ def test_cli_match_by_name(tmp_path, crates):
     assert res.returncode == 3 and not out2.exists()
     assert len(res.stderr.strip().splitlines()) == 1
     assert all(n in res.stderr for n in ("CrateA_low", "crateB.low", "x1", "x2"))
+
+
+def test_cli_a_gltf_node_transform_is_applied(tmp_path, spheres):
+    trimesh = pytest.importorskip("trimesh")
+    low, _, high = spheres
+    shift = np.array([2.0, -1.0, 0.5])
+    scene = trimesh.Scene()
+    tm = trimesh.Trimesh(low.positions, low.triangles, vertex_normals=low.normals,
+                         visual=trimesh.visual.TextureVisuals(uv=low.uvs), process=False)
+    node = np.eye(4)
+    node[:3, 3] = shift
+    scene.add_geometry(tm, node_name="low", transform=node)
+    glb = tmp_path / "low.glb"
+    scene.export(glb)
+    moved = write_mesh(tmp_path / "moved.obj", make_mesh(
+        (low.positions.astype(np.float64) + shift).astype(np.float32), low.triangles,
+        normals=low.normals, uvs=low.uvs))
+    hi = write_mesh(tmp_path / "high.ply", make_mesh(
+        (high.positions.astype(np.float64) + shift).astype(np.float32), high.triangles,
+        normals=high.normals))
+    maps = []
+    for lo, name in ((glb, "a.png"), (moved, "b.png")):
+        res = run_nmbake("bake", "--high", hi, "--low", lo, "-o", tmp_path / name,
+                         "--size", "64")
+        assert res.returncode == 0, res.stderr
+        maps.append(read_image(tmp_path / name)[0].astype(np.int64))
+    assert np.abs(maps[0] - maps[1]).max() <= 2  # 16-bit codes: rounding apart
