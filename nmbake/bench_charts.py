@@ -91,31 +91,27 @@ _DIRECTIONS = ((1, 1, "left", "bottom"), (1, -1, "left", "top"), (-1, 1, "right"
 
 def place_labels(fig: Any, ax: Any, items: list[tuple[str, float, float]],
                  fontsize: float = 7.5) -> None:
-    """Annotate each ``(text, x, y)`` at the nearest spot that overlaps no placed label, no
-    marker and no other text, inside the axes; far spots get a leader line."""
+    """Annotate each ``(text, x, y)`` at the nearest spot inside the axes that overlaps no
+    other text or marker and lies clearly nearer its own point than any other (so it cannot
+    be read as another point's label); beyond the first ring a leader line joins label and point."""
+    from matplotlib.transforms import Bbox
+
     renderer = fig.canvas.get_renderer()
     inside = ax.get_window_extent(renderer).padded(-2)
     taken = [t.get_window_extent(renderer) for t in fig.findobj(_text_class())
              if t.get_visible() and t.get_text()]
-    from matplotlib.transforms import Bbox
-
-    pad = 4.0
-    for _, x, y in items:
-        px, py = ax.transData.transform((x, y))
-        taken.append(Bbox.from_extents(px - pad, py - pad, px + pad, py + pad))
-    for text, x, y in items:
+    points = [tuple(ax.transData.transform((x, y))) for _, x, y in items]
+    taken += [Bbox.from_extents(px - 4, py - 4, px + 4, py + 4) for px, py in points]
+    for k, (text, x, y) in enumerate(items):
         best: tuple[float, Any, Any] | None = None
         for dist in (5, 9, 15, 24, 36, 52):
             for dx, dy, ha, va in _DIRECTIONS:
-                far = dist >= 24
                 ann = ax.annotate(text, (x, y), xytext=(dx * dist, dy * dist),
                                   textcoords="offset points", ha=ha, va=va, fontsize=fontsize,
                                   arrowprops={"arrowstyle": "-", "lw": 0.5, "color": "0.5"}
-                                  if far else None)
+                                  if dist >= 9 else None)
                 box = _text_box(ann, renderer)
-                cost = sum(_overlap(box, t) for t in taken)
-                cost += 1e6 * (not inside.contains(box.x0, box.y0)
-                               or not inside.contains(box.x1, box.y1))
+                cost = _label_cost(box, k, points, taken, inside)
                 if best is None or cost < best[0]:
                     if best is not None:
                         best[1].remove()
@@ -128,6 +124,22 @@ def place_labels(fig: Any, ax: Any, items: list[tuple[str, float, float]],
                 break
         assert best is not None
         taken.append(best[2])
+
+
+def _label_cost(box: Any, own: int, points: list[tuple[float, float]], taken: list[Any],
+                inside: Any) -> float:
+    """0 for a good spot; leaving the axes costs most, then any overlap (per pixel), then
+    lying anywhere near as close to another point as to its own (graded, 0 when the other
+    point is over twice as far)."""
+    def gap(p: tuple[float, float]) -> float:
+        return math.hypot(max(box.x0 - p[0], 0, p[0] - box.x1), max(box.y0 - p[1], 0,
+                                                                  p[1] - box.y1))
+
+    out = not (inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1))
+    others = [gap(p) for i, p in enumerate(points) if i != own]
+    ratio = (gap(points[own]) + 1.5) / (min(others, default=math.inf) + 1e-9)
+    return 1e9 * out + 1e3 * sum(_overlap(box, t) for t in taken) + (ratio if ratio > 0.5
+                                                                      else 0.0)
 
 
 def _text_class() -> type:
