@@ -139,3 +139,38 @@ def walk_ascii(values: Any, start: int, count: int, is_list: Any,
             lengths[r, j] = k
             at += k
     return at
+
+
+@kernel
+def read_int_lists(data: Any, offsets: Any, lengths: Any, size: int, signed: bool,
+                   little: bool, out: Any) -> None:
+    """The integer list items that :func:`walk_binary` found (row ``r``'s start at
+    ``offsets[r]``, ``lengths[r]`` items of ``size`` bytes), decoded into ``out`` row after
+    row: no per-item index array."""
+    k = 0
+    top = np.int64(1) << (8 * size - 1)
+    for r in range(offsets.shape[0]):
+        at = offsets[r]
+        for _ in range(lengths[r]):
+            v = _read_uint(data, at, size, little)
+            if signed and v >= top:
+                v -= top << 1
+            out[k] = v
+            k += 1
+            at += size
+
+
+@kernel
+def fan_triangles(sizes: Any, corners: Any, out: Any) -> None:
+    """:func:`nmbake.mesh.fan_triangulate` as one loop (the same triangles, in the same order)
+    into ``out`` (sum(sizes - 2), 3): corners ``c0..c(k-1)`` give ``(c0, ci, ci+1)``."""
+    start = 0
+    t = 0
+    for p in range(sizes.shape[0]):
+        k = sizes[p]
+        for i in range(1, k - 1):
+            out[t, 0] = corners[start]
+            out[t, 1] = corners[start + i]
+            out[t, 2] = corners[start + i + 1]
+            t += 1
+        start += k

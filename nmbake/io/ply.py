@@ -165,7 +165,7 @@ def _binary_element(data: bytes, at: int, el: _Element, order: str, name: str,
 def _binary_walk(data: bytes, at: int, el: _Element, order: str, name: str,
                  keep: bool) -> tuple[Columns, int]:
     """Rows of varying size, walked by the compiled loop."""
-    from nmbake._mesh_kernels import walk_binary
+    from nmbake._mesh_kernels import read_int_lists, walk_binary
 
     kinds = np.array([[0, 0, pr.item.itemsize] if pr.count is None else
                       [1, pr.count.itemsize * (-1 if pr.count.kind == "i" else 1),
@@ -182,7 +182,13 @@ def _binary_walk(data: bytes, at: int, el: _Element, order: str, name: str,
             dt = pr.item.newbyteorder(order)
             if pr.count is None:
                 cols[pr.name] = _gather(buf, offsets[:, j], dt)
-            else:
+            elif pr.name in _FACE_LISTS and dt.kind in "iu":  # other lists are never used
+                n = lengths[:, j]
+                items = np.empty(int(n.sum()), dtype=np.int64)
+                read_int_lists(buf, offsets[:, j], n, dt.itemsize, dt.kind == "i",
+                               order == "<", items)
+                cols[pr.name] = (n, items)
+            elif pr.name in _FACE_LISTS:
                 n = lengths[:, j]
                 within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
                 starts = np.repeat(offsets[:, j], n) + within * dt.itemsize
@@ -366,8 +372,14 @@ def read_ply(p: Path) -> Mesh:
         items = items.astype(np.int64)
     if items.ndim == 2 and items.shape[1] == 3:  # all triangles: the fan rule is the identity
         tri = items
-    else:
+    elif items.ndim == 2:
         tri = fan_triangulate(sizes, items.reshape(-1))
+    else:  # mixed polygons: the same fans as fan_triangulate, in one compiled pass
+        from nmbake._mesh_kernels import fan_triangles
+
+        sizes = np.asarray(sizes, dtype=np.int64)
+        tri = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
+        fan_triangles(sizes, np.ascontiguousarray(items, dtype=np.int64), tri)
     return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name)
 
 
