@@ -1,6 +1,6 @@
 """Benchmark ``nmbake encode`` (BC5, full mips) against ``nvcompress -bc5 -normal``.
 
-Usage: ``python docs/bench_encode.py [--size 2048] [--repeat 5] [--json out.json]``
+Usage: ``python docs/bench_encode.py [--size 2048] [--repeat 5] [--json out.json] [--png]``
 
 Two 2048² maps, both ``nmbake height2normal`` output (8-bit PNG): ``rock`` is
 samples/rock_height.png upscaled 4x (OpenImageIO's default filter) at strength 60 (tilts up to
@@ -17,6 +17,9 @@ Both outputs are then read back by nmbake's DDS reader (NVTT writes the legacy `
 and scored the same way: level 0 against the source (the decoded PNG, renormalised), and every
 further level against the renormalised average of the source (``nmbake.mips.mip_chain``), z
 rebuilt as a shader does. Times are the median of the runs (min in brackets).
+
+``--png`` also times writing the rock map as 8- and 16-bit PNG with nmbake's OpenImageIO writer
+against the fast writer (``nmbake.io.png``), and checks that libpng reads it back bit for bit.
 """
 
 from __future__ import annotations
@@ -129,11 +132,39 @@ def table(results: list[dict[str, Any]]) -> str:
     return "\n".join(rows)
 
 
+def png_bench(png: Path, folder: Path, repeat: int) -> list[str]:
+    """Time writing one map with ``nmbake.io.images.write_image`` (OpenImageIO/libpng, zlib
+    level 1, "up" filter) against ``nmbake.io.png.write_png`` (ISA-L level 1), 8 and 16 bit."""
+    from nmbake.io.images import read_image, write_image
+    from nmbake.io.png import write_png
+
+    px8 = read_image(png)[0][..., :3]
+    px16 = (px8.astype(np.uint16) * 257)[:, ::-1] ^ np.uint16(0x00FF)  # 16-bit, all bits used
+    rows = ["| pixels | libpng (OpenImageIO) | fast writer | speed-up | size libpng | size fast |",
+            "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for label, px in (("8-bit RGB", px8), ("16-bit RGB", np.ascontiguousarray(px16))):
+        slow, fast = [], []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            write_image(folder / "slow.png", px)
+            t1 = time.perf_counter()
+            write_png(folder / "fast.png", px)
+            fast.append(time.perf_counter() - t1)
+            slow.append(t1 - t0)
+        assert np.array_equal(read_image(folder / "fast.png")[0], px)  # libpng reads it back
+        a, b = statistics.median(slow), statistics.median(fast)
+        rows.append(f"| {label} {px.shape[1]}² | {a:.3f} s | {b:.3f} s | {a / b:.1f}x | "
+                    f"{(folder / 'slow.png').stat().st_size / 1e6:.2f} MB | "
+                    f"{(folder / 'fast.png').stat().st_size / 1e6:.2f} MB |")
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=2048)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--png", action="store_true", help="also time the fast PNG writer")
     args = parser.parse_args()
     if shutil.which("nvcompress") is None:
         sys.exit("nvcompress is not installed (apt-get install libnvtt-bin)")
@@ -141,7 +172,10 @@ def main() -> None:
         folder = Path(tmp)
         maps = make_maps(folder, args.size)
         results = [bench_map(name, png, folder, args.repeat) for name, png in maps.items()]
+        png_rows = png_bench(maps["rock"], folder, args.repeat) if args.png else []
     print(table(results))
+    if png_rows:
+        print("\n".join(["", *png_rows]))
     for r in results:
         print(f"{r['map']}: core/nvtt {r['nmbake_core_s'] / r['nvtt_s']:.2f}, "
               f"process/nvtt {r['nmbake_cli_s'] / r['nvtt_s']:.2f}; mips nvtt "
