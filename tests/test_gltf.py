@@ -127,6 +127,11 @@ def test_part_and_instance_names(tmp_path: Path) -> None:
     back = read_mesh(write_mesh(tmp_path / "flat.glb", w))
     assert back.part_names == w.part_names and back.part_materials == w.part_materials
     assert back.material_colors == mesh.material_colors
+    # a file that names no mesh gives no part names (instances still get distinct ones)
+    unnamed = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}, {"mesh": 0}],
+                                  meshes=[{"primitives": [PRIM]}], name="u.gltf"))
+    assert unnamed.part_names == ()
+    assert [n for _, _, n in unnamed.instances] == ["node0/mesh0", "node1/mesh0"]
     # two nodes of the same name showing one mesh still get distinct names
     same = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0, "name": "x"},
                                                 {"mesh": 0, "name": "x"}], name="d.gltf"))

@@ -235,7 +235,8 @@ def _read_gltf(p: Path) -> Mesh:
         uvs=None if any(u is None for u in uvs) else _cat(uvs),
         tangents=None if any(t is None for t in tangents) else _cat(tangents),
         name=name, parts=tuple((len(a[0]), len(a[1])) for _, _, a in found), source=g,
-        part_names=tuple(labels),
+        part_names=tuple(labels) if any(g.doc["meshes"][mi].get("name") for mi, _ in prims)
+        else (),  # the file names none
         part_materials=materials if any(m is not None for m in materials) else (),
         material_colors=tuple((m, colors[m]) for m in dict.fromkeys(materials) if m in colors),
         instances=tuple((part, m, n) for (part, m, _), n in zip(rows, names, strict=True)))
