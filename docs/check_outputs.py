@@ -3,8 +3,9 @@
 Runs a fixed set of commands (several filters, depths, formats, compatibility profiles and edge
 rules on ``samples/rock_height.png`` and on generated heights; ``validate --json``; ``preview``;
 chains) into a folder, then prints one ``sha256  name`` line per output file and per JSON report.
-Reports are hashed with every timing key (``seconds*``) and every path (the folder differs from
-run to run) removed.
+Reports are hashed with every timing key (``seconds*``, ``mb_per_second``) and every path (the
+folder differs from run to run) removed; EXR and TIFF files by their pixels and metadata less the
+date and time of writing (``DateTime``, ``capDate``), which differ from run to run.
 
     python docs/check_outputs.py /tmp/before > /tmp/before.sha256
     # ... change the code ...
@@ -32,6 +33,8 @@ from nmbake.io.images import write_image
 REPO = Path(__file__).resolve().parents[1]
 ROCK = REPO / "samples" / "rock_height.png"
 CRATE = REPO / "samples" / "crate_low.obj"
+TIMINGS = {"mb_per_second"}  # report keys that measure time, besides seconds*
+DATES = {"DateTime", "capDate"}  # metadata that holds the time of writing
 
 
 def make_inputs(folder: Path) -> dict[str, Path]:
@@ -115,7 +118,8 @@ def commands(i: dict[str, Path], o: Path) -> list[tuple[str, list[Any]]]:
 def strip(value: Any, folders: tuple[str, ...]) -> Any:
     """A report without timings, and with the run's folders replaced by fixed names."""
     if isinstance(value, dict):
-        return {k: strip(v, folders) for k, v in value.items() if not k.startswith("seconds")}
+        return {k: strip(v, folders) for k, v in value.items()
+                if k not in TIMINGS and not k.startswith("seconds")}
     if isinstance(value, list):
         return [strip(v, folders) for v in value]
     if isinstance(value, str):
@@ -126,6 +130,21 @@ def strip(value: Any, folders: tuple[str, ...]) -> Any:
 
 def sha(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def file_hash(path: Path) -> str:
+    """The bytes' hash; for EXR and TIFF, of the pixels and the metadata less :data:`DATES`."""
+    if path.suffix.lower() not in (".exr", ".tif", ".tiff"):
+        return sha(path.read_bytes())
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    spec = inp.spec()
+    pixels = inp.read_image(spec.format)
+    inp.close()
+    attrs = sorted((a.name, str(a.value)) for a in spec.extra_attribs if a.name not in DATES)
+    head = json.dumps([spec.width, spec.height, spec.nchannels, str(spec.format), attrs])
+    return sha(head.encode() + np.ascontiguousarray(pixels).tobytes())
 
 
 def main(folder: Path) -> int:
@@ -154,7 +173,7 @@ def main(folder: Path) -> int:
         print(f"{sha(text.encode())}  report:{name} (exit {res.exit_code})")
     for path in sorted(out.iterdir()):
         if not path.name.endswith(".report.json"):
-            print(f"{sha(path.read_bytes())}  file:{path.name}")
+            print(f"{file_hash(path)}  file:{path.name}")
     return 1 if failed else 0
 
 
