@@ -207,7 +207,7 @@ def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int = 16,
     ...                        [[0, 1, 2], [0, 2, 3]], uvs=[[0, 0], [1, 0], [1, 1], [0, 1]])
     >>> high = nmbake.make_mesh([[-1, -1, -0.1], [2, -1, 0.2], [2, 2, 0.2], [-1, 2, -0.1]],
     ...                         [[0, 1, 2], [0, 2, 3]])
-    >>> px, report = nmbake.bake(low, high, size=8, bits=8, extrusion=0.2, processes=1)
+    >>> px, report = nmbake.bake(low, high, size=8, bits=8, extrusion=0.2)
     >>> px.shape, px[4, 4].tolist(), report["texels_missed"]
     ((8, 8, 3), [115, 128, 254], 0)
     """
