@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from nmbake.kernels import Kernel
+from nmbake.derivatives import Kernel
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from nmbake.compat import PROFILES
 from nmbake.encoding import CONVENTIONS, dtype_for_bits
 from nmbake.errors import InputError, OptionError
-from nmbake.kernels import FILTERS, KERNELS, Kernel, gaussian_derivative
+from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
 
 EDGES = ("clamp", "wrap", "mirror")
 CHANNELS = ("auto", "r", "g", "b", "a", "luma")
@@ -40,7 +40,7 @@ class NormalOptions:
     Attributes
     ----------
     filter : str
-        One of :data:`nmbake.kernels.FILTERS`. ``auto`` (default) picks by input depth and
+        One of :data:`nmbake.derivatives.FILTERS`. ``auto`` (default) picks by input depth and
         edges, see :func:`choose_filter`.
     strength : float
         ``S`` of DESIGN.md: slope per unit of normalised height per texel. 1 by default, the

@@ -9,7 +9,7 @@ from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_fi
 from nmbake.encoding import decode_normals, quantisation_bound
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap import NormalOptions, height_to_normal, select_height
-from nmbake.kernels import KERNELS, gaussian_derivative
+from nmbake.derivatives import KERNELS, gaussian_derivative
 
 KERNEL_FILTERS = ["central", "central4", "sobel", "scharr", "prewitt"]
 ALL_FILTERS = [*KERNEL_FILTERS, "fft", "auto"]

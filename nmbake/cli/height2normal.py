@@ -13,7 +13,7 @@ from nmbake.pipeline import Asset, Step
 
 # Imported for their defaults and choices only (light modules: no numpy work at import).
 from nmbake.heightmap import CHANNELS, EDGES, NormalOptions  # noqa: E402  isort: skip
-from nmbake.kernels import FILTERS  # noqa: E402  isort: skip
+from nmbake.derivatives import FILTERS  # noqa: E402  isort: skip
 
 DEFAULTS = NormalOptions()
 ALPHA = ("keep", "height", "none")
