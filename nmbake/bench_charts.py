@@ -206,9 +206,15 @@ def figure(title: str, xlabel: str, ylabel: str, series: list[Series],
 
 
 def save(fig: Any, path: Path) -> Path:
+    """Write the chart atomically (a full disk is one OutputError, no partial file)."""
+    from nmbake.io.files import atomic_output
+
     plt = pyplot()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

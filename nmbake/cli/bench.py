@@ -76,9 +76,9 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
                         f"{name} (method by failure case)", getattr(bench_stability, stable)()))
                     if bar:
                         bar(1)
-        (outdir / "results.json").write_text(json.dumps(jsonable(results), indent=2) + "\n")
-        (outdir / "results.md").write_text("\n".join(md))
-        (outdir / "stability.md").write_text(
+        write_text(outdir / "results.json", json.dumps(jsonable(results), indent=2) + "\n")
+        write_text(outdir / "results.md", "\n".join(md))
+        write_text(outdir / "stability.md",
             "# nmbake stability\n\nEach cell ran: ok (with what was measured), fallback (and "
             "which), poor (valid output, large error), refused (a clean error, and its exit "
             "code) or fails (and how).\n\n" + "\n".join(stability))
@@ -87,3 +87,11 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
                                   "charts": charts, "results": results})
 
     return step
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a table atomically (a full disk is one OutputError, no partial file)."""
+    from nmbake.io.files import atomic_output
+
+    with atomic_output(path) as tmp:
+        tmp.write_text(text)
