@@ -95,13 +95,13 @@ def test_the_default_scene_is_read(tmp_path: Path) -> None:
              {"mesh": 0, "name": "c", "translation": [9, 0, 0]}]
     scenes = [{"nodes": [0]}, {"nodes": [1, 2]}]
     chosen = read_mesh(gltf_file(tmp_path, nodes=nodes, scenes=scenes, scene=1))
-    assert [n for _, _, n in chosen.instances] == ["b/quad", "c/quad"]
+    assert [n for _, _, n in chosen.instances] == ["b", "c"]  # node names
     first = read_mesh(gltf_file(tmp_path, nodes=nodes, scenes=scenes, name="f.gltf"))
-    assert [n for _, _, n in first.instances] == ["quad"]  # scene 0 without "scene"
+    assert [n for _, _, n in first.instances] == ["a"]  # scene 0 without "scene"
     nodes[0]["children"] = [1]
     loose = read_mesh(gltf_file(tmp_path, nodes=nodes, name="n.gltf"))
     # no scenes: every root node (0 and 2), with their children (1 under 0)
-    assert sorted(n for _, _, n in loose.instances) == ["a/quad", "b/quad", "c/quad"]
+    assert sorted(n for _, _, n in loose.instances) == ["a", "b", "c"]
     shifts = sorted(float(m[0, 3]) for _, m, _ in loose.instances)
     assert shifts == [0.0, 5.0, 9.0]
 
@@ -118,7 +118,7 @@ def test_part_and_instance_names(tmp_path: Path) -> None:
     assert mesh.part_names == ("crate", "barrel/0", "barrel/1", "mesh2")
     assert mesh.part_materials == (None, "wood", None, None)
     assert [n for _, _, n in mesh.instances] == [
-        "crate", "b1/barrel/0", "b1/barrel/1", "b2/barrel/0", "b2/barrel/1", "mesh2"]
+        "c1", "b1/0", "b1/1", "b2/0", "b2/1", "mesh2"]  # node names, else the part's
     assert [i for i, _, _ in mesh.instances] == [0, 1, 2, 1, 2, 3]
     w = to_world(mesh)
     assert w.part_names == tuple(n for _, _, n in mesh.instances)

@@ -178,17 +178,27 @@ def part_labels(doc: dict[str, Any], prims: list[tuple[int, int]]) -> list[str]:
 
 def instance_labels(doc: dict[str, Any], rows: list[tuple[int, Matrix, int]],
                     parts: list[str]) -> list[str]:
-    """A name per instance, ``<node>/<mesh>/<primitive>`` shortened where that stays
-    unambiguous: the part's name when one node shows it, else ``<node>/<part>``; node indices
-    settle what node names do not."""
+    """A name per instance: the node's name (the object name a user sees in the DCC's
+    outliner, which `bake --match name` pairs on: Blender names the node ``crate_low`` and the
+    mesh ``Cube.001``), with ``/<primitive>`` added when its mesh has several primitives; an
+    unnamed node takes the part's name. Names that still repeat become ``<node>/<part>``, then
+    ``node<i>/<part>``."""
     nodes = doc.get("nodes", [])
-    shown = Counter(part for part, _, _ in rows)
+    meshes = doc.get("meshes", [])
 
     def node_label(ni: int) -> str:
         return str(nodes[ni].get("name") or f"node{ni}")
 
-    names = [parts[part] if shown[part] == 1 else f"{node_label(ni)}/{parts[part]}"
-             for part, _, ni in rows]
+    def first_name(part: int, ni: int) -> str:
+        node_name = nodes[ni].get("name")
+        if not node_name:
+            return parts[part]
+        prims = meshes[nodes[ni]["mesh"]].get("primitives", [])
+        if len(prims) <= 1:
+            return str(node_name)
+        return f"{node_name}/{parts[part].rsplit('/', 1)[-1]}"
+
+    names = [first_name(part, ni) for part, _, ni in rows]
     for level in (1, 2):
         dup = Counter(names)
         for k, (part, _, ni) in enumerate(rows):
