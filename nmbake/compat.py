@@ -57,6 +57,9 @@ class CompatProfile:
     # How the tool turns an image's pixels into 0..1 float32 heights, where its own order of
     # operations matters for exact output; None: weighted channels by ``height_weights``.
     height_reader: Callable[[np.ndarray], np.ndarray] | None = None
+    # The depth the tool writes, and so the only one its output is reproduced in (both write
+    # 8-bit maps); ``height2normal --compat`` defaults to it.
+    bits: int = 8
 
     def kernel(self, filter_name: str) -> Kernel:
         """The tool's kernel for ``filter_name`` (``auto`` means the tool's default)."""

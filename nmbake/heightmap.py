@@ -1,36 +1,37 @@
-"""Height map -> gradients -> tangent-space normals, in one fused pass over row strips.
+"""Height map -> gradients -> tangent-space normals: options resolved into a plan, then run.
 
 The normal of the height field ``z = S h`` in the opengl convention is
-``n ~ (-S dh/dcol, +S dh/drow, 1)`` (DESIGN.md; rows run down, green points up). The work is
-done strip by strip (a few dozen rows at a time) in float32 with in-place operations, so the
-temporaries stay in cache and memory stays near the size of the input plus the output; strips
-run on a thread pool, since numpy releases the GIL inside its loops.
+``n ~ (-S dh/dcol, +S dh/drow, 1)`` (docs/design.md; rows run down, green points up).
+:func:`plan_normals` resolves the options (filter, strength, edges, convention, depth, signs
+and code scale; every ``--compat`` rule through :func:`compat_profile`), and
+:func:`run_plan` runs it through the fused strip encoder of :mod:`nmbake.heightmap_strips`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import os
-import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.compat import PROFILES
+from nmbake.compat import PROFILES, CompatProfile
+from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
 from nmbake.encoding import CONVENTIONS, dtype_for_bits
 from nmbake.errors import InputError, OptionError
-from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
+from nmbake.heightmap_strips import StripPlan, run_strips
+from nmbake.heightmap_strips import written_tilt as written_tilt  # re-exported for callers
 
 EDGES = ("clamp", "wrap", "mirror")
 CHANNELS = ("auto", "r", "g", "b", "a", "luma")
 # Rec. 709 luma: heights are data, not colour, but an RGB height map is most often a grey image
 # saved as RGB, for which any weights summing to 1 agree; 709 is the common modern choice.
 LUMA_709 = (0.2126, 0.7152, 0.0722, 0.0)
+DEFAULT_CONVENTION = "opengl"
+"""Green up, DESIGN.md's default: glTF, Blender, Unity and Godot read it (Unreal: directx)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +102,40 @@ class NormalOptions:
     threads: int | None = None
     strip_rows: int = 32
     tile_cols: int = 0
+
+    def check(self) -> None:
+        """Raise :class:`OptionError` for an unknown choice or options that do not go together."""
+        o = self
+        if o.filter not in FILTERS:
+            raise OptionError(f"--filter {o.filter!r} is unknown; use one of {', '.join(FILTERS)}")
+        if o.edges is not None and o.edges not in EDGES:
+            raise OptionError(f"--edges {o.edges!r} is unknown; use one of {', '.join(EDGES)}")
+        if o.convention is not None and o.convention not in CONVENTIONS:
+            raise OptionError(f"--convention {o.convention!r} is unknown; use opengl or directx")
+        if o.bits not in (None, 8, 16, 32):
+            raise OptionError(f"--bits {o.bits} is not supported; use 8, 16 or 32")
+        if o.compat is not None and o.compat not in PROFILES:
+            raise OptionError(f"--compat {o.compat!r} is unknown; use one of "
+                              f"{', '.join(PROFILES)}")
+        if (o.height_range is None) != (o.texture_size is None):
+            raise OptionError("--height-range and --texture-size go together; give both or "
+                              "neither")
+        if o.texture_size is not None and not (o.texture_size > 0):
+            raise OptionError("--texture-size must be positive (world units across the texture)")
+        if not math.isfinite(o.strength):
+            raise OptionError("--strength must be a finite number")
+        if not 0 <= o.min_z < 1:
+            raise OptionError("--min-z must be in [0, 1)")
+        if o.signed and o.bits != 32:
+            raise OptionError("--signed needs a float output (--bits 32, or an .exr output)")
+        for sigma, weight in o.scales:
+            if not (sigma > 0 and math.isfinite(sigma) and math.isfinite(weight)):
+                raise OptionError(
+                    f"--scales: sigma {sigma} / weight {weight} invalid; use SIGMA:WEIGHT"
+                )
+        if o.scales and sum(w for _, w in o.scales) == 0:
+            raise OptionError("--scales: the weights sum to zero; give at least one non-zero "
+                              "weight")
 
 
 def input_bits_of(dtype: np.dtype[Any]) -> int:
@@ -181,468 +216,189 @@ def select_height(
     return out
 
 
-def _edge_index(idx: npt.NDArray[np.intp], n: int, edges: str) -> npt.NDArray[np.intp]:
-    if edges == "wrap":
-        return idx % n
-    if edges == "mirror" and n > 1:
-        period = 2 * n - 2
-        m = idx % period
-        return np.where(m >= n, period - m, m)
-    return np.clip(idx, 0, n - 1)
-
-
 @dataclasses.dataclass(frozen=True)
-class _Plan:
-    """Everything a strip worker needs, resolved once."""
+class NormalPlan:
+    """What :func:`height_to_normal` resolved from its options for one height map: the strip
+    encoder's :class:`~nmbake.heightmap_strips.StripPlan` and the figures the report names."""
 
-    kernels: tuple[tuple[Kernel, float], ...]  # (kernel, weight * its own gain folding)
-    radius: int
-    a: float  # S * unit-conversion: multiplies raw gradients
-    x_sign: float
-    y_sign: float
-    z: float
-    scale: float  # code = n * scale + offset
-    offset: float
-    min_z: float
+    strips: StripPlan
+    filter: str
+    strength: float
     edges: str
-    dither: bool
-    seed: int
+    convention: str
+    bits: int
+    input_bits: int
+    size: tuple[int, int]  # (W, H)
 
 
-@functools.lru_cache(maxsize=64)
-def _fold(kernel: Kernel) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
-    """Split a separable kernel into relative taps and one overall factor.
-
-    Returns the derivative taps d_k / d_1 for k = 1..Rd, the smoothing taps s_i / s_0 for
-    i = 1..Rs and the factor d_1 * s_0, so that a strip needs no multiply for the first taps.
-    """
-    d = np.asarray(kernel.derivative, dtype=np.float64)
-    s = np.asarray(kernel.smoothing, dtype=np.float64)
-    rd, rs = len(d) // 2, len(s) // 2
-    d_pos = d[rd + 1 :]
-    s_pos = s[rs + 1 :]
-    d1, s0 = d_pos[0], s[rs]
-    return (d_pos / d1).astype(np.float32), (s_pos / s0).astype(np.float32), float(d1 * s0)
+def compat_profile(options: NormalOptions) -> CompatProfile | None:
+    """The tool ``options.compat`` reproduces, or None: every ``--compat`` rule starts here."""
+    return PROFILES[options.compat] if options.compat else None
 
 
-class _Scratch:
-    """Per-thread float32 buffers, reused from strip to strip (no allocation per strip)."""
-
-    def __init__(self) -> None:
-        self.bufs: dict[str, npt.NDArray[np.float32]] = {}
-
-    def get(self, name: str, rows: int, cols: int) -> npt.NDArray[np.float32]:
-        buf = self.bufs.get(name)
-        if buf is None or buf.shape[0] < rows or buf.shape[1] != cols:
-            buf = np.empty((rows, cols), np.float32)
-            self.bufs[name] = buf
-        return buf[:rows]
+def fixed_bits(options: NormalOptions) -> int | None:
+    """The output depth ``options`` force (a ``--compat`` tool's), else None: the caller's."""
+    profile = compat_profile(options)
+    return profile.bits if profile is not None else None
 
 
-def _separable_gradients(
-    block: npt.NDArray[np.float32],
-    kernel: Kernel,
-    radius: int,
-    n: int,
-    width: int,
-    scratch: _Scratch,
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
-    dr, sr, factor = _fold(kernel)
-    rd, rs = len(dr), len(sr)
-    R = radius
-    tmp = scratch.get("tmp", n + 2 * rs, width + 2 * rs)
-    # gx before smoothing, over the rows the smoothing reads.
-    rows = slice(R - rs, R + n + rs)
-    gx = scratch.get("gx0" if rs else "gx", n + 2 * rs, width)
-    np.subtract(block[rows, R + 1 : R + 1 + width], block[rows, R - 1 : R - 1 + width], out=gx)
-    tx = tmp[:, :width]
-    for k in range(2, rd + 1):
-        np.subtract(block[rows, R + k : R + k + width], block[rows, R - k : R - k + width], out=tx)
-        tx *= dr[k - 1]
-        gx += tx
-    cols = slice(R - rs, R + width + rs)
-    gy = scratch.get("gy0" if rs else "gy", n, width + 2 * rs)
-    np.subtract(block[R + 1 : R + 1 + n, cols], block[R - 1 : R - 1 + n, cols], out=gy)
-    ty = tmp[:n]
-    for k in range(2, rd + 1):
-        np.subtract(block[R + k : R + k + n, cols], block[R - k : R - k + n, cols], out=ty)
-        ty *= dr[k - 1]
-        gy += ty
-    if not rs:
-        return gx, gy, factor
-    gxs = scratch.get("gx", n, width)
-    gys = scratch.get("gy", n, width)
-    tx, ty = tmp[:n, :width], tmp[:n, :width]
-    np.copyto(gxs, gx[rs : rs + n])
-    np.copyto(gys, gy[:, rs : rs + width])
-    for i in range(1, rs + 1):
-        np.add(gx[rs + i : rs + i + n], gx[rs - i : rs - i + n], out=tx)
-        tx *= sr[i - 1]
-        gxs += tx
-        np.add(gy[:, rs + i : rs + i + width], gy[:, rs - i : rs - i + width], out=ty)
-        ty *= sr[i - 1]
-        gys += ty
-    return gxs, gys, factor
+def resolved_convention(options: NormalOptions) -> str:
+    """The green convention of the map ``options`` make: ``options.convention``, else the
+    ``--compat`` tool's, else :data:`DEFAULT_CONVENTION`."""
+    profile = compat_profile(options)
+    return options.convention or (profile.convention if profile else DEFAULT_CONVENTION)
 
 
-def _matrix_gradients(
-    block: npt.NDArray[np.float32],
-    kernel: Kernel,
-    radius: int,
-    n: int,
-    width: int,
-    scratch: _Scratch,
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
-    m = kernel.matrix().astype(np.float32)
-    k = m.shape[0] // 2
-    gx = scratch.get("gx", n, width)
-    gy = scratch.get("gy", n, width)
-    gx.fill(0)
-    gy.fill(0)
-    R = radius
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            window = block[R - k + i : R - k + i + n, R - k + j : R - k + j + width]
-            if m[i, j]:
-                gx += m[i, j] * window
-            if m[j, i]:
-                gy += m[j, i] * window
-    return gx, gy, 1.0
+def image_heights(
+    pixels: npt.NDArray[Any], *, options: NormalOptions, channel: str = "auto", source_bits: int
+) -> tuple[npt.NDArray[Any], int]:
+    """The heights of an image's ``pixels`` and the depth they hold, as ``options`` read them:
+    a ``--compat`` tool's own reader (``channel`` auto), else :func:`select_height` with the
+    tool's or Rec. 709 weights. ``source_bits`` is the image's depth (32: float)."""
+    profile = compat_profile(options)
+    if profile is not None and profile.height_reader is not None and channel == "auto":
+        if np.issubdtype(pixels.dtype, np.floating):
+            raise InputError(f"--compat {profile.name} reads 8/16-bit images only")
+        return profile.height_reader(pixels), 8
+    weights = profile.height_weights if profile else LUMA_709
+    return select_height(pixels, channel=channel, weights=weights), source_bits
 
 
-def _decoded(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
-    """Stored texels as a reader decodes them, up to a positive scale: integer codes by
-    DESIGN.md's ``c / M * 2 - 1``, floats less ``offset`` (0.5 for the 0..1 encoding)."""
-    c = codes[..., :3].astype(np.float32)
-    if np.issubdtype(codes.dtype, np.integer):
-        c *= np.float32(2.0 / np.iinfo(codes.dtype).max)
-        c -= np.float32(1.0)
-    elif offset:
-        c -= np.float32(offset)  # the scale (0.5) cancels in every angle
-    return c
-
-
-def _tilt(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
-    """Angle (radians) of stored texels from +z, decoded by :func:`_decoded`."""
-    c = _decoded(codes, offset)
-    return np.arctan2(np.hypot(c[..., 0], c[..., 1]), c[..., 2])
-
-
-def _max_tilt(codes: npt.NDArray[Any]) -> float:
-    """The largest tilt (radians) of stored texels (N, C), 0 for none.
-
-    The tilt grows with ``(x^2 + y^2) / z^2`` while ``z > 0``, so one texel's arctangent is
-    taken, not N; texels with ``z <= 0`` (90 degrees and more) are measured directly.
-    """
-    if len(codes) == 0:
-        return 0.0
-    c = _decoded(codes)
-    r2 = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1]
-    z = c[:, 2]
-    down = z <= 0
-    if down.any():
-        return float(np.arctan2(np.sqrt(r2[down]), z[down]).max())
-    i = int(np.argmax(r2 / (z * z)))
-    return math.atan2(math.sqrt(float(r2[i])), float(z[i]))
-
-
-def written_tilt(pixels: npt.NDArray[Any], *, signed: bool = False) -> dict[str, float]:
-    """``max_tilt_deg`` and ``mean_tilt_deg`` of a stored map (for a map stored in another
-    type than computed, e.g. half floats); the mean from every 4th row and column, as the
-    report's.
-
-    >>> t = written_tilt(np.array([[[128, 128, 255], [255, 128, 128]]], np.uint8))
-    >>> round(t["max_tilt_deg"], 2)  # x = 1, y = z = 1/255: just short of 90 degrees
-    89.78
-    """
-    p = np.asarray(pixels)
-    offset = 0.0 if signed or np.issubdtype(p.dtype, np.integer) else 0.5
-    t = _tilt(p, offset)
-    return {"max_tilt_deg": math.degrees(float(t.max(initial=0.0))),
-            "mean_tilt_deg": math.degrees(float(t[::4, ::4].mean()))}
-
-
-class _Worker:
-    """Computes and encodes one strip of rows; thread-safe, allocation per strip is small."""
-
-    def __init__(
-        self,
-        src: npt.NDArray[Any],
-        out: npt.NDArray[Any],
-        plan: _Plan,
-        grads: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None,
-    ) -> None:
-        self.src, self.out, self.plan, self.grads = src, out, plan, grads
-        self.height, self.width = src.shape
-        self.local = threading.local()
-        self.lock = threading.Lock()
-        self.stats = {"max_tilt": 0.0, "tilt_sum": 0.0, "tilt_count": 0, "clipped": 0}
-
-    def _scratch(self) -> _Scratch:
-        scratch = getattr(self.local, "scratch", None)
-        if scratch is None:
-            scratch = self.local.scratch = _Scratch()
-        return scratch
-
-    def _block(self, r0: int, r1: int, c0: int, c1: int) -> npt.NDArray[np.float32]:
-        """The tile's heights as float32, with ``radius`` texels of border from the edge rule."""
-        R, H, W = self.plan.radius, self.height, self.width
-        block = self._scratch().get("block", r1 - r0 + 2 * R, c1 - c0 + 2 * R)
-        a, b = r0 - R, r1 + R
-        rows: slice | npt.NDArray[np.intp] = (
-            slice(a, b) if a >= 0 and b <= H else _edge_index(np.arange(a, b), H, self.plan.edges)
-        )
-        ca, cb = c0 - R, c1 + R
-        if ca >= 0 and cb <= W:
-            block[...] = self.src[rows, ca:cb]
-        else:
-            inner = slice(max(ca, 0), min(cb, W))
-            lo, hi = inner.start - ca, inner.stop - ca
-            block[:, lo:hi] = self.src[rows, inner]
-            # Border columns outside the image, from the edge rule (indices into the image).
-            outside = np.r_[np.arange(ca, inner.start), np.arange(inner.stop, cb)]
-            where = np.r_[np.arange(0, lo), np.arange(hi, cb - ca)]
-            if outside.size:
-                block[:, where] = self.src[rows][:, _edge_index(outside, W, self.plan.edges)]
-        return block
-
-    def gradients(
-        self, r0: int, r1: int, c0: int, c1: int
-    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]:
-        """Gradients of a tile up to a factor, returned third (folded into the strength, which
-        saves a multiply per texel for single kernels)."""
-        n, W = r1 - r0, c1 - c0
-        if self.grads is not None:
-            gx = self._scratch().get("gx", n, W)
-            gy = self._scratch().get("gy", n, W)
-            np.copyto(gx, self.grads[0][r0:r1, c0:c1])
-            np.copyto(gy, self.grads[1][r0:r1, c0:c1])
-            return gx, gy, 1.0
-        block = self._block(r0, r1, c0, c1)
-        scratch = self._scratch()
-        if len(self.plan.kernels) == 1:
-            kernel, weight = self.plan.kernels[0]
-            fn = _separable_gradients if kernel.separable else _matrix_gradients
-            gx, gy, factor = fn(block, kernel, self.plan.radius, n, W, scratch)
-            return gx, gy, weight * factor
-        gx_total = np.zeros((n, W), np.float32)
-        gy_total = np.zeros((n, W), np.float32)
-        for kernel, weight in self.plan.kernels:
-            fn = _separable_gradients if kernel.separable else _matrix_gradients
-            gx, gy, factor = fn(block, kernel, self.plan.radius, n, W, scratch)
-            f = np.float32(weight * factor)
-            gx_total += f * gx
-            gy_total += f * gy
-        return gx_total, gy_total, 1.0
-
-    def __call__(self, tile: tuple[int, int, int, int]) -> int:
-        r0, r1, c0, c1 = tile
-        p = self.plan
-        gx, gy, factor = self.gradients(r0, r1, c0, c1)
-        a = p.a * factor
-        if a == 0:  # zero strength: every texel is flat
-            gx.fill(0)
-            gy.fill(0)
-            a = 1.0
-        # v = (sx a gx, sy a gy, z) is parallel to (sx sign(a) gx, sy sign(a) gy, z0) with
-        # z0 = z / |a|, so the strength costs no pass; and q = scale / |that| folds the code
-        # scale in, so each channel is one multiply and one add before the store.
-        z0 = np.float32(p.z / abs(a))
-        n, W = gx.shape
-        q = self._scratch().get("q", n, W)
-        t = self._scratch().get("t", n, W)
-        np.multiply(gx, gx, out=q)
-        np.multiply(gy, gy, out=t)
-        q += t
-        q += z0 * z0
-        np.sqrt(q, out=q)
-        np.divide(np.float32(p.scale), q, out=q)
-        if p.min_z > 0:
-            clipped = self._clamp_min_z(gx, gy, q, z0)
-        out = self.out[r0:r1, c0:c1]
-        noise = self._noise(r0, c0, gx.shape)
-        sa = 1.0 if a > 0 else -1.0
-        # Which texels may hold the written map's steepest tilt, before q is overwritten.
-        steep, steep_tilt = self._steep(q, z0)
-        gx *= q
-        self._encode(gx, out[..., 0], p.x_sign * sa, noise)
-        gy *= q
-        self._encode(gy, out[..., 1], p.y_sign * sa, noise)
-        np.multiply(q, z0, out=t)
-        self._encode(t, out[..., 2], 1.0, noise)
-        stats = self._stats(out, steep, steep_tilt)
-        with self.lock:
-            self.stats["max_tilt"] = max(self.stats["max_tilt"], stats["max_tilt"])
-            self.stats["tilt_sum"] += stats["tilt_sum"]
-            self.stats["tilt_count"] += stats["tilt_count"]
-            self.stats["clipped"] += clipped if p.min_z > 0 else 0
-        return (r1 - r0) * (c1 - c0)
-
-    def _steep(self, q: npt.NDArray[np.float32], z0: np.float32
-               ) -> tuple[npt.NDArray[np.bool_] | None, float]:
-        """Texels whose written tilt may be the tile's largest, from the exact (pre-rounding)
-        tilt: rounding (and dither) turns a vector by at most ``eps``, so only texels within
-        ``2 eps`` of the steepest can end up steepest. Float outputs: None and the tilt."""
-        k = float(z0) / self.plan.scale  # n.z = k * q
-        top = math.acos(max(-1.0, min(1.0, float(q.min()) * k)))
-        if self.out.dtype.kind == "f":
-            return None, top
-        eps = (2 if self.plan.dither else 1) * math.sqrt(3.0) / np.iinfo(self.out.dtype).max
-        return q <= np.float32(math.cos(max(0.0, top - 2 * eps)) / k), top
-
-    def _stats(self, out: npt.NDArray[Any], steep: npt.NDArray[np.bool_] | None,
-               top: float) -> dict[str, Any]:
-        """Tilt figures of the tile as written (decoded by DESIGN.md's rule)."""
-        # Mean tilt from every 4th row and column: a 1-in-16 sample gives the mean to well
-        # under 0.1 degree on real maps.
-        sample = _tilt(out[::4, ::4], self.plan.offset)
-        if steep is None:
-            max_tilt = top
-        else:
-            # A flat index into the rows is much cheaper than a boolean gather of (N, C).
-            idx = np.flatnonzero(steep)
-            rows = out.reshape(-1, out.shape[2]) if out.flags.c_contiguous else None
-            max_tilt = _max_tilt(rows[idx] if rows is not None else out[steep])
-        return {"max_tilt": max_tilt, "tilt_sum": float(sample.sum()),
-                "tilt_count": sample.size}
-
-    def _clamp_min_z(
-        self,
-        gx: npt.NDArray[np.float32],
-        gy: npt.NDArray[np.float32],
-        q: npt.NDArray[np.float32],
-        z0: np.float32,
-    ) -> int:
-        """Shorten the slope of texels steeper than ``min_z`` so that ``n.z == min_z``."""
-        mz = self.plan.min_z
-        scale = self.plan.scale
-        mask = q * (float(z0) / scale) < mz
-        count = int(mask.sum())
-        if count:
-            # Keep the direction of (gx, gy); |g| = z0 sqrt(1 - mz^2) / mz gives n.z = mz.
-            g = np.sqrt(gx[mask] ** 2 + gy[mask] ** 2)
-            target = float(z0) * math.sqrt(1.0 - mz**2) / mz
-            ratio = (target / np.maximum(g, np.float32(1e-30))).astype(np.float32)
-            gx[mask] *= ratio
-            gy[mask] *= ratio
-            q[mask] = np.float32(scale * mz / float(z0))
-        return count
-
-    def _noise(
-        self, r0: int, c0: int, shape: tuple[int, ...]
-    ) -> npt.NDArray[np.float32] | None:
-        if not self.plan.dither:
-            return None
-        return dither_noise(r0, c0, shape, width=self.width, seed=self.plan.seed)
-
-    def _encode(
-        self,
-        n: npt.NDArray[np.float32],
-        out: npt.NDArray[Any],
-        sign: float,
-        noise: npt.NDArray[np.float32] | None,
-    ) -> None:
-        """Store ``sign * n * scale + offset`` (``n`` already carries the scale)."""
-        p = self.plan
-        if noise is None and out.dtype == np.uint16 and p.offset == int(p.offset):
-            # floor(v + 32768) = floor(v) + 32768, and float32 is symmetric about 0 but not
-            # about 32768 (its spacing halves below it): rounding first makes -v the exact
-            # mirror code of v (directx green = 65535 - opengl green) at one pass more.
-            if sign > 0:
-                np.floor(n, out=n)
-                np.add(n, np.float32(p.offset), out=out, casting="unsafe")
-            else:
-                np.ceil(n, out=n)
-                np.subtract(np.float32(p.offset), n, out=out, casting="unsafe")
-            return
-        if noise is None:
-            # The ufunc casts as it stores (truncation, i.e. floor here): one pass, not two.
-            offset = np.float32(p.offset)
-            if sign > 0:
-                np.add(n, offset, out=out, casting="unsafe")
-            else:
-                np.subtract(offset, n, out=out, casting="unsafe")
-            return
-        offset = np.float32(p.offset - 0.5)
-        if sign > 0:
-            n += offset
-        else:
-            np.subtract(offset, n, out=n)
-        n += noise
-        np.clip(n, 0, np.iinfo(out.dtype).max, out=n)
-        out[...] = n
-
-
-def dither_noise(
-    r0: int, c0: int, shape: tuple[int, ...], *, width: int, seed: int
-) -> npt.NDArray[np.float32]:
-    """Uniform [0, 1) noise that depends only on the texel and the seed.
-
-    An integer hash of ``row * width + col`` (xor-shift-multiply rounds), so tiles, strips
-    and threads never change the result.
-    """
-    rows = np.arange(r0, r0 + shape[0], dtype=np.uint32)[:, None]
-    cols = np.arange(c0, c0 + shape[1], dtype=np.uint32)[None, :]
-    x = rows * np.uint32(width) + cols + np.uint32((seed * 0x9E3779B9) & 0xFFFFFFFF)
-    x ^= x >> np.uint32(16)
-    x *= np.uint32(0x7FEB352D)
-    x ^= x >> np.uint32(15)
-    x *= np.uint32(0x846CA68B)
-    x ^= x >> np.uint32(16)
-    return (x >> np.uint32(8)).astype(np.float32) * np.float32(2.0**-24)
-
-
-def _spectral_gradients(
-    h: npt.NDArray[np.float32], threads: int
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """Exact derivatives of the periodic band-limited interpolant of ``h`` (wrap edges)."""
-    import scipy.fft as sfft
-
+def _heights(height: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], int]:
+    """``height`` checked and in a type the strips read (uint8, uint16 or float32), and the
+    depth its type holds."""
+    h = np.asarray(height)
+    if h.dtype == np.bool_:
+        h = h.astype(np.uint8) * np.uint8(255)
+    if h.ndim != 2:
+        raise InputError(f"height map must be 2-D (H, W), got shape {h.shape}")
     H, W = h.shape
-    # Derivatives ignore an offset; removing one makes a constant map exactly zero in the
-    # spectrum (a flat map stays exactly flat) and keeps float32 precision for the rest.
-    spec = sfft.rfft2(h - h.flat[0], workers=threads)
-    kx = (2 * np.pi * np.fft.rfftfreq(W)).astype(np.float32)
-    ky = (2 * np.pi * np.fft.fftfreq(H)).astype(np.float32)
-    # The Nyquist frequency has no sign, so its derivative is undefined: drop it.
-    if W % 2 == 0:
-        kx[-1] = 0
-    if H % 2 == 0:
-        ky[H // 2] = 0
-    gx = sfft.irfft2(spec * (1j * kx)[None, :], s=(H, W), workers=threads).astype(np.float32)
-    spec *= (1j * ky)[:, None]
-    gy = sfft.irfft2(spec, s=(H, W), workers=threads).astype(np.float32)
-    return gx, gy
-
-
-def _check_options(o: NormalOptions) -> None:
-    if o.filter not in FILTERS:
-        raise OptionError(f"--filter {o.filter!r} is unknown; use one of {', '.join(FILTERS)}")
-    if o.edges is not None and o.edges not in EDGES:
-        raise OptionError(f"--edges {o.edges!r} is unknown; use one of {', '.join(EDGES)}")
-    if o.convention is not None and o.convention not in CONVENTIONS:
-        raise OptionError(f"--convention {o.convention!r} is unknown; use opengl or directx")
-    if o.bits not in (None, 8, 16, 32):
-        raise OptionError(f"--bits {o.bits} is not supported; use 8, 16 or 32")
-    if o.compat is not None and o.compat not in PROFILES:
-        raise OptionError(f"--compat {o.compat!r} is unknown; use one of {', '.join(PROFILES)}")
-    if (o.height_range is None) != (o.texture_size is None):
-        raise OptionError("--height-range and --texture-size go together; give both or neither")
-    if o.texture_size is not None and not (o.texture_size > 0):
-        raise OptionError("--texture-size must be positive (world units across the texture)")
-    if not math.isfinite(o.strength):
-        raise OptionError("--strength must be a finite number")
-    if not 0 <= o.min_z < 1:
-        raise OptionError("--min-z must be in [0, 1)")
-    if o.signed and o.bits != 32:
-        raise OptionError("--signed needs a float output (--bits 32, or an .exr output)")
-    for sigma, weight in o.scales:
-        if not (sigma > 0 and math.isfinite(sigma) and math.isfinite(weight)):
-            raise OptionError(
-                f"--scales: sigma {sigma} / weight {weight} invalid; use SIGMA:WEIGHT"
+    if H == 0 or W == 0:
+        raise InputError("image has zero size; give a height map with pixels in it")
+    if H == 1 and W == 1:
+        raise InputError("image is 1 x 1 texel, which has no slopes; give at least 2 texels")
+    in_bits = input_bits_of(h.dtype)
+    if in_bits == 32:
+        if not np.issubdtype(h.dtype, np.floating):
+            h = h.astype(np.float32)
+        bad = ~np.isfinite(h)
+        nbad = int(bad.sum())
+        if nbad:
+            r, c = np.argwhere(bad)[0]
+            raise InputError(
+                f"height map has {nbad} NaN/Inf texel(s), the first at row {r}, column {c}; "
+                "replace them in the source (e.g. with the nearest valid height)"
             )
-    if o.scales and sum(w for _, w in o.scales) == 0:
-        raise OptionError("--scales: the weights sum to zero; give at least one non-zero weight")
+        if h.dtype != np.float32:
+            h = h.astype(np.float32)
+    return h, in_bits
+
+
+def _kernels(o: NormalOptions, profile: CompatProfile | None, *, input_bits: int, bits: int,
+             edges: str) -> tuple[tuple[tuple[Kernel, float], ...], str]:
+    """The weighted kernels of ``o`` and the filter's name (``fft``: no kernel)."""
+    if o.scales:
+        total = sum(w for _, w in o.scales)
+        return tuple((gaussian_derivative(s), w / total) for s, w in o.scales), "scales"
+    if profile is not None:
+        try:
+            kern = profile.kernel(o.filter)
+        except KeyError as exc:
+            raise OptionError(str(exc.args[0])) from None
+        return ((kern, 1.0),), kern.name
+    chosen = o.filter
+    if chosen == "auto":
+        chosen = choose_filter(input_bits=input_bits, output_bits=bits, edges=edges)
+    if chosen == "fft" and edges != "wrap":
+        raise OptionError("--filter fft needs --edges wrap: the spectral derivative assumes the "
+                          "map tiles")
+    return (() if chosen == "fft" else ((KERNELS[chosen], 1.0),)), chosen
+
+
+def _codes(o: NormalOptions, profile: CompatProfile | None, *, bits: int, convention: str
+           ) -> tuple[float, float, float, float, float]:
+    """x sign, y sign, z, code scale and code offset: ``code = n * scale + offset``."""
+    if profile is not None:
+        if bits != profile.bits:
+            raise OptionError(f"--compat {profile.name} writes {profile.bits}-bit maps; use "
+                              f"--bits {profile.bits}")
+        x_sign, y_sign, z = profile.x_sign, profile.y_sign, profile.z
+        scale, offset = profile.code_scale, profile.code_offset
+    else:
+        x_sign, y_sign, z = -1.0, 1.0, 1.0
+        maxcode = 2**bits - 1
+        if bits == 32:
+            scale, offset = (1.0, 0.0) if o.signed else (0.5, 0.5)
+        else:
+            scale, offset = maxcode / 2, (maxcode + 1) / 2
+    if convention != (profile.convention if profile else DEFAULT_CONVENTION):
+        y_sign = -y_sign
+    if o.flip_x:
+        x_sign = -x_sign
+    if o.invert:
+        x_sign, y_sign = -x_sign, -y_sign
+    return x_sign, y_sign, z, scale, offset
+
+
+def plan_normals(options: NormalOptions, *, shape: tuple[int, int], dtype: np.dtype[Any],
+                 input_bits: int) -> NormalPlan:
+    """Resolve ``options`` (checked) for heights of ``shape`` and ``dtype`` holding
+    ``input_bits``: filter, strength, edges, convention, depth, signs and code scale."""
+    o = options
+    H, W = shape
+    profile = compat_profile(o)
+    bits = o.bits if o.bits is not None else (8 if input_bits == 8 else 16)
+    edges = o.edges or (profile.edges if profile else "clamp")
+    convention = resolved_convention(o)
+    kernels, chosen = _kernels(o, profile, input_bits=input_bits, bits=bits, edges=edges)
+    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(np.dtype(dtype), 1.0)
+    strength = o.strength
+    if o.height_range is not None and o.texture_size is not None:
+        strength = o.height_range * W / o.texture_size
+    x_sign, y_sign, z, scale, offset = _codes(o, profile, bits=bits, convention=convention)
+    strips = StripPlan(
+        kernels=kernels, radius=max((k.radius for k, _ in kernels), default=0),
+        a=strength * unit, x_sign=x_sign, y_sign=y_sign, z=z, scale=scale, offset=offset,
+        min_z=o.min_z, edges=edges, dither=o.dither and bits != 32, seed=o.seed,
+    )
+    return NormalPlan(strips=strips, filter=chosen, strength=strength, edges=edges,
+                      convention=convention, bits=bits, input_bits=input_bits, size=(W, H))
+
+
+def run_plan(height: npt.NDArray[Any], plan: NormalPlan, *, options: NormalOptions,
+             out: npt.NDArray[Any] | None = None,
+             progress: Callable[[int], None] | None = None
+             ) -> tuple[npt.NDArray[Any], dict[str, Any]]:
+    """Encode ``height`` (as :func:`_heights` gives it) by ``plan``; the pixels and report."""
+    W, H = plan.size
+    dtype = dtype_for_bits(plan.bits)
+    if out is None:
+        out = np.empty((H, W, 3), dtype=dtype)
+    elif out.shape[:2] != (H, W) or out.shape[2] < 3 or out.dtype != dtype:
+        raise ValueError(f"out must be ({H}, {W}, >=3) {dtype}")
+    st = run_strips(height, out, plan.strips, threads=options.threads or os.cpu_count() or 1,
+                    strip_rows=options.strip_rows, tile_cols=options.tile_cols,
+                    spectral=plan.filter == "fft", progress=progress)
+    report = {
+        "filter": plan.filter,
+        "filter_requested": options.filter,
+        "kernel_radius": plan.strips.radius,
+        "strength": plan.strength,
+        "strength_from": "physical" if options.height_range is not None else "strength",
+        "edges": plan.edges,
+        "convention": plan.convention,
+        "compat": options.compat,
+        "bits": plan.bits,
+        "input_bits": plan.input_bits,
+        "size": [W, H],
+        "max_tilt_deg": math.degrees(st["max_tilt"]),
+        "mean_tilt_deg": math.degrees(st["tilt_sum"] / max(st["tilt_count"], 1)),
+        "clipped_min_z": st["clipped"],
+        "dither": plan.strips.dither,
+    }
+    if options.scales:
+        report["scales"] = [[s, w] for s, w in options.scales]
+    return out, report
 
 
 def height_to_normal(
@@ -681,146 +437,11 @@ def height_to_normal(
     >>> px[0, 0].tolist(), rep["filter"]
     ([128, 128, 255], 'sobel')
     """
-    o = options
-    _check_options(o)
-    h = np.asarray(height)
-    if h.dtype == np.bool_:
-        h = h.astype(np.uint8) * np.uint8(255)
-    if h.ndim != 2:
-        raise InputError(f"height map must be 2-D (H, W), got shape {h.shape}")
-    H, W = h.shape
-    if H == 0 or W == 0:
-        raise InputError("image has zero size; give a height map with pixels in it")
-    if H == 1 and W == 1:
-        raise InputError("image is 1 x 1 texel, which has no slopes; give at least 2 texels")
-    in_bits = input_bits_of(h.dtype)
-    if in_bits == 32:
-        if not np.issubdtype(h.dtype, np.floating):
-            h = h.astype(np.float32)
-        bad = ~np.isfinite(h)
-        nbad = int(bad.sum())
-        if nbad:
-            r, c = np.argwhere(bad)[0]
-            raise InputError(
-                f"height map has {nbad} NaN/Inf texel(s), the first at row {r}, column {c}; "
-                "replace them in the source (e.g. with the nearest valid height)"
-            )
-        if h.dtype != np.float32:
-            h = h.astype(np.float32)
-    if input_bits is not None:
-        in_bits = input_bits
-    bits = o.bits if o.bits is not None else (8 if in_bits == 8 else 16)
-    profile = PROFILES[o.compat] if o.compat else None
-    edges = o.edges or (profile.edges if profile else "clamp")
-    native = profile.convention if profile else "opengl"
-    convention = o.convention or native
-
-    if o.scales:
-        total = sum(w for _, w in o.scales)
-        kernels = tuple((gaussian_derivative(s), w / total) for s, w in o.scales)
-        chosen = "scales"
-    elif profile is not None:
-        try:
-            kern = profile.kernel(o.filter)
-        except KeyError as exc:
-            raise OptionError(str(exc.args[0])) from None
-        kernels = ((kern, 1.0),)
-        chosen = kern.name
-    else:
-        chosen = o.filter
-        if chosen == "auto":
-            chosen = choose_filter(input_bits=in_bits, output_bits=bits, edges=edges)
-        kernels = () if chosen == "fft" else ((KERNELS[chosen], 1.0),)
-    if chosen == "fft" and edges != "wrap":
-        raise OptionError("--filter fft needs --edges wrap: the spectral derivative assumes the "
-                          "map tiles")
-
-    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(h.dtype, 1.0)
-    strength = o.strength
-    if o.height_range is not None and o.texture_size is not None:
-        strength = o.height_range * W / o.texture_size
-    maxcode = 2**bits - 1
-    if profile is not None:
-        x_sign, y_sign, z = profile.x_sign, profile.y_sign, profile.z
-        if bits != 8:
-            raise OptionError(f"--compat {profile.name} writes 8-bit maps; use --bits 8")
-        scale, offset = profile.code_scale, profile.code_offset
-    else:
-        x_sign, y_sign, z = -1.0, 1.0, 1.0
-        if bits == 32:
-            scale, offset = (1.0, 0.0) if o.signed else (0.5, 0.5)
-        else:
-            scale, offset = maxcode / 2, (maxcode + 1) / 2
-    if convention != native:
-        y_sign = -y_sign
-    if o.flip_x:
-        x_sign = -x_sign
-    if o.invert:
-        x_sign, y_sign = -x_sign, -y_sign
-
-    radius = max((k.radius for k, _ in kernels), default=0)
-    plan = _Plan(
-        kernels=kernels,
-        radius=radius,
-        a=strength * unit,
-        x_sign=x_sign,
-        y_sign=y_sign,
-        z=z,
-        scale=scale,
-        offset=offset,
-        min_z=o.min_z,
-        edges=edges,
-        dither=o.dither and bits != 32,
-        seed=o.seed,
-    )
-    if out is None:
-        out = np.empty((H, W, 3), dtype=dtype_for_bits(bits))
-    elif out.shape[:2] != (H, W) or out.shape[2] < 3 or out.dtype != dtype_for_bits(bits):
-        raise ValueError(f"out must be ({H}, {W}, >=3) {dtype_for_bits(bits)}")
-    threads = o.threads or os.cpu_count() or 1
-    grads = None
-    if chosen == "fft":
-        hf = h.astype(np.float32) if h.dtype != np.float32 else h
-        grads = _spectral_gradients(hf, threads)
-    worker = _Worker(h, out, plan, grads)
-    step = max(1, o.strip_rows)
-    cstep = o.tile_cols if o.tile_cols > 0 else W
-    strips = [
-        (r, min(r + step, H), c, min(c + cstep, W))
-        for r in range(0, H, step)
-        for c in range(0, W, cstep)
-    ]
-    if threads <= 1 or len(strips) == 1:
-        for tile in strips:
-            done = worker(tile)
-            if progress:
-                progress(done)
-    else:
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            for done in pool.map(worker, strips):
-                if progress:
-                    progress(done)
-    st = worker.stats
-    report = {
-        "filter": chosen,
-        "filter_requested": o.filter,
-        "kernel_radius": radius,
-        "strength": strength,
-        "strength_from": "physical" if o.height_range is not None else "strength",
-        "edges": edges,
-        "convention": convention,
-        "compat": o.compat,
-        "bits": bits,
-        "input_bits": in_bits,
-        "size": [W, H],
-        "max_tilt_deg": math.degrees(st["max_tilt"]),
-        "mean_tilt_deg": math.degrees(st["tilt_sum"] / max(st["tilt_count"], 1)),
-        "clipped_min_z": st["clipped"],
-        "dither": plan.dither,
-    }
-    if o.scales:
-        report["scales"] = [[s, w] for s, w in o.scales]
-    return out, report
+    options.check()
+    h, in_bits = _heights(height)
+    plan = plan_normals(options, shape=h.shape, dtype=h.dtype,
+                        input_bits=input_bits if input_bits is not None else in_bits)
+    return run_plan(h, plan, options=options, out=out, progress=progress)
 
 
 def height_gradients(
