@@ -34,7 +34,6 @@ import dataclasses
 import json
 import math
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -47,6 +46,7 @@ import numpy.typing as npt
 
 from nmbake.errors import OptionError, StepError
 from nmbake.mesh import Mesh, smooth_normals
+from nmbake.processes import signal_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -358,13 +358,6 @@ def _start_worker(stderr_path: Path) -> subprocess.Popen[bytes]:
             cwd=str(Path(__file__).resolve().parent.parent))
 
 
-def _signal_name(rc: int) -> str:
-    try:
-        return signal.Signals(-rc).name
-    except ValueError:
-        return f"signal {-rc}"
-
-
 def _run_worker(proc: subprocess.Popen[bytes], folder: Path, timeout: float, deadline: float,
                 name: str, n_faces: int) -> tuple[dict[str, Any], list[Any]]:
     try:
@@ -384,7 +377,7 @@ def _run_worker(proc: subprocess.Popen[bytes], folder: Path, timeout: float, dea
     if rc == 3 and (folder / "error.txt").exists():
         raise StepError(f"{name}: {(folder / 'error.txt').read_text().strip()}")
     if rc != 0:
-        why = (f"crashed ({_signal_name(rc)})" if rc < 0 else f"failed (exit status {rc})")
+        why = (f"crashed ({signal_name(-rc)})" if rc < 0 else f"failed (exit status {rc})")
         lines = [ln for ln in (folder / "stderr.txt").read_text(errors="replace").splitlines()
                  if ln.strip()]
         detail = f": {lines[-1].strip()[:200]}" if lines and rc > 0 else ""
