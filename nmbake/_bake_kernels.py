@@ -121,6 +121,28 @@ def interpolate(table: Any, low_tri: Any, tri: Any, bary: Any, out: Any) -> Any:
 
 
 @kernel
+def _ray(table: Any, low_tri: Any, tri: Any, bary: Any, i: Any, mode: Any, front: Any,
+         rear: Any, face_n: Any) -> Any:
+    """Sample ``i``'s ray: origin, unit direction and search length (see :func:`ray_inputs`)."""
+    tiny = np.float32(1e-30)
+    s = _sample(low_tri, tri, bary, i)
+    px, py, pz = _lerp3(table, 0, s)
+    if mode == HARD:
+        f = tri[i]
+        nx, ny, nz = face_n[f, 0], face_n[f, 1], face_n[f, 2]
+    else:
+        sx, sy, sz = _lerp3(table, 6, s)
+        if mode == CAGE:
+            dx, dy, dz = px - sx, py - sy, pz - sz
+            dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+            inv = max(dist, tiny)
+            return sx, sy, sz, dx / inv, dy / inv, dz / inv, dist + rear
+        length = max(np.sqrt(sx * sx + sy * sy + sz * sz), tiny)
+        nx, ny, nz = sx / length, sy / length, sz / length
+    return (px + front * nx, py + front * ny, pz + front * nz, -nx, -ny, -nz, front + rear)
+
+
+@kernel
 def ray_inputs(
     table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any, front: Any, rear: Any, face_n: Any,
     org: Any, drs: Any, tmax: Any,
@@ -133,28 +155,32 @@ def ray_inputs(
     ``CAGE``: from the cage point (column 6:9) towards the low surface point, over their
     distance plus ``rear``.
     """
-    tiny = np.float32(1e-30)
     for i in range(tri.shape[0]):
-        s = _sample(low_tri, tri, bary, i)
-        px, py, pz = _lerp3(table, 0, s)
-        if mode == HARD:
-            f = tri[i]
-            nx, ny, nz = face_n[f, 0], face_n[f, 1], face_n[f, 2]
-        else:
-            sx, sy, sz = _lerp3(table, 6, s)
-            if mode == CAGE:
-                dx, dy, dz = px - sx, py - sy, pz - sz
-                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-                inv = max(dist, tiny)
-                org[i, 0], org[i, 1], org[i, 2] = sx, sy, sz
-                drs[i, 0], drs[i, 1], drs[i, 2] = dx / inv, dy / inv, dz / inv
-                tmax[i] = dist + rear
-                continue
-            length = max(np.sqrt(sx * sx + sy * sy + sz * sz), tiny)
-            nx, ny, nz = sx / length, sy / length, sz / length
-        org[i, 0], org[i, 1], org[i, 2] = px + front * nx, py + front * ny, pz + front * nz
-        drs[i, 0], drs[i, 1], drs[i, 2] = -nx, -ny, -nz
-        tmax[i] = front + rear
+        ox, oy, oz, dx, dy, dz, tm = _ray(table, low_tri, tri, bary, i, mode, front, rear,
+                                          face_n)
+        org[i, 0], org[i, 1], org[i, 2] = ox, oy, oz
+        drs[i, 0], drs[i, 1], drs[i, 2] = dx, dy, dz
+        tmax[i] = tm
+
+
+@kernel
+def _shade_one(table: Any, low_tri: Any, tri: Any, bary: Any, i: Any, high_n: Any,
+               high_tri: Any, g: Any, b1: Any, b2: Any, tangent: Any) -> Any:
+    """The high normal at barycentrics (b1, b2) of high triangle ``g``, in sample ``i``'s
+    shading frame (``tangent``) or object space."""
+    one = np.float32(1)
+    tiny = np.float32(1e-30)
+    h0, h1, h2 = high_tri[g, 0], high_tri[g, 1], high_tri[g, 2]
+    hx, hy, hz = _lerp3(high_n, 0, (h0, h1, h2, one - b1 - b2, b1, b2))
+    if not tangent:
+        length = max(np.sqrt(hx * hx + hy * hy + hz * hz), tiny)
+        return hx / length, hy / length, hz / length
+    k = table.shape[1] - 4
+    s = _sample(low_tri, tri, bary, i)
+    nx, ny, nz = _lerp3(table, 3, s)
+    tx, ty, tz = _lerp3(table, k, s)
+    w = _lerp(table, k + 3, *s)
+    return _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz)
 
 
 @kernel
@@ -170,29 +196,74 @@ def shade(
     renormalised (:func:`_to_tangent`): the exact inverse of a MikkTSpace shader's
     ``normalize(x T + y B + z N)``.
     """
-    one = np.float32(1)
-    tiny = np.float32(1e-30)
-    k = table.shape[1] - 4
     for i in range(tri.shape[0]):
         j = offset + i
         hit = prim[i] >= 0 and t[i] <= tmax[i]
         out_hit[j] = hit
-        if not hit:
-            continue
-        g = prim[i]
-        h0, h1, h2 = high_tri[g, 0], high_tri[g, 1], high_tri[g, 2]
-        b1, b2 = u[i], v[i]
-        hx, hy, hz = _lerp3(high_n, 0, (h0, h1, h2, one - b1 - b2, b1, b2))
-        if not tangent:
-            length = max(np.sqrt(hx * hx + hy * hy + hz * hz), tiny)
-            out_vec[0, j], out_vec[1, j], out_vec[2, j] = hx / length, hy / length, hz / length
-            continue
-        s = _sample(low_tri, tri, bary, i)
-        nx, ny, nz = _lerp3(table, 3, s)
-        tx, ty, tz = _lerp3(table, k, s)
-        w = _lerp(table, k + 3, *s)
-        x, y, z = _to_tangent(hx, hy, hz, tx, ty, tz, w, nx, ny, nz)
-        out_vec[0, j], out_vec[1, j], out_vec[2, j] = x, y, z
+        if hit:
+            out_vec[0, j], out_vec[1, j], out_vec[2, j] = _shade_one(
+                table, low_tri, tri, bary, i, high_n, high_tri, prim[i], u[i], v[i], tangent)
+
+
+@kernel
+def _intersect(isect: Any, scene: Any, rh: Any, ri: Any, ptr: Any, ox: Any, oy: Any, oz: Any,
+               dx: Any, dy: Any, dz: Any, tfar: Any) -> Any:
+    """One ``rtcIntersect1`` on the RTCRayHit at ``ptr`` (``rh``/``ri``: its float and uint
+    views); returns (primID or -1, u, v, t, Ng)."""
+    none = np.uint32(0xFFFFFFFF)
+    rh[0], rh[1], rh[2], rh[3] = ox, oy, oz, 0  # org, tnear
+    rh[4], rh[5], rh[6], rh[7] = dx, dy, dz, 0  # dir, time
+    rh[8] = tfar
+    ri[9], ri[10], ri[11] = none, 0, 0  # mask, id, flags
+    ri[17], ri[18], ri[19] = none, none, none  # primID, geomID, instID[0]
+    isect(scene, ptr, 0)
+    if ri[18] == none:
+        return -1, rh[15], rh[16], rh[8], rh[12], rh[13], rh[14]
+    return np.int64(ri[17]), rh[15], rh[16], rh[8], rh[12], rh[13], rh[14]
+
+
+@kernel
+def cast_shade(
+    isect: Any, scene: Any, table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any,
+    front: Any, rear: Any, face_n: Any, high_n: Any, high_tri: Any, prim_map: Any,
+    tangent: Any, backfaces: Any, eps: Any, out_vec: Any, out_hit: Any, a: Any, b: Any,
+) -> Any:
+    """Samples ``a..b`` from ray to stored normal in one loop: :func:`_ray`, Embree's
+    ``rtcIntersect1`` (``isect`` on scene handle ``scene``), back faces (``Ng . dir > 0``)
+    stepped through up to 4 times unless ``backfaces``, :func:`_shade_one`; the arithmetic of
+    :func:`ray_inputs`, the batch loop and :func:`shade`, so maps are the same bit for bit.
+    ``prim_map`` maps the scene's primitives to rows of ``high_tri`` (empty: the same).
+    Returns (rays cast, back faces stepped through)."""
+    buf = np.zeros(48, np.float32)
+    off = ((16 - buf.ctypes.data % 16) % 16) // 4  # RTCRayHit is 16-byte aligned
+    rh = buf[off:off + 32]
+    ri = rh.view(np.uint32)
+    ptr = rh.ctypes.data
+    far = np.float32(1e37)  # embreex's search length when none is given
+    rays = stepped = 0
+    for i in range(a, b):
+        ox, oy, oz, dx, dy, dz, tm = _ray(table, low_tri, tri, bary, i, mode, front, rear,
+                                          face_n)
+        prim, u, v, t, gx, gy, gz = _intersect(isect, scene, rh, ri, ptr, ox, oy, oz, dx, dy,
+                                               dz, tm)
+        rays += 1
+        for _ in range(0 if backfaces else 4):
+            if not (prim >= 0 and t <= tm and gx * dx + gy * dy + gz * dz > 0):
+                break
+            s = t + eps
+            p2, u, v, t2, gx, gy, gz = _intersect(isect, scene, rh, ri, ptr, ox + s * dx,
+                                                  oy + s * dy, oz + s * dz, dx, dy, dz, far)
+            t = s + t2 if p2 >= 0 else np.float32(np.inf)
+            prim = p2
+            rays += 1
+            stepped += 1
+        hit = prim >= 0 and t <= tm
+        out_hit[i] = hit
+        if hit:
+            g = prim_map[prim] if prim_map.shape[0] else prim
+            out_vec[0, i], out_vec[1, i], out_vec[2, i] = _shade_one(
+                table, low_tri, tri, bary, i, high_n, high_tri, g, u, v, tangent)
+    return rays, stepped
 
 
 @kernel

@@ -94,7 +94,7 @@ class HighSurface:
 
 
 def build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[Any]) -> Any:
-    """An Embree scene of one triangle mesh, its BVH built (Embree builds it at the first
+    """An embreex scene of one triangle mesh, its BVH built (Embree builds it at the first
     query; one ray here makes that happen now, in the caller's thread)."""
     from embreex.mesh_construction import TriangleMesh
     from embreex.rtcore_scene import EmbreeScene
@@ -107,8 +107,26 @@ def build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[Any])
     return scene
 
 
-def prepare_high(high: Mesh, *, match: str = "none") -> HighSurface:
-    """The high mesh in world space as Embree scenes: one, or one per match key."""
+def _scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int32],
+           backend: str) -> Any:
+    """Embree called directly over these arrays (:mod:`nmbake._embree`), else embreex."""
+    from nmbake import _embree
+
+    if backend != "embreex" and _embree.library() is not None:
+        try:
+            return _embree.Scene(positions, triangles)
+        except MemoryError as exc:
+            raise InputError(f"the high mesh ({len(triangles)} triangles) does not fit in "
+                             f"memory ({exc}); decimate it or bake it in parts") from None
+    return build_scene(positions, triangles)
+
+
+def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> HighSurface:
+    """The high mesh in world space as Embree scenes: one, or one per match key.
+
+    ``backend``: ``auto`` (Embree directly where its library loads, else embreex) or
+    ``embreex``; both give the same hits.
+    """
     t0 = time.perf_counter()
     high = to_world(high)
     if high.n_vertices >= 2**31 or high.n_triangles >= 2**31:
@@ -119,7 +137,7 @@ def prepare_high(high: Mesh, *, match: str = "none") -> HighSurface:
     names = tuple(part_labels(high))
     bbox = np.stack([high.positions.min(0), high.positions.max(0)]).astype(np.float64)
     if match == "none":
-        scenes: list[Any] = [build_scene(high.positions, tri)]
+        scenes: list[Any] = [_scene(high.positions, tri, backend)]
         maps: list[npt.NDArray[np.int64] | None] = [None]
         keys = [""]
     else:
@@ -131,7 +149,7 @@ def prepare_high(high: Mesh, *, match: str = "none") -> HighSurface:
             offs = np.cumsum([0] + [nv for _, nv, _, _ in pick])[:-1]
             sub = np.concatenate([tri[t0_:t0_ + nt] - (v0 - o)
                                   for (v0, _, t0_, nt), o in zip(pick, offs, strict=True)])
-            scenes.append(build_scene(pos, sub))
+            scenes.append(_scene(pos, np.ascontiguousarray(sub, np.int32), backend))
             maps.append(np.concatenate([np.arange(t0_, t0_ + nt) for _, _, t0_, nt in pick]))
             keys.append(key)
     return HighSurface(scenes=tuple(scenes), prim_maps=tuple(maps), keys=tuple(keys),
@@ -158,6 +176,8 @@ def pair_parts(low_names: list[str], high: HighSurface, *, low_label: str, high_
 
 # ---------------------------------------------------------------------------------------------
 # Casting: interpolate, cast, step through back faces, shade; a batch per task.
+
+_NO_MAP = np.zeros(0, np.int64)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -187,6 +207,15 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
 
     a, b, g = span
     scene = high.scenes[g]
+    if hasattr(scene, "intersect"):  # Embree directly: the whole batch in one compiled loop
+        pm = high.prim_maps[g]
+        t0 = time.perf_counter()
+        rays, stepped = k.cast_shade(
+            scene.intersect, scene.handle, job.table, job.low_tri, job.tri, job.bary, job.mode,
+            np.float32(job.front), np.float32(job.rear), job.face_n, high.normals,
+            high.triangles, _NO_MAP if pm is None else pm, job.tangent, job.backfaces,
+            np.float32(job.eps), out_vec, out_hit, a, b)
+        return rays, stepped, b - a, time.perf_counter() - t0
     tri, bary = job.tri[a:b], job.bary[a:b]
     org = np.empty((b - a, 3), np.float32)
     drs = np.empty((b - a, 3), np.float32)

@@ -448,8 +448,8 @@ def _report(o: BakeOptions, low: LowSamples, high: HighSurface, stats: dict[str,
         "raster_seconds": round(phases["rasterise"], 4),
         "setup_seconds": round(phases["bvh"], 4), "trace_seconds": round(phases["cast"], 4),
         "shade_seconds": round(phases["shade"] + phases["pad"], 4),
-        # Embree's own time, summed over threads: rays per second per busy core
-        "embree_seconds": round(embree, 4),
+        # the cast loops' time summed over threads: rays per second per busy core
+        "cast_thread_seconds": round(embree, 4),
         "rays_per_second_per_core": stats["rays"] / max(embree, 1e-9),
         "warnings": warnings,
     }

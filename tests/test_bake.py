@@ -547,3 +547,23 @@ def test_cli_a_gltf_node_transform_is_applied(tmp_path, spheres):
         assert res.returncode == 0, res.stderr
         maps.append(read_image(tmp_path / name)[0].astype(np.int64))
     assert np.abs(maps[0] - maps[1]).max() <= 2  # 16-bit codes: rounding apart
+
+
+@pytest.mark.parametrize("kw", [{}, {"backfaces": True, "samples": 4}, {"space": "object"},
+                                {"projection": "hard"}])
+def test_embree_called_directly_hits_what_embreex_hits(spheres, kw):
+    from nmbake.bake import bake_prepared, prepare_high, prepare_low
+
+    low, _, high = spheres
+    p, t, n = bumpy_sphere(3, amplitude=0.0)  # an inward shell: back faces to step through
+    shell = make_mesh(np.concatenate([high.positions, p * np.float32(1.03)]),
+                      np.concatenate([high.triangles, t[:, ::-1] + len(high.positions)]),
+                      normals=np.concatenate([high.normals, -n]))
+    opts = BakeOptions(width=64, height=32, padding=0, batch=333, **kw)
+    prep = prepare_low(low, options=opts)
+    direct = prepare_high(shell)
+    assert all(hasattr(s, "intersect") for s in direct.scenes)  # the library loads here
+    a = bake_prepared(prep, direct, options=opts)
+    b = bake_prepared(prep, prepare_high(shell, backend="embreex"), options=opts)
+    assert a.report["rays"] == b.report["rays"] > a.report["texels_covered"]
+    assert np.array_equal(a.normals, b.normals) and np.array_equal(a.missed, b.missed)
