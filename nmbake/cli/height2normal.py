@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 import click
 
 from nmbake.cli import cli, progress, say
+from nmbake.cli.output import ENGINE_FLAGS, engine_options, map_target, write_map
 from nmbake.pipeline import Asset, Step
 
 # Imported for their defaults and choices only (light modules: no numpy work at import).
@@ -48,11 +50,11 @@ Examples:
 )
 @click.argument("height", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Normal map to write (.png, .tif, .exr, .tga).")
+              help="Normal map to write (.png, .tif, .exr, .tga; .dds, .ktx2: BC5 + mips).")
 @click.option("--channel", type=click.Choice(CHANNELS), default="auto", show_default=True,
               help="Height source: auto = the single channel, or luma of RGB.")
 @click.option("--invert", is_flag=True, help="Dark is high.")
-@click.option("--filter", "filter_", type=click.Choice(FILTERS), default=DEFAULTS.filter,
+@click.option("--filter", "filter", type=click.Choice(FILTERS), default=DEFAULTS.filter,
               show_default=True, help="Derivative kernel (all unit gain); auto picks by depth.")
 @click.option("--compat", type=click.Choice(["gimp", "nvtt"]), default=None,
               help="Reproduce GIMP's normalmap plugin or NVIDIA Texture Tools exactly.")
@@ -84,42 +86,48 @@ Examples:
               default=None,
               help="Displace this mesh (UVs) by the heights along its normals and write the "
                    "normals of that surface in its frames (needs --height-range).")
+@engine_options
 def height2normal_command(height: Path, output: Path, **kw: Any) -> Step:
-    """Turn a height map into a tangent-space normal map (n = (-S dh/dx, S dh/dy, 1))."""
-    scales = parse_scales(kw.pop("scales"))
-    bits = None if kw["bits"] is None else int(kw["bits"])
-    options = dict(
-        filter=kw["filter_"], strength=kw["strength"], height_range=kw["height_range"],
-        texture_size=kw["texture_size"], edges=kw["edges"], convention=kw["convention"],
-        flip_x=kw["flip_x"], invert=kw["invert"], min_z=kw["min_z"], scales=scales,
-        signed=kw["signed"], dither=kw["dither"], compat=kw["compat"], threads=kw["threads"],
-    )
+    """Turn a height map into a tangent-space normal map (n = (-S dh/dx, S dh/dy, 1)).
 
+    With -o NAME.dds or NAME.ktx2 the map is stored as engines load it: BC5 (x, y; z rebuilt)
+    with a full mip chain of renormalised averages unless --format or --mips say otherwise.
+    """
+    bits = None if kw["bits"] is None else int(kw["bits"])
+    engine = {k: kw.pop(k) for k in ENGINE_FLAGS}
+    options = dataclasses.replace(DEFAULTS, scales=parse_scales(kw.pop("scales")),
+                                  **{k: kw[k] for k in NORMAL_FLAGS})
     mesh_path = kw["mesh_path"]
 
     def step(asset: Asset) -> Asset:
         if mesh_path is not None:
             return run_displacement(asset, height, output, mesh_path, options=options,
                                     bits=bits, channel=kw["channel"],
-                                    compression=kw["compression"])
+                                    compression=kw["compression"], engine=engine)
         return run_height2normal(
             asset, height, output, options=options, bits=bits, channel=kw["channel"],
-            alpha=kw["alpha"], compression=kw["compression"],
+            alpha=kw["alpha"], compression=kw["compression"], engine=engine,
         )
 
     return step
 
 
-def open_height(height_path: Path, output: Path, bits: int | None) -> tuple[Any, Any, int, int]:
-    """Read the height map and settle the output depth, checking ``output`` before any work
-    (a bad -o leaves nothing behind). Returns pixels, info, the source depth and the depth."""
-    from nmbake.io.images import check_image_output, output_bits, read_image
+NORMAL_FLAGS = ("filter", "strength", "height_range", "texture_size", "edges", "convention",
+                "flip_x", "invert", "min_z", "signed", "dither", "compat", "threads")
+"""The flags that are :class:`~nmbake.heightmap.NormalOptions` fields of the same name."""
+
+
+def open_height(height_path: Path, output: Path, bits: int | None,
+                engine: dict[str, Any] | None = None) -> tuple[Any, Any, int, Any]:
+    """Read the height map and settle the output (:func:`~nmbake.cli.output.map_target`),
+    checking it before any work (a bad -o leaves nothing behind). Returns pixels, info, the
+    source depth and the target."""
+    from nmbake.io.images import read_image
 
     pixels, info = read_image(height_path)
     source_bits = 32 if info.is_float else info.bits
-    out_bits = output_bits(output, bits, source_bits)
-    check_image_output(output, out_bits)
-    return pixels, info, source_bits, out_bits
+    target = map_target(output, bits=bits, source_bits=source_bits, engine=engine)
+    return pixels, info, source_bits, target
 
 
 def run_height2normal(
@@ -127,41 +135,36 @@ def run_height2normal(
     height_path: Path,
     output: Path,
     *,
-    options: dict[str, Any],
+    options: NormalOptions,
     bits: int | None,
     channel: str,
     alpha: str,
     compression: int | None,
+    engine: dict[str, Any] | None = None,
 ) -> Asset:
     """Read, convert, write; errors from the core are prefixed with the file they concern."""
     import numpy as np
 
-    from nmbake.compat import PROFILES
     from nmbake.encoding import dtype_for_bits, to_depth
-    from nmbake.errors import InputError
-    from nmbake.heightmap import LUMA_709, height_to_normal, select_height, written_tilt
-    from nmbake.io.images import as_stored, compute_bits, write_image
-    from nmbake.pipeline import NormalMap
+    from nmbake.errors import InputError, OptionError
+    from nmbake.heightmap import fixed_bits, height_to_normal, image_heights, written_tilt
 
     t0 = time.perf_counter()
-    profile = PROFILES.get(options.get("compat") or "")
-    if profile is not None and bits is None:
-        bits = 8  # the tools nmbake reproduces write 8-bit maps
-    pixels, info, source_bits, out_bits = open_height(height_path, output, bits)
-    core_bits = compute_bits(output, out_bits)
-    weights = profile.height_weights if profile else LUMA_709
+    requested = bits if bits is not None else fixed_bits(options)
+    pixels, _, source_bits, target = open_height(height_path, output, requested, engine)
+    if target.texture is not None and alpha == "height":
+        raise OptionError(f"{output}: a {target.texture.fmt} texture stores no alpha; drop "
+                          "--alpha height or write an image (.png, .tif, .exr, .tga)")
+    opts = dataclasses.replace(options, bits=target.compute_bits,
+                               signed=target.signed(options.signed))
+    opts.check()
     try:
-        if profile is not None and profile.height_reader is not None and channel == "auto":
-            if info.is_float:
-                raise InputError(f"--compat {profile.name} reads 8/16-bit images only")
-            h = profile.height_reader(pixels)
-            source_bits = 8
-        else:
-            h = select_height(pixels, channel=channel, weights=weights)
-        keep_alpha = alpha == "keep" and pixels.shape[2] in (2, 4) and channel != "a"
+        h, source_bits = image_heights(pixels, options=opts, channel=channel,
+                                       source_bits=source_bits)
+        keep_alpha = (alpha == "keep" and pixels.shape[2] in (2, 4) and channel != "a"
+                      and target.texture is None)
         nch = 4 if alpha == "height" or keep_alpha else 3
-        out = np.empty((*h.shape, nch), dtype=dtype_for_bits(core_bits))
-        opts = NormalOptions(**options, bits=core_bits)
+        out = np.empty((*h.shape, nch), dtype=dtype_for_bits(opts.bits))
         with progress("height2normal", h.size) as bar:
             _, report = height_to_normal(
                 h, options=opts, out=out, progress=bar, input_bits=source_bits
@@ -169,31 +172,40 @@ def run_height2normal(
     except InputError as exc:
         raise InputError(f"{height_path}: {exc}") from None
     if nch == 4:
-        out[..., 3] = to_depth(pixels[..., -1] if keep_alpha else h, core_bits)
-    out = as_stored(out, output, out_bits)
-    write_image(output, out, inputs=[height_path], compression=compression,
-                attributes={"nmbake:convention": report["convention"]})
-    nm = NormalMap(pixels=out, bits=out_bits, convention=report["convention"],
-                   signed=options.get("signed", False), path=output)
-    if out.dtype != dtype_for_bits(core_bits):  # stored narrower (half floats): re-measure
-        report.update(written_tilt(out, signed=options.get("signed", False)))
+        out[..., 3] = to_depth(pixels[..., -1] if keep_alpha else h, opts.bits)
+    nm, written = write_map(target, pixels=out, convention=report["convention"],
+                            signed=opts.signed, inputs=[height_path], compression=compression,
+                            attributes={"nmbake:convention": report["convention"]})
+    if nm.pixels.dtype != out.dtype:  # stored narrower (half floats, textures): re-measure
+        report.update(written_tilt(nm.pixels, signed=nm.signed))
     warnings = flat_warning(report, options)
     report = {"step": "height2normal", "input": height_path, "output": output,
-              **report, "bits": out_bits, "alpha": alpha if nch == 4 else "none",
+              **report, **written, "alpha": alpha if nch == 4 else "none",
               "warnings": warnings, "seconds": round(time.perf_counter() - t0, 4)}
     for line in warnings:
         click.echo(f"nmbake: warning: {output}: {line}", err=True)
     say(f"height2normal: {height_path} -> {output} ({report['size'][0]} x {report['size'][1]}, "
-        f"filter {report['filter']}, {out_bits} bit, {report['convention']}, "
+        f"filter {report['filter']}, {_stored(report)}, {report['convention']}, "
         f"max tilt {report['max_tilt_deg']:.1f} deg, {report['seconds']:.2f} s)")
     return asset.with_report(report, normal_map=nm)
+
+
+def _stored(report: dict[str, Any]) -> str:
+    """How the map was stored, for the summary line: its depth, or its texture format."""
+    tex = report.get("texture")
+    if tex is None:
+        return f"{report['bits']} bit"
+    levels = f"{tex['levels']} level{'s' if tex['levels'] > 1 else ''}"
+    error = (f", error mean {tex['error_deg']['mean']:.3f} / p99 {tex['error_deg']['p99']:.3f}"
+             " deg" if "error_deg" in tex else "")
+    return f"{tex['format']} {tex['container']}, {levels}{error}"
 
 
 FLAT_TILT_DEG = 5.0
 """A map whose steepest texel tilts less than this looks flat under any light."""
 
 
-def flat_warning(report: dict[str, Any], options: dict[str, Any]) -> list[str]:
+def flat_warning(report: dict[str, Any], options: NormalOptions) -> list[str]:
     """The warning line for a visually flat output, naming the flag to raise (or none)."""
     tilt = float(report["max_tilt_deg"])
     if tilt >= FLAT_TILT_DEG:
@@ -201,8 +213,8 @@ def flat_warning(report: dict[str, Any], options: dict[str, Any]) -> list[str]:
     if tilt == 0:
         return ["the heights do not vary, so the map is flat (0 deg tilt) at any strength"]
     if report.get("strength_from") == "physical":
-        flag = (f"raise --height-range (now {options['height_range']:g}) or lower "
-                f"--texture-size (now {options['texture_size']:g})")
+        flag = (f"raise --height-range (now {options.height_range:g}) or lower "
+                f"--texture-size (now {options.texture_size:g})")
     else:
         flag = f"raise --strength (now {report['strength']:g})"
     return [f"the map is visually flat (max tilt {tilt:.1f} deg, under {FLAT_TILT_DEG:g}); "
@@ -215,53 +227,50 @@ def run_displacement(
     output: Path,
     mesh_path: Path,
     *,
-    options: dict[str, Any],
+    options: NormalOptions,
     bits: int | None,
     channel: str,
     compression: int | None,
+    engine: dict[str, Any] | None = None,
 ) -> Asset:
     """Heights displacing a mesh: the normals its displaced surface would bake to."""
 
     from nmbake.bake import displacement_normals
-    from nmbake.encoding import encode_normals
     from nmbake.errors import InputError, OptionError
-    from nmbake.heightmap import height_gradients, select_height
-    from nmbake.io.images import as_stored, compute_bits, write_image
+    from nmbake.heightmap import height_gradients, image_heights, resolved_convention
     from nmbake.io.meshes import read_mesh
-    from nmbake.pipeline import NormalMap
     from nmbake.tangents import mesh_with_tangents
 
     t0 = time.perf_counter()
-    if options.get("height_range") is None or options.get("texture_size") is not None:
+    if options.height_range is None or options.texture_size is not None:
         raise OptionError("with --mesh, give --height-range H (world units of the full height "
                           "range) and no --texture-size: the mesh gives the texel size")
-    if options.get("compat"):
+    if options.compat:
         raise OptionError("--compat does not combine with --mesh")
-    pixels, _, source_bits, out_bits = open_height(height_path, output, bits)
+    pixels, _, source_bits, target = open_height(height_path, output, bits, engine)
     mesh = read_mesh(mesh_path)
     if mesh.uvs is None:
         raise InputError(f"{mesh_path}: the mesh has no UVs; run `nmbake unwrap {mesh_path}` "
                          "first")
     if mesh.tangents is None:
         mesh, _ = mesh_with_tangents(mesh)
-    h_range = float(options["height_range"])
-    opts = NormalOptions(**{**options, "height_range": None, "texture_size": None})
+    h_range = float(options.height_range)
+    opts = dataclasses.replace(options, height_range=None, texture_size=None)
     try:
-        gx, gy, h01, rep = height_gradients(select_height(pixels, channel=channel),
-                                            options=opts, input_bits=source_bits)
+        h, source_bits = image_heights(pixels, options=opts, channel=channel,
+                                       source_bits=source_bits)
+        gx, gy, h01, rep = height_gradients(h, options=opts, input_bits=source_bits)
     except InputError as exc:
         raise InputError(f"{height_path}: {exc}") from None
     result = displacement_normals((gx, gy), h01, mesh, height_range=h_range)
-    convention = options.get("convention") or "opengl"
-    px = as_stored(encode_normals(result.normals, bits=compute_bits(output, out_bits),
-                                  convention=convention), output, out_bits)
-    write_image(output, px, inputs=[height_path, mesh_path], compression=compression)
+    convention = resolved_convention(options)
+    nm, written = write_map(target, normals=result.normals, convention=convention,
+                            inputs=[height_path, mesh_path], compression=compression)
     report = {"step": "height2normal", "mode": "displacement", "input": height_path,
               "mesh": mesh_path, "output": output, "filter": rep["filter"],
-              "edges": rep["edges"], "convention": convention, "bits": out_bits,
-              **result.report, "seconds": round(time.perf_counter() - t0, 4)}
+              "edges": rep["edges"], "convention": convention, "bits": written["bits"],
+              **written, **result.report, "seconds": round(time.perf_counter() - t0, 4)}
     say(f"height2normal: {height_path} on {mesh_path} -> {output} (displacement "
         f"{h_range:g} units, filter {rep['filter']}, {result.report['texels_covered']} "
         f"texels, {report['seconds']:.2f} s)")
-    nm = NormalMap(pixels=px, bits=out_bits, convention=convention, path=output)
     return asset.with_report(report, normal_map=nm, mesh=mesh, mesh_path=mesh_path)

@@ -100,32 +100,20 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
                 convention: str | None, signed: bool, chain_mesh: bool = False,
                 space: str | None = None) -> Asset:
     """Read, light, write."""
-    import numpy as np
-
     from nmbake import preview as pv
+    from nmbake.cli.output import input_map
     from nmbake.encoding import decode_normals
     from nmbake.errors import InputError
+    from nmbake.heightmap import DEFAULT_CONVENTION
     from nmbake.io.images import check_image_output, read_image, write_image
     from nmbake.io.meshes import read_mesh, read_report
     from nmbake.mesh import to_world
 
     t0 = time.perf_counter()
     check_image_output(output, 8)
-    nm = asset.normal_map
-    if map_path is not None:
-        pixels, info = read_image(map_path)
-        is_float = info.is_float
-        bits = info.bits
-        source = map_path
-    elif nm is not None:
-        pixels, bits, source = nm.pixels, nm.bits, nm.path
-        is_float = bool(np.issubdtype(pixels.dtype, np.floating))
-        convention = convention or nm.convention
-        signed = signed or nm.signed
-        space = space or nm.space
-    else:
-        raise InputError("preview: no normal map; give one (nmbake preview MAP.png -o OUT.png)"
-                         " or put a command that writes one before it")
+    m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
+                  command="preview", usage="nmbake preview MAP.png -o OUT.png")
+    pixels, source = m.pixels, m.source
     name = source if source is not None else "the chain's normal map"
     if pixels.shape[2] < 3:
         raise InputError(f"{name}: {pixels.shape[2]} channel(s); a normal map needs RGB")
@@ -134,10 +122,10 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
         raise InputError(f"{name}: {count} texel(s) NaN or infinite, the first at row "
                          f"{first[0]}, column {first[1]}; replace them in the source (e.g. "
                          "with the flat normal)")
-    conv = convention or "opengl"
-    space = space or "tangent"
-    n = decode_normals(pixels[..., :3], bits=32 if is_float else bits, convention=conv,
-                       signed=signed)
+    conv = m.convention or DEFAULT_CONVENTION
+    space = m.space or "tangent"
+    n = decode_normals(pixels[..., :3], bits=32 if m.is_float else m.bits, convention=conv,
+                       signed=m.signed)
     albedo = None
     if albedo_path is not None:
         apx, _ = read_image(albedo_path)

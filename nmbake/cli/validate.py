@@ -55,7 +55,7 @@ def _threshold_options(f: Callable[..., Any]) -> Callable[..., Any]:
     for name in reversed(list(THRESHOLDS)):
         default = getattr(DEFAULTS, name)
         shown = "none" if default is None else f"{default:g}"
-        f = click.option(f"--{name.replace('_', '-')}", name, type=float, default=None,
+        f = click.option(f"--{name.replace('_', '-')}", name, type=float, default=default,
                          help=f"{THRESHOLDS[name]} [default: {shown}]")(f)
     return f
 
@@ -99,11 +99,11 @@ def validate_command(normalmap: Path | None, mesh_path: Path | None, convention:
     map the previous command wrote. Exit 0 when nothing fails, 1 when a check fails, 3 when
     an input cannot be read.
     """
-    given = {k: v for k, v in thresholds.items() if v is not None}
-
+    # Every threshold flag defaults to its ValidateOptions value, so they replace DEFAULTS as
+    # they are.
     def step(asset: Asset) -> Asset:
         return run_validate(asset, normalmap, mesh_path, convention=convention, signed=signed,
-                            heatmap_path=heatmap, thresholds=given, space=space,
+                            heatmap_path=heatmap, thresholds=thresholds, space=space,
                             strict=strict)
 
     return step
@@ -144,15 +144,13 @@ def run_validate(
     convention: str | None,
     signed: bool,
     heatmap_path: Path | None,
-    thresholds: dict[str, float],
+    thresholds: dict[str, float | None],
     space: str | None = None,
     strict: bool = False,
 ) -> Asset:
     """Read (or take the chain's map and mesh), run the checks, report."""
-    import numpy as np
-
-    from nmbake.errors import InputError
-    from nmbake.io.images import check_image_output, read_image, write_image
+    from nmbake.cli.output import input_map
+    from nmbake.io.images import check_image_output, write_image
     from nmbake.io.meshes import read_mesh, read_report
     from nmbake.mesh import to_world
     from nmbake.validate import heatmap, validate_map
@@ -160,22 +158,9 @@ def run_validate(
     t0 = time.perf_counter()
     if heatmap_path is not None:
         check_image_output(heatmap_path, 8)
-    nm = asset.normal_map
-    if map_path is not None:
-        pixels, info = read_image(map_path)
-        bits, is_float = info.bits, info.is_float
-        source = map_path
-    elif nm is not None:
-        pixels = nm.pixels
-        is_float = bool(np.issubdtype(pixels.dtype, np.floating))
-        bits = 16 if pixels.dtype == np.float16 else nm.bits
-        source = nm.path
-        convention = convention or nm.convention
-        signed = signed or nm.signed
-        space = space or nm.space
-    else:
-        raise InputError("validate: no normal map; give one (nmbake validate MAP.png) or put "
-                         "a command that writes one before it")
+    m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
+                  command="validate", usage="nmbake validate MAP.png")
+    pixels, bits, is_float, source = m.pixels, m.bits, m.is_float, m.source
     mesh, mesh_source, read = None, None, None
     if mesh_path is not None:
         mesh = read_mesh(mesh_path)
@@ -184,8 +169,8 @@ def run_validate(
         mesh, mesh_source = asset.mesh, asset.mesh_path
     if mesh is not None:
         mesh = to_world(mesh)  # DESIGN.md: validate works in world space
-    options = dataclasses.replace(ValidateOptions(), convention=convention, signed=signed,
-                                  space=space or "tangent", strict=strict, **thresholds)
+    options = dataclasses.replace(DEFAULTS, convention=m.convention, signed=m.signed,
+                                  space=m.space or DEFAULTS.space, strict=strict, **thresholds)
     result = validate_map(pixels, bits=bits, is_float=is_float, options=options, mesh=mesh)
     written = None
     if heatmap_path is not None:
