@@ -86,8 +86,9 @@ def map_target(path: Path, *, bits: int | None, source_bits: int,
     if given:
         flags = " and ".join(f"--{'format' if k == 'fmt' else k}" for k in given)
         verb = "applies" if len(given) == 1 else "apply"
-        raise OptionError(f"{path}: {flags} {verb} to .dds/.ktx2 outputs only; drop it or write "
-                          "-o NAME.dds")
+        it = "it" if len(given) == 1 else "them"
+        raise OptionError(f"{path}: {flags} {verb} to .dds/.ktx2 outputs only; drop {it} or "
+                          "write -o NAME.dds")
     from nmbake.io.images import check_image_output, compute_bits, output_bits
 
     out_bits = output_bits(path, bits, source_bits)
