@@ -52,3 +52,134 @@ def test_inputs_are_never_overwritten(tmp_path):
     with pytest.raises(OutputError, match="also an input"):
         write_png(src, np.zeros((2, 2, 3), np.uint8), inputs=[src])
     assert src.read_bytes() == b"x"
+
+
+# ---- write_image's PNG path (nmbake.io.png behind it) ---------------------------------------
+
+def chunk_types(data: bytes) -> list[bytes]:
+    import struct
+
+    out, i = [], 8
+    while i < len(data):
+        (n,) = struct.unpack(">I", data[i:i + 4])
+        out.append(data[i + 4:i + 8])
+        i += 12 + n
+    return out
+
+
+@pytest.mark.parametrize("level", range(10))
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_write_image_every_level_reads_back_bit_for_bit(tmp_path, level, dtype):
+    from nmbake.io.images import write_image
+
+    px = pixels((19, 41, 3), dtype, seed=level)
+    out = write_image(tmp_path / "n.png", px, compression=level)
+    back, info = read_image(out)  # libpng, through OpenImageIO
+    assert info.format == "png" and info.bits == np.iinfo(dtype).bits
+    np.testing.assert_array_equal(back, px)
+
+
+@pytest.mark.parametrize("channels", [1, 2, 4])
+def test_write_image_grey_and_alpha_are_not_premultiplied(tmp_path, channels):
+    from nmbake.io.images import write_image
+
+    px = pixels((9, 7, channels), np.uint16, seed=channels)
+    px[..., -1] = 0 if channels > 1 else px[..., -1]  # alpha 0: colour must survive as it is
+    back, info = read_image(write_image(tmp_path / "n.png", px, compression=6))
+    assert info.channels == channels
+    np.testing.assert_array_equal(back, px)
+
+
+def test_write_image_keeps_attributes_and_tags_no_colour_space(tmp_path):
+    import OpenImageIO as oiio
+
+    from nmbake.io.images import write_image
+
+    out = write_image(tmp_path / "n.png", np.zeros((3, 3, 3), np.uint8),
+                      attributes={"nmbake:convention": "directx"})
+    data = out.read_bytes()
+    assert chunk_types(data) == [b"IHDR", b"tEXt", b"IDAT", b"IEND"]  # no sRGB, gAMA, iCCP
+    inp = oiio.ImageInput.open(str(out))
+    try:
+        assert inp.spec().getattribute("nmbake:convention") == "directx"
+    finally:
+        inp.close()
+
+
+def test_levels_trade_size_for_time_as_documented(tmp_path):
+    from nmbake.io.images import write_image
+
+    rng = np.random.default_rng(2)
+    # a smooth field with mild noise: what filters and deflate levels are for
+    ramp = np.add.outer(np.arange(96), np.arange(128)).astype(np.float64)
+    px = np.stack([ramp, ramp * 0.5, ramp * 0.25], axis=2)
+    px = (px + rng.integers(0, 3, px.shape)).astype(np.uint8)
+    size = {lv: write_image(tmp_path / f"{lv}.png", px, compression=lv).stat().st_size
+            for lv in (0, 1, 9)}
+    assert size[0] > px.size  # stored: every byte plus the filter bytes
+    assert size[9] < size[1] < size[0]
+
+
+def test_adaptive_filters_pick_each_filter_and_decode_to_the_pixels():
+    from nmbake.io.png import adaptive_rows
+
+    # rows made for each filter: constant (none/up), a ramp along the row (sub), noise
+    # repeated from the row above (up), a 2D plane (average/paeth)
+    h, w = 8, 64
+    rng = np.random.default_rng(4)
+    px = np.zeros((h, w), np.uint8)
+    px[1] = np.arange(w) * 3
+    px[2] = px[1]
+    px[3] = rng.integers(0, 256, w)
+    px[4] = px[3]
+    px[5:] = (np.add.outer(np.arange(5, h) * 7, np.arange(w) * 5) % 256)
+    rows = adaptive_rows(px)
+    assert rows.shape == (h, w + 1) and set(rows[:, 0]) <= {0, 1, 2, 3, 4}
+    assert rows[2, 0] == 2 and rows[4, 0] == 2  # a row equal to the one above: up (all zeros)
+    assert not rows[2, 1:].any() and not rows[4, 1:].any()
+    assert rows[1, 0] == 1  # a ramp along the row: sub (a constant)
+    # undo the filters as a decoder does (PNG spec, section 9) and get the pixels back
+    back = np.zeros((h, w), np.int64)
+    for r in range(h):
+        up = back[r - 1] if r else np.zeros(w, np.int64)
+        for c in range(w):
+            a = back[r, c - 1] if c else 0
+            b = up[c]
+            cc = up[c - 1] if c else 0
+            p = a + b - cc
+            pa, pb, pc = abs(p - a), abs(p - b), abs(p - cc)
+            paeth = a if pa <= pb and pa <= pc else (b if pb <= pc else cc)
+            pred = [0, a, b, (a + b) // 2, paeth][rows[r, 0]]
+            back[r, c] = (int(rows[r, c + 1]) + pred) % 256
+    np.testing.assert_array_equal(back, px)
+
+
+def test_write_image_png_to_a_full_disk_is_one_output_error(tmp_path, monkeypatch):
+    import builtins
+
+    from nmbake.errors import OutputError
+    from nmbake.io.images import write_image
+
+    real_open = builtins.open
+
+    class Full:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def write(self, data):
+            raise OSError(28, "No space left on device")
+
+    def fake_open(path, mode="r", *args, **kw):
+        fh = real_open(path, mode, *args, **kw)
+        return Full(fh) if "w" in mode and str(path).endswith(".tmp.png") else fh
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    with pytest.raises(OutputError, match="No space left on device.*free in"):
+        write_image(tmp_path / "n.png", np.zeros((4, 4, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []  # neither the output nor a temporary file

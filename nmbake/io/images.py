@@ -1,9 +1,10 @@
 """Image files through OpenImageIO: read any depth and channel count, write atomically.
 
 Reads whatever OpenImageIO reads (PNG, TIFF, EXR, TGA, JPEG, ...) keeping 8 and 16 bit
-integers as uint8 / uint16 and everything else as float32. Writes PNG (8/16 bit), TIFF
-(8/16/32-bit float), EXR (half/float) and TGA (8 bit), chosen by extension and depth. Normal
-maps are data: nothing is tagged sRGB.
+integers as uint8 / uint16 and everything else as float32. Writes PNG (8/16 bit, through
+:mod:`nmbake.io.png`, faster than libpng), TIFF (8/16/32-bit float), EXR (half/float) and TGA
+(8 bit, through OpenImageIO), chosen by extension and depth. Normal maps are data: nothing is
+tagged sRGB.
 """
 
 from __future__ import annotations
@@ -30,14 +31,10 @@ from nmbake.io.files import (
     write_failed,
 )
 
-# zlib level 1: on a 2K normal map it is ~7x faster than level 6 (0.15 s against 1 s) for a
-# file ~25% larger, and encoding, not filtering, dominates a run (docs/height2normal.md).
+# Level 1 (ISA-L, "up" filter; nmbake.io.png): on a 2K normal map 3-4x faster than zlib's
+# level 1 through libpng, with files ~10% smaller; levels 4-9 ask for small files (zlib with
+# adaptive filters). Measured in docs/engine-formats.md, "Writing PNG fast".
 DEFAULT_PNG_COMPRESSION = 1
-
-# libpng's default tries every row filter; on normal maps the "up" filter alone is 2.3x faster
-# at level 1 for files ~7% larger. Higher levels ask for small files, so they keep the search.
-PNG_FILTER_UP = 32
-PNG_FAST_FILTER_MAX_LEVEL = 3
 
 WRITERS: dict[str, tuple[int, ...]] = {
     ".png": (8, 16),
@@ -248,7 +245,8 @@ def write_image(
     pixels : (H, W, C) uint8, uint16, float16 or float32
         uint8 -> 8 bit, uint16 -> 16 bit, float16 -> half, float32 -> float.
     compression : int, optional
-        PNG zlib level 0-9 (default :data:`DEFAULT_PNG_COMPRESSION`); ignored elsewhere.
+        PNG level 0-9 (default :data:`DEFAULT_PNG_COMPRESSION`; 0 stored, 1-3 ISA-L, 4-9
+        zlib with adaptive filters: :mod:`nmbake.io.png`); elsewhere 0 means uncompressed.
     attributes : dict, optional
         Extra metadata (strings) for formats that keep it.
     """
@@ -271,18 +269,22 @@ def write_image(
     check_image_output(p, 16 if pixels.dtype == np.float16 else bits)
     if ext in (".png", ".tga") and pixels.dtype == np.float16:
         raise OutputError(f"{p}: {ext} cannot hold half floats; use .exr")
+    level = DEFAULT_PNG_COMPRESSION if compression is None else compression
+    target = stdout_output(ext) if is_stdio(p) else atomic_output(p, inputs=inputs)
+    if ext == ".png":  # 8/16-bit integers: the PNG writer of nmbake.io.png, not libpng
+        from nmbake.io.png import save_png
+
+        text = {key: str(value) for key, value in (attributes or {}).items()}
+        with target as tmp:
+            interruptible(lambda: save_png(tmp, pixels, level=int(level), text=text))
+        return p
     h, w = pixels.shape[:2]
     nch = 1 if pixels.ndim == 2 else pixels.shape[2]
     spec = oiio.ImageSpec(w, h, nch, fmt)
     # Data, not colour: no sRGB chunk, no gamma, no colour management on load.
     spec.attribute("oiio:ColorSpace", "Raw")
     spec.attribute("oiio:UnassociatedAlpha", 1)
-    level = DEFAULT_PNG_COMPRESSION if compression is None else compression
-    if ext == ".png":
-        spec.attribute("png:compressionLevel", int(level))
-        if level <= PNG_FAST_FILTER_MAX_LEVEL:
-            spec.attribute("png:filter", PNG_FILTER_UP)
-    elif ext in (".tif", ".tiff"):
+    if ext in (".tif", ".tiff"):
         spec.attribute("compression", "zip" if compression is None or compression > 0 else "none")
         # No Exif block: a map has no camera data, and libtiff reports writing an empty one as
         # an error at close, which would hide a real one (a full disk).
@@ -292,7 +294,6 @@ def write_image(
     for key, value in (attributes or {}).items():
         spec.attribute(key, str(value))
     data = np.ascontiguousarray(pixels)
-    target = stdout_output(ext) if is_stdio(p) else atomic_output(p, inputs=inputs)
     with target as tmp, _quiet_stderr():
         why = interruptible(lambda: _oiio_write(tmp, spec, data))
         if why is not None:
