@@ -6,7 +6,7 @@ At the package top (see :mod:`nmbake.api` and docs/api.md): :func:`read_mesh`,
 :func:`make_mesh` / :class:`Mesh` to build meshes from arrays. They are imported on first use,
 so ``import nmbake`` (and ``nmbake --version``) loads nothing else.
 
-The core modules (``encoding``, ``kernels``, ``heightmap``, ``mesh``, ``tangents``, ...) take
+The core modules (``encoding``, ``derivatives``, ``heightmap``, ``mesh``, ``tangents``, ...) take
 arrays and keyword options and return arrays; only ``nmbake.io`` touches files and only
 ``nmbake.cli`` talks to the terminal.
 """

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -102,30 +103,14 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
     """Read, light, write."""
     from nmbake import preview as pv
     from nmbake.cli.output import input_map
-    from nmbake.encoding import decode_normals
-    from nmbake.errors import InputError
-    from nmbake.heightmap import DEFAULT_CONVENTION
     from nmbake.io.images import check_image_output, read_image, write_image
-    from nmbake.io.meshes import read_mesh, read_report
     from nmbake.mesh import to_world
 
     t0 = time.perf_counter()
     check_image_output(output, 8)
     m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
                   command="preview", usage="nmbake preview MAP.png -o OUT.png")
-    pixels, source = m.pixels, m.source
-    name = source if source is not None else "the chain's normal map"
-    if pixels.shape[2] < 3:
-        raise InputError(f"{name}: {pixels.shape[2]} channel(s); a normal map needs RGB")
-    count, first = pv.first_nonfinite(pixels[..., :3])
-    if first is not None:
-        raise InputError(f"{name}: {count} texel(s) NaN or infinite, the first at row "
-                         f"{first[0]}, column {first[1]}; replace them in the source (e.g. "
-                         "with the flat normal)")
-    conv = m.convention or DEFAULT_CONVENTION
-    space = m.space or "tangent"
-    n = decode_normals(pixels[..., :3], bits=32 if m.is_float else m.bits, convention=conv,
-                       signed=m.signed)
+    n, conv, space = _unit_normals(m)
     albedo = None
     if albedo_path is not None:
         apx, _ = read_image(albedo_path)
@@ -134,22 +119,11 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
             albedo = pv.resample_nearest(albedo, n.shape[0], n.shape[1])
     lights = ([light or pv.DEFAULT_LIGHT] if turntable is None
               else pv.turntable_lights(turntable))
-    mesh, mesh_name, read = None, mesh_path, None
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        read = read_report(mesh)
-    elif chain_mesh:
-        if asset.mesh is None:
-            raise InputError("preview --chain-mesh: the chain has no mesh; put unwrap, tangents"
-                             " or bake before preview, or give --mesh FILE")
-        mesh, mesh_name = asset.mesh, asset.mesh_path or "the chain's mesh"
-    inputs = [p for p in (source, albedo_path, mesh_path,
+    mesh, mesh_name, read = _mesh(asset, mesh_path, chain_mesh)
+    inputs = [p for p in (m.source, albedo_path, mesh_path,
                           asset.mesh_path if chain_mesh else None) if p is not None]
     if mesh is not None:
-        if mesh.uvs is None:
-            raise InputError(f"{mesh_name}: the mesh has no UVs, so the map cannot be put on "
-                             f"it; run `nmbake unwrap {mesh_name} tangents ...` first")
-        mesh = to_world(mesh)  # DESIGN.md: preview works in world space
+        mesh = to_world(mesh)  # docs/design.md: preview works in world space
         frames = [pv.render_mesh(mesh, n, size=size, light=lt, albedo=albedo,
                                  azimuth_deg=view[0], elevation_deg=view[1], up=up,
                                  space=space)
@@ -158,17 +132,67 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
         frames = [pv.dot3(n, light=lt, albedo=albedo) for lt in lights]
     picture = frames[0] if len(frames) == 1 else pv.contact_sheet(frames)
     write_image(output, pv.to_8bit(picture), inputs=inputs)
-    report = {"step": "preview", "input": source, "output": output, "mesh": mesh_name,
+    report = {"step": "preview", "input": m.source, "output": output, "mesh": mesh_name,
               "read": read, "albedo": albedo_path, "convention": conv, "space": space,
               "light_space": ("view" if mesh is not None else
                               "object" if space == "object" else "tangent"),
               "lights": [[round(float(c), 4) for c in lt] for lt in lights],
               "size": [int(picture.shape[1]), int(picture.shape[0])],
               "seconds": round(time.perf_counter() - t0, 4)}
-    say(f"preview: {source if source is not None else 'normal map'} -> {output} "
-        f"({picture.shape[1]} x {picture.shape[0]}, {len(lights)} light"
-        f"{'s' if len(lights) > 1 else ''}" + (f", mesh {mesh_name}" if mesh is not None else "")
-        + (", object space" + ("" if mesh is not None else ", light in object axes")
-           if space == "object" else "")
-        + f", {report['seconds']:.2f} s)")
+    say(_summary(report, with_mesh=mesh is not None))
     return asset.with_report(report)
+
+
+def _unit_normals(m: Any) -> tuple[Any, str, str]:
+    """The decoded vectors of an :class:`~nmbake.cli.output.InputMap`, its convention and
+    space (the defaults filled in); a map preview cannot light is refused."""
+    from nmbake import preview as pv
+    from nmbake.encoding import decode_normals
+    from nmbake.errors import InputError
+    from nmbake.heightmap import DEFAULT_CONVENTION
+
+    pixels = m.pixels
+    name = m.source if m.source is not None else "the chain's normal map"
+    if pixels.shape[2] < 3:
+        raise InputError(f"{name}: {pixels.shape[2]} channel(s); a normal map needs RGB")
+    count, first = pv.first_nonfinite(pixels[..., :3])
+    if first is not None:
+        raise InputError(f"{name}: {count} texel(s) NaN or infinite, the first at row "
+                         f"{first[0]}, column {first[1]}; replace them in the source (e.g. "
+                         "with the flat normal)")
+    conv = m.convention or DEFAULT_CONVENTION
+    n = decode_normals(pixels[..., :3], bits=32 if m.is_float else m.bits, convention=conv,
+                       signed=m.signed)
+    return n, conv, m.space or "tangent"
+
+
+def _mesh(asset: Asset, mesh_path: Path | None, chain_mesh: bool
+          ) -> tuple[Any, Any, dict[str, Any] | None]:
+    """The mesh to render the map on (None: the flat map), its name and its read report."""
+    from nmbake.errors import InputError
+    from nmbake.io.meshes import read_mesh, read_report
+
+    mesh, name, read = None, mesh_path, None
+    if mesh_path is not None:
+        mesh = read_mesh(mesh_path)
+        read = read_report(mesh)
+    elif chain_mesh:
+        if asset.mesh is None:
+            raise InputError("preview --chain-mesh: the chain has no mesh; put unwrap, tangents"
+                             " or bake before preview, or give --mesh FILE")
+        mesh, name = asset.mesh, asset.mesh_path or "the chain's mesh"
+    if mesh is not None and mesh.uvs is None:
+        raise InputError(f"{name}: the mesh has no UVs, so the map cannot be put on "
+                         f"it; run `nmbake unwrap {name} tangents ...` first")
+    return mesh, name, read
+
+
+def _summary(report: dict[str, Any], *, with_mesh: bool) -> str:
+    w, h = report["size"]
+    count = len(report["lights"])
+    source = report["input"] if report["input"] is not None else "normal map"
+    return (f"preview: {source} -> {report['output']} ({w} x {h}, {count} light"
+            f"{'s' if count > 1 else ''}" + (f", mesh {report['mesh']}" if with_mesh else "")
+            + (", object space" + ("" if with_mesh else ", light in object axes")
+               if report["space"] == "object" else "")
+            + f", {report['seconds']:.2f} s)")
