@@ -308,8 +308,9 @@ def _int(b: Any, i: Any, n: Any) -> Any:
 @kernel
 def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, slow: Any,
             kind: Any, line: Any, info: Any, p10: Any, bits: Any) -> Any:
-    """Read up to ``want`` floats of ``b[i:e]`` into ``out[row]`` (at least ``least``); tokens
-    for Python go to ``slow``. Returns False after writing an error into ``info``.
+    """Read up to ``want`` floats of the line at ``b[i:]`` (up to its end, or ``e``) into
+    ``out[row]`` (at least ``least``); tokens for Python go to ``slow``. Returns where the
+    numbers end, or -1 after writing an error into ``info``.
 
     Plain decimals (``-12.345678``: no exponent, at most 18 digits) are read here, inline,
     which is most of the speed; anything else goes through :func:`_float`."""
@@ -317,7 +318,7 @@ def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, s
     while k < want:
         while i < e and (b[i] == 32 or b[i] == 9):
             i += 1
-        if i >= e or b[i] == 35:
+        if i >= e or b[i] == 35 or b[i] == 10 or b[i] == 13:
             break
         s = i
         neg = b[i] == 45
@@ -340,7 +341,7 @@ def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, s
             nd += i - f0
         status = 0
         if (0 < nd <= _MANT_DIGITS and m <= 9007199254740992 and ex >= -22
-                and (i >= e or b[i] == 32 or b[i] == 9)):
+                and (i >= e or b[i] == 32 or b[i] == 10 or b[i] == 9 or b[i] == 13)):
             v = float(m) / p10[-ex]  # exact operands: the nearest float64
             if neg:
                 v = -v
@@ -348,15 +349,15 @@ def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, s
             v, i, status = _float(b, s, e, p10, bits)
         if status == 2:
             info[ERR:ERR + 5] = (E_NUMBER, line, s, _stop_at(b, i, e), kind)
-            return False
+            return -1
         if status == 1:
             _keep(slow, info, kind, row * want + k, s, i, line)
         out[row, k] = v
         k += 1
     if k < least:
         info[ERR:ERR + 5] = (E_FEW_VALUES, line, i, e, kind * 16 + k)
-        return False
-    return True
+        return -1
+    return i
 
 
 @kernel
@@ -374,7 +375,7 @@ def _keep(slow: Any, info: Any, kind: Any, flat: Any, s: Any, e: Any, line: Any)
 
 @kernel
 def _stop_at(b: Any, i: Any, e: Any) -> Any:
-    while i < e and not _ws(b[i]):
+    while i < e and not (_ws(b[i]) or _eol(b[i])):
         i += 1
     return i
 
@@ -382,19 +383,20 @@ def _stop_at(b: Any, i: Any, e: Any) -> Any:
 @kernel
 def _face(b: Any, i: Any, e: Any, corners: Any, c0: Any, counts: Any, info: Any,
           line: Any) -> Any:
-    """Read the corners of a face line into ``corners[c0:]``; the count, or -1 after an
-    error in ``info``. ``counts`` = elements so far (v, vt, vn), then their totals."""
+    """Read the corners of the face line at ``b[i:]`` (up to its end, or ``e``) into
+    ``corners[c0:]``: (the count, -1 after an error in ``info`` or -2 when ``corners`` is
+    full; where the corners end).
+    ``counts`` = elements so far (v, vt, vn), then their limits."""
     k = 0
     cap = corners.shape[0]
     while True:
         while i < e and (b[i] == 32 or b[i] == 9):
             i += 1
-        if i >= e or b[i] == 35:
+        if i >= e or b[i] == 35 or b[i] == 10 or b[i] == 13:
             break
         s = i
         if c0 + k >= cap:
-            info[ERR:ERR + 4] = (E_INTERNAL, line, s, e)
-            return -1
+            return -2, i  # full: the caller grows ``corners`` and reads the line again
         slot = 0
         bad = 0
         while slot < 3:
@@ -433,15 +435,15 @@ def _face(b: Any, i: Any, e: Any, corners: Any, c0: Any, counts: Any, info: Any,
             bad = E_CORNER
         if bad:
             info[ERR:ERR + 5] = (bad, line, s, _stop_at(b, s, e), slot)
-            return -1
+            return -1, i
         while slot < 3:
             corners[c0 + k, slot] = -1
             slot += 1
         k += 1
     if k < 3:
         info[ERR:ERR + 5] = (E_FEW_CORNERS, line, i, e, k)
-        return -1
-    return k
+        return -1, i
+    return k, i
 
 
 @kernel
@@ -467,17 +469,19 @@ def _parse_run(b: Any, s: Any, i: Any, n: Any, kind: Any, out: Any, fsize: Any, 
     their limits, faces and corners read."""
     slot = 0 if kind == L_V else 1 if kind == L_VT else 2 if kind == L_VN else 3
     while True:
-        e = _line_end(b, i, n)
-        if _continued(b, s, e):
-            info[ERR:ERR + 4] = (E_CONTINUATION, line, s, e)
-            return s, i, line, 1
+        # the numbers are read up to the end of the line, which is found from where they end
         if info[INFO] + 3 > slow.shape[0]:
             return s, i, line, 2
         if slot == 3:
-            if counts[6] >= fsize.shape[0] or counts[7] + (e - i) // 2 + 1 > corners.shape[0]:
+            if counts[6] >= fsize.shape[0]:
                 return s, i, line, 2
-            k = _face(b, i, e, corners, counts[7], counts, info, line)
-            if k < 0:
+            k, j = _face(b, i, n, corners, counts[7], counts, info, line)
+            if k == -2:
+                return s, i, line, 2
+            e = _line_end(b, j, n)
+            if k < 0 or _continued(b, s, e):
+                if _continued(b, s, e):
+                    info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
                 return s, i, line, 1
             fsize[counts[6]] = k
             counts[6] += 1
@@ -489,8 +493,12 @@ def _parse_run(b: Any, s: Any, i: Any, n: Any, kind: Any, out: Any, fsize: Any, 
             if slot == 1:
                 out[row, 1] = 0.0  # a missing v is 0, as the format says
             least = 1 if slot == 1 else 3
-            if not _values(b, i, e, out, row, out.shape[1], least, slow, slot, line, info, p10,
-                           bits):
+            j = _values(b, i, n, out, row, out.shape[1], least, slow, slot, line, info, p10,
+                        bits)
+            e = _line_end(b, max(i, j), n)
+            if j < 0 or _continued(b, s, e):
+                if _continued(b, s, e):
+                    info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
                 return s, i, line, 1
             counts[slot] = row + 1
         i = _next_line(b, e, n)
