@@ -5,7 +5,10 @@ rules on ``samples/rock_height.png`` and on generated heights; ``validate --json
 chains) into a folder, then prints one ``sha256  name`` line per output file and per JSON report.
 Reports are hashed with every timing key (``seconds*``, ``mb_per_second``) and every path (the
 folder differs from run to run) removed; EXR and TIFF files by their pixels and metadata less the
-date and time of writing (``DateTime``, ``capDate``), which differ from run to run.
+date and time of writing (``DateTime``, ``capDate``), which differ from run to run. With
+``--pixels`` every image (PNG and TGA too) is hashed so, which compares two runs across a change
+of an image writer's compressor (same pixels and metadata, other bytes); ``--hash-only FOLDER``
+hashes a folder an earlier run wrote, without running anything.
 
     python docs/check_outputs.py /tmp/before > /tmp/before.sha256
     # ... change the code ...
@@ -132,9 +135,11 @@ def sha(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def file_hash(path: Path) -> str:
-    """The bytes' hash; for EXR and TIFF, of the pixels and the metadata less :data:`DATES`."""
-    if path.suffix.lower() not in (".exr", ".tif", ".tiff"):
+def file_hash(path: Path, *, pixels: bool = False) -> str:
+    """The bytes' hash; for EXR and TIFF (every image with ``pixels``), of the pixels and the
+    metadata less :data:`DATES`."""
+    images = (".exr", ".tif", ".tiff") + ((".png", ".tga") if pixels else ())
+    if path.suffix.lower() not in images:
         return sha(path.read_bytes())
     import OpenImageIO as oiio
 
@@ -147,7 +152,14 @@ def file_hash(path: Path) -> str:
     return sha(head.encode() + np.ascontiguousarray(pixels).tobytes())
 
 
-def main(folder: Path) -> int:
+def hash_files(out: Path, *, pixels: bool) -> None:
+    """Print the hash of every file in ``out``: reports (already stripped) and outputs."""
+    for path in sorted(out.iterdir()):
+        kind = "report" if path.name.endswith(".report.json") else "file"
+        print(f"{file_hash(path, pixels=pixels)}  {kind}:{path.name}")
+
+
+def main(folder: Path, *, pixels: bool = False) -> int:
     inputs_dir, out = folder / "in", folder / "out"
     inputs_dir.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,14 +180,17 @@ def main(folder: Path) -> int:
                   file=sys.stderr)
             failed += 1
             continue
-        text = json.dumps(strip(report, folders), sort_keys=True)
+        text = json.dumps({"exit": res.exit_code, **strip(report, folders)}, sort_keys=True)
         (out / f"{name}.report.json").write_text(text)
-        print(f"{sha(text.encode())}  report:{name} (exit {res.exit_code})")
-    for path in sorted(out.iterdir()):
-        if not path.name.endswith(".report.json"):
-            print(f"{file_hash(path)}  file:{path.name}")
+    hash_files(out, pixels=pixels)
     return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(Path(sys.argv[1] if len(sys.argv) > 1 else "check_outputs")))
+    args = sys.argv[1:]
+    pixels = "--pixels" in args
+    if "--hash-only" in args:
+        hash_files(Path(args[args.index("--hash-only") + 1]) / "out", pixels=True)
+        sys.exit(0)
+    rest = [a for a in args if not a.startswith("--")]
+    sys.exit(main(Path(rest[0] if rest else "check_outputs"), pixels=pixels))
