@@ -43,8 +43,7 @@ def read_obj(p: Path) -> Mesh:
 
     name = str(p)
     data = p.read_bytes()
-    rec = _parse(data, name)
-    pos, tex, nrm, fsize, corners, events, smooth, info = rec
+    pos, tex, nrm, fsize, corners, events, smooth, info = _parse(data, name)
     nf = len(fsize)
     if nf == 0:
         what = "only points or lines" if info[K.NLP] else "no faces"
@@ -52,6 +51,7 @@ def read_obj(p: Path) -> Mesh:
                          "export the surface")
     has_uv, has_n = _attributes(data, name, fsize, corners)
     segments, names, mats, mtls = _segments(data, events, nf, p.stem)
+    del data  # the file's bytes are not needed from here on (a third of the peak memory)
     colors = _colors(p, mtls, [m for m in mats if m is not None])
     group = _groups(smooth, nf) if not has_n and len(smooth) else np.zeros(0, np.int32)
     ntri = int(fsize.sum()) - 2 * nf
@@ -61,13 +61,14 @@ def read_obj(p: Path) -> Mesh:
         width = max(16, len(pos), len(tex), len(nrm))
         tv, tt, tn, nvert, tri, counts = K.weld(corners, fsize, segments, group, ntri,
                                                 len(names), 1 << (2 * width - 1).bit_length())
-    del corners
-    single = len(names) == 1
+    del corners, fsize
+    positions = pos[tv[:nvert]]
+    normals = nrm[tn[:nvert]] if has_n else None
+    uvs = tex[tt[:nvert]] if has_uv else None
+    del pos, nrm, tex, tv, tt, tn
     return make_mesh(
-        pos[tv[:nvert]], tri, name=name,
-        normals=nrm[tn[:nvert]] if has_n else None,
-        uvs=tex[tt[:nvert]] if has_uv else None,
-        parts=() if single else tuple((int(a), int(b)) for a, b in counts),
+        positions, tri, name=name, normals=normals, uvs=uvs,
+        parts=() if len(names) == 1 else tuple((int(a), int(b)) for a, b in counts),
         part_names=tuple(names),
         part_materials=tuple(mats) if any(m is not None for m in mats) else (),
         material_colors=colors)
