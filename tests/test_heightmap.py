@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_field
+from nmbake.derivatives import KERNELS, gaussian_derivative
 from nmbake.encoding import decode_normals, quantisation_bound
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap import NormalOptions, height_to_normal, select_height
-from nmbake.derivatives import KERNELS, gaussian_derivative
 
 KERNEL_FILTERS = ["central", "central4", "sobel", "scharr", "prewitt"]
 ALL_FILTERS = [*KERNEL_FILTERS, "fft", "auto"]
