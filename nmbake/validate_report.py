@@ -27,9 +27,9 @@ STATUSES = ("pass", "warn", "fail", "info")
 
 DIAGNOSIS_ORDER = (
     "format", "texels", "mesh_uvs", "empty", "float_encoding", "decode", "channel_order",
-    "tangent_space", "object_space", "green_convention", "rounding", "unit_length",
-    "negative_z", "low_z", "mesh_normals", "flat", "frames", "handedness", "facing", "seams",
-    "uv_overlap", "mirrored",
+    "tangent_space", "object_space", "green_convention", "compression", "compression_p99",
+    "mips", "rounding", "unit_length", "negative_z", "low_z", "mesh_normals", "flat", "frames",
+    "handedness", "facing", "seams", "uv_overlap", "mirrored",
 )
 """Checks from the most specific cause to the most general symptom (for the diagnosis)."""
 
