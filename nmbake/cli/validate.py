@@ -48,6 +48,12 @@ THRESHOLDS = {
     "max_mirrored": "Share of texels on mirrored charts above which it fails (none: counted).",
     "max_mesh_disagree": "Object space: share of texels facing away from the mesh: warning.",
     "fail_mesh_disagree": "Object space: share of texels facing away from the mesh: failure.",
+    "max_compression_deg": "Texture vs --against: mean angle (deg) above which: a warning.",
+    "fail_compression_deg": "Texture vs --against: mean angle (deg) above which it fails.",
+    "max_compression_p99_deg": "Texture vs --against: p99 angle (deg): warning above.",
+    "fail_compression_p99_deg": "Texture vs --against: p99 angle (deg): failure above.",
+    "max_mip_deg": "Texture: worst mip's mean angle (deg) to the renormalised average: warning.",
+    "fail_mip_deg": "Texture: worst mip's mean angle (deg) to the renormalised average: fails.",
 }
 
 
@@ -71,6 +77,7 @@ Examples:
   nmbake validate fresh_export_n.png --strict
   nmbake validate world_n.png --space object --mesh crate.glb
   nmbake height2normal h.png -o n.png validate
+  nmbake validate rock_n.dds --against rock_n.png
 """,
 )
 @click.argument("normalmap", required=False, type=click.Path(path_type=Path, dir_okay=False))
@@ -85,10 +92,12 @@ Examples:
               help="Fail on every warning (the strict limits, for fresh exports).")
 @click.option("--heatmap", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Write the per-texel failures as a picture (PNG, 8 bit).")
+@click.option("--against", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="A .dds/.ktx2 input's source map: report what compression cost.")
 @_threshold_options
 def validate_command(normalmap: Path | None, mesh_path: Path | None, convention: str | None,
                      signed: bool, space: str | None, strict: bool, heatmap: Path | None,
-                     **thresholds: float | None) -> Step:
+                     against: Path | None, **thresholds: float | None) -> Step:
     """Check a normal map: decode, unit length, rounding, encoding, channel order, green
     convention, tangent space, blue tint, empty or flat; with a mesh also gutter, facing,
     seams, overlapping UVs, mirrored charts and frames. Object-space maps (--space object)
@@ -97,14 +106,15 @@ def validate_command(normalmap: Path | None, mesh_path: Path | None, convention:
     What breaks rendering fails; what renderers absorb (lengths a few percent off, rare
     z <= 0, truncation) and overlapping UVs warn (--strict: fail). NORMALMAP defaults to the
     map the previous command wrote. Exit 0 when nothing fails, 1 when a check fails, 3 when
-    an input cannot be read.
+    an input cannot be read. A .dds/.ktx2 texture is decoded (z rebuilt) and level 0
+    checked, with its mips against the renormalised averages of --against (or level 0).
     """
     # Every threshold flag defaults to its ValidateOptions value, so they replace DEFAULTS as
     # they are.
     def step(asset: Asset) -> Asset:
         return run_validate(asset, normalmap, mesh_path, convention=convention, signed=signed,
                             heatmap_path=heatmap, thresholds=thresholds, space=space,
-                            strict=strict)
+                            strict=strict, against=against)
 
     return step
 
@@ -147,8 +157,20 @@ def run_validate(
     thresholds: dict[str, float | None],
     space: str | None = None,
     strict: bool = False,
+    against: Path | None = None,
 ) -> Asset:
     """Read (or take the chain's map and mesh), run the checks, report."""
+    from nmbake.cli.validate_texture import run_texture_validate, texture_input
+
+    texture = texture_input(asset, map_path)
+    if texture is not None:  # .dds/.ktx2: decoded, level 0 and the mips checked
+        return run_texture_validate(asset, texture, mesh_path, against=against,
+                                    convention=convention, space=space, strict=strict,
+                                    heatmap_path=heatmap_path, thresholds=thresholds)
+    if against is not None:
+        from nmbake.errors import OptionError
+
+        raise OptionError("--against applies to .dds/.ktx2 inputs; give the texture")
     from nmbake.cli.output import input_map
     from nmbake.io.images import check_image_output, write_image
     from nmbake.io.meshes import read_mesh, read_report
