@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from nmbake import batch
+from nmbake.cli.batch import ClickChain
 from nmbake.io.images import write_image
 
 WORDS = ["height2normal", "{path}", "-o", "{dir}/{stem}_n.png"]
@@ -90,11 +91,11 @@ def direct_job_seconds(folder: Path, sample: int, threads: int) -> float:
     """Mean time of a job run in this (warm) process, without a batch around it."""
     paths = sorted(folder.glob("*_h.png"))[:sample]
     batch.run_words(batch.expand_template(WORDS, paths[0].name), cwd=str(folder),
-                    threads=threads)  # warm up imports and caches
+                    chain=ClickChain(), threads=threads)  # warm up imports and caches
     t0 = time.perf_counter()
     for p in paths:
         result = batch.run_words(batch.expand_template(WORDS, p.name), cwd=str(folder),
-                                 threads=threads)
+                                 chain=ClickChain(), threads=threads)
         assert result["status"] == "done", result
     return (time.perf_counter() - t0) / len(paths)
 

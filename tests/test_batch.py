@@ -15,10 +15,14 @@ import pytest
 from conftest import run_nmbake
 
 from nmbake import batch
+from nmbake.cli.batch import ClickChain
 from nmbake.errors import InputError, OptionError
 from nmbake.io.images import read_image, write_image
 
 GLOB_WORDS = ["--", "height2normal", "{path}", "-o", "{dir}/{stem}_n.png"]
+CHAIN = ClickChain()
+HOOKS = Path(__file__).resolve().parent / "batch_hooks"  # its sitecustomize.py reads TEST_ENV
+TEST_ENV = "NMBAKE_BATCH_TEST"
 
 
 def make_heights(folder: Path, names: list[str], size: int = 64) -> list[Path]:
@@ -44,11 +48,17 @@ def temporaries(folder: Path) -> list[Path]:
     return [p for p in folder.rglob(".*") if ".tmp" in p.name]
 
 
+def hooks_path() -> str:
+    """PYTHONPATH with the hooks first: the batch workers started under it obey TEST_ENV."""
+    return os.pathsep.join([str(HOOKS), *filter(None, [os.environ.get("PYTHONPATH")])])
+
+
 def batch_env(**hooks: str) -> dict[str, str]:
     env = dict(os.environ)
-    env.pop(batch.TEST_ENV, None)
+    env.pop(TEST_ENV, None)
     if hooks:
-        env[batch.TEST_ENV] = ",".join(f"{k}={v}" for k, v in hooks.items())
+        env[TEST_ENV] = ",".join(f"{k}={v}" for k, v in hooks.items())
+        env["PYTHONPATH"] = hooks_path()
     return env
 
 
@@ -192,17 +202,19 @@ def test_plan_rules(tmp_path: Path) -> None:
     make_heights(tmp_path, ["a.png"])
     cwd = str(tmp_path)
     (job,) = batch.plan([{"chain": "height2normal a.png -o n.png validate n.png --heatmap x.png",
-                          "cwd": cwd}])
+                          "cwd": cwd}], chain=CHAIN)
     assert job.inputs == (str(tmp_path / "a.png"),)  # n.png is made by the chain itself
     assert job.outputs == (str(tmp_path / "n.png"), str(tmp_path / "x.png"))
     with pytest.raises(OptionError, match="as job 1 does"):
-        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd}] * 2)
+        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd}] * 2, chain=CHAIN)
     with pytest.raises(OptionError, match="no chain"):
-        batch.plan([{"cwd": cwd}])
+        batch.plan([{"cwd": cwd}], chain=CHAIN)
     with pytest.raises(OptionError, match="unknown key"):
-        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd, "chian": 1}])
+        batch.plan([{"chain": "height2normal a.png -o n.png", "cwd": cwd, "chian": 1}],
+                   chain=CHAIN)
     with pytest.raises(OptionError, match="--strength"):
-        batch.plan([{"chain": "height2normal a.png -o n.png --strength lots", "cwd": cwd}])
+        batch.plan([{"chain": "height2normal a.png -o n.png --strength lots", "cwd": cwd}],
+                   chain=CHAIN)
     with pytest.raises(OptionError, match="unknown placeholder"):
         batch.expand_template(["{path}", "{base}"], "x.png")
     with pytest.raises(InputError, match="no file matches"):
@@ -239,14 +251,15 @@ def test_cli_usage(tmp_path: Path) -> None:
 
 def test_in_process_api(tmp_path: Path) -> None:
     make_heights(tmp_path, ["p_h.png", "q_h.png"])
-    jobs = batch.plan(batch.jobs_from_glob("*_h.png", GLOB_WORDS[1:], cwd=tmp_path))
+    jobs = batch.plan(batch.jobs_from_glob("*_h.png", GLOB_WORDS[1:], cwd=tmp_path),
+                      chain=CHAIN)
     seen = []
-    s = batch.run_batch(jobs, workers=1, log_dir=str(tmp_path / "logs"),
+    s = batch.run_batch(jobs, chain=CHAIN, workers=1, log_dir=str(tmp_path / "logs"),
                         on_outcome=lambda o, k, n: seen.append((o.status, k, n)))
     assert s.exit_code == 0 and s.count("done") == 2
     assert seen == [("done", 1, 2), ("done", 2, 2)]
     assert len(list((tmp_path / "logs").glob("*.log"))) >= 2
-    assert batch.run_batch(jobs).count("skipped") == 2
+    assert batch.run_batch(jobs, chain=CHAIN).count("skipped") == 2
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -254,7 +267,8 @@ def test_in_process_api(tmp_path: Path) -> None:
 def test_dask_local_cluster(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     distributed = pytest.importorskip("distributed")
     make_heights(tmp_path, ["d1_h.png", "d2_h.png", "crashme_h.png", "d3_h.png"])
-    monkeypatch.setenv(batch.TEST_ENV, "abort=crashme")  # the cluster's workers inherit it
+    monkeypatch.setenv(TEST_ENV, "abort=crashme")  # the cluster's workers inherit it
+    monkeypatch.setenv("PYTHONPATH", hooks_path())
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         args = ["--json", "batch", "--scheduler", cluster.scheduler_address, "--glob",
@@ -280,7 +294,8 @@ def test_dask_local_cluster(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> 
 def test_dask_interrupt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     distributed = pytest.importorskip("distributed")
     make_heights(tmp_path, [f"s{k}_h.png" for k in range(4)])
-    monkeypatch.setenv(batch.TEST_ENV, "slow_write=1.5")
+    monkeypatch.setenv(TEST_ENV, "slow_write=1.5")
+    monkeypatch.setenv("PYTHONPATH", hooks_path())
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         cmd = [sys.executable, "-m", "nmbake", "--json", "batch", "--scheduler",

@@ -2,20 +2,126 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from nmbake import __version__
-from nmbake.cli import cli, settings
+from nmbake.cli import Settings, cli, load_commands, settings
 from nmbake.errors import OptionError
 from nmbake.pipeline import Asset, Step
 
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from nmbake.batch import Job, Outcome, Summary
+
 TEMPLATE_KEY = "nmbake.batch.words"
+
+OUTPUT_PARAMS = frozenset({"output", "outdir", "heatmap", "miss_mask"})
+"""Names of the commands' path parameters that are outputs; every other path is an input."""
+
+THREAD_PARAMS = ("threads", "processes")
+"""Parameters a batch sets to each job's share of the cores when a job does not give them."""
+
+
+class ClickChain:
+    """A batch job's words, read and run by this command line's own parser.
+
+    This is the :class:`nmbake.batch.Chain` that ``nmbake batch`` passes to the batch; its
+    workers rebuild it by name (``nmbake.cli.batch:ClickChain``).
+    """
+
+    def paths(self, words: Sequence[str], cwd: str) -> tuple[list[str], list[str]]:
+        """(outside inputs, outputs) of a chain, as absolute paths.
+
+        Path arguments are inputs, ``-o``/``--heatmap``/``--miss-mask`` are outputs, and a path
+        an earlier step of the same chain writes is not an outside input.
+        """
+        try:
+            _, *subs = chain_contexts(words)
+        except click.ClickException as exc:
+            raise OptionError(_click_message(exc)) from None
+        inputs: list[str] = []
+        outputs: list[str] = []
+        for sub in subs:
+            for p in sub.command.params:
+                value = sub.params.get(p.name) if p.name else None
+                if value is None or not isinstance(p.type, click.Path):
+                    continue
+                path = os.path.normpath(os.path.join(cwd, os.fspath(value)))
+                if p.name in OUTPUT_PARAMS:
+                    if path not in outputs:
+                        outputs.append(path)
+                elif path not in outputs and path not in inputs:
+                    inputs.append(path)
+        return inputs, outputs
+
+    def run(self, words: Sequence[str], *, threads: int | None) -> Asset:
+        """Parse, build and run the chain's steps; click's exits become batch errors."""
+        from nmbake.batch import ChainError
+        from nmbake.pipeline import run_chain
+
+        try:
+            root, *subs = chain_contexts(words)
+            with root:
+                steps = []
+                for sub in subs:
+                    for name in THREAD_PARAMS:
+                        if threads and name in sub.params and sub.params[name] is None:
+                            sub.params[name] = threads
+                    with sub:
+                        steps.append(sub.command.invoke(sub))
+                return run_chain(steps)
+        except click.exceptions.Exit as exc:
+            code = int(exc.exit_code or 0)
+            if code == 0:
+                return Asset()
+            raise ChainError(f"exited with code {code}", code) from None
+        except click.ClickException as exc:
+            raise ChainError(_click_message(exc), exc.exit_code) from None
+
+    def warm(self) -> None:
+        """Import what the commands' steps import lazily: jobs then start in milliseconds."""
+        load_commands()
+        for name in ("numpy", "nmbake.io.images", "nmbake.heightmap", "nmbake.encoding",
+                     "nmbake.compat", "nmbake.validate"):
+            with contextlib.suppress(ImportError):
+                __import__(name)
+
+
+def chain_contexts(words: Sequence[str]) -> list[click.Context]:
+    """Parse ``words`` with the command line's own parser: one click context per command."""
+    ctx = click.Context(cli, info_name="nmbake", obj=Settings(quiet=True))
+    args = list(words)
+    if not args:
+        raise click.UsageError("the chain is empty; give at least one command")
+    if args[0].startswith("-"):
+        raise click.UsageError(f"{args[0]}: a job's words start with a command; global "
+                               "options (--json, --quiet) belong to the batch")
+    contexts = []
+    while args:
+        name, cmd, args = cli.resolve_command(ctx, args)
+        if cmd is None:  # pragma: no cover - resolve_command raises for unknown names
+            raise click.UsageError(f"no such command {name!r}")
+        if name == "batch":
+            raise click.UsageError("a job cannot run batch")
+        sub = cmd.make_context(name, args, parent=ctx, allow_extra_args=True,
+                               allow_interspersed_args=False)
+        contexts.append(sub)
+        args, sub.args = sub.args, []
+    return [ctx, *contexts]
+
+
+def _click_message(exc: Exception) -> str:
+    fmt = getattr(exc, "format_message", None)
+    text = fmt() if callable(fmt) else str(exc)
+    return " ".join(str(text).split())
 
 
 class BatchCommand(click.Command):
@@ -122,43 +228,18 @@ def run_batch_command(manifest: Path | None, pattern: str | None, words: list[st
     """Plan, run and report; exits with the batch's code (never returns normally)."""
     from nmbake import batch
 
-    if (manifest is None) == (pattern is None):
-        raise OptionError("give a manifest (JOBS.toml or JOBS.json) or --glob PATTERN -- WORDS")
-    if manifest is not None and words:
-        raise OptionError("words after -- go with --glob; a manifest holds its own chains")
-    if manifest is not None:
-        raw = batch.load_manifest(manifest)
-        if timeout is not None:
-            for item in raw:
-                item.setdefault("timeout", timeout)
-        source = str(manifest)
-    else:
-        assert pattern is not None
-        raw = batch.jobs_from_glob(pattern, words, timeout=timeout)
-        source = f"--glob {pattern}"
-    jobs = batch.plan(raw, source=source)
-    if pattern is not None:
-        # A glob that also matches what its jobs write (on a rerun) must not bake the outputs.
-        produced = {out for job in jobs for out in job.outputs}
-        jobs = [j for j in jobs if not set(j.inputs) & produced]
+    chain = ClickChain()
+    jobs = _plan(manifest, pattern, words, timeout, chain)
     s = settings()
     ctx = click.get_current_context()
     if dry_run:
-        state = batch.State()
-        rows = [{"name": j.name, "chain": j.words, "inputs": j.inputs, "outputs": j.outputs,
-                 "would": "run" if force or not state.is_current(j) else "skip"} for j in jobs]
-        if s.json:
-            click.echo(json.dumps({"version": __version__, "steps": [
-                {"step": "batch", "dry_run": True, "jobs": rows}]}, indent=2))
-        elif not s.quiet:
-            for r in rows:
-                click.echo(f"{r['would']:4}  {r['name']}: nmbake {' '.join(r['chain'])}")
+        _dry_run(jobs, force, s)
         ctx.exit(0)
 
     human = not (s.json or s.quiet)
     bar = _Bar(len(jobs), enabled=human and sys.stderr.isatty())
 
-    def on_outcome(outcome: batch.Outcome, finished: int, total: int) -> None:
+    def on_outcome(outcome: Outcome, finished: int, total: int) -> None:
         key = {"validation_failed": "failed"}.get(outcome.status, outcome.status)
         if key in bar.counts:
             bar.counts[key] += 1
@@ -173,10 +254,59 @@ def run_batch_command(manifest: Path | None, pattern: str | None, words: list[st
         bar.draw(finished)
 
     summary = batch.run_batch(
-        jobs, workers=workers, force=force, threads=threads,
+        jobs, chain=chain, workers=workers, force=force, threads=threads,
         log_dir=None if log_dir is None else str(log_dir.resolve()),
         scheduler=scheduler, on_outcome=on_outcome)
     bar.clear()
+    _report(summary, s, scheduler)
+    ctx.exit(summary.exit_code)
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _plan(manifest: Path | None, pattern: str | None, words: list[str],
+          timeout: float | None, chain: ClickChain) -> list[Job]:
+    """The checked jobs of the manifest or of the glob and its words."""
+    from nmbake import batch
+
+    if (manifest is None) == (pattern is None):
+        raise OptionError("give a manifest (JOBS.toml or JOBS.json) or --glob PATTERN -- WORDS")
+    if manifest is not None and words:
+        raise OptionError("words after -- go with --glob; a manifest holds its own chains")
+    if manifest is not None:
+        raw = batch.load_manifest(manifest)
+        if timeout is not None:
+            for item in raw:
+                item.setdefault("timeout", timeout)
+        source = str(manifest)
+    else:
+        assert pattern is not None
+        raw = batch.jobs_from_glob(pattern, words, timeout=timeout)
+        source = f"--glob {pattern}"
+    jobs = batch.plan(raw, chain=chain, source=source)
+    if pattern is not None:
+        # A glob that also matches what its jobs write (on a rerun) must not bake the outputs.
+        produced = {out for job in jobs for out in job.outputs}
+        jobs = [j for j in jobs if not set(j.inputs) & produced]
+    return jobs
+
+
+def _dry_run(jobs: list[Job], force: bool, s: Settings) -> None:
+    """List the jobs and whether each would run."""
+    from nmbake import batch
+
+    state = batch.State()
+    rows = [{"name": j.name, "chain": j.words, "inputs": j.inputs, "outputs": j.outputs,
+             "would": "run" if force or not state.is_current(j) else "skip"} for j in jobs]
+    if s.json:
+        click.echo(json.dumps({"version": __version__, "steps": [
+            {"step": "batch", "dry_run": True, "jobs": rows}]}, indent=2))
+    elif not s.quiet:
+        for r in rows:
+            click.echo(f"{r['would']:4}  {r['name']}: nmbake {' '.join(r['chain'])}")
+
+
+def _report(summary: Summary, s: Settings, scheduler: str | None) -> None:
+    """The summary: JSON, or a line and the failures, or (quiet) the failures on stderr."""
     if s.json:
         click.echo(json.dumps({"version": __version__, "steps": [summary.as_dict()]}, indent=2))
     elif not s.quiet:
@@ -199,11 +329,9 @@ def run_batch_command(manifest: Path | None, pattern: str | None, words: list[st
                 click.echo(f"nmbake: batch: {_named(o)}", err=True)
     if summary.state_error:
         click.echo(f"nmbake: error: {summary.state_error}", err=True)
-    ctx.exit(summary.exit_code)
-    raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _named(outcome: Any) -> str:
+def _named(outcome: Outcome) -> str:
     """``name: reason``, without the name twice when the reason starts with it."""
     name, reason = outcome.job.name, outcome.reason
     return reason if reason.startswith(name) else f"{name}: {reason}"

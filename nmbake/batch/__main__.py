@@ -1,0 +1,10 @@
+"""``python -m nmbake.batch --worker CHAIN``: a batch worker (started by the batch itself)."""
+
+import sys
+
+from nmbake.batch.worker import main
+
+if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+    main(sys.argv[2])
+else:
+    sys.exit("usage: python -m nmbake.batch --worker MODULE:CHAIN  (started by `nmbake batch`)")
