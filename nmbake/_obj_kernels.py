@@ -1,13 +1,12 @@
-"""Compiled loops of the OBJ reader (:mod:`nmbake.io.obj`): a byte parser and the vertex welder.
+"""Compiled loops of the OBJ reader (:mod:`nmbake.io.obj`): the byte parser.
 
 The file is a ``uint8`` array. :func:`parse` classifies each line by its keyword and reads
 its numbers and face corners in one walk; runs of lines of one kind (``v``, ``vt``, ``vn``,
-``f``), which are most of a file, are read in a loop of their own. :func:`weld`
-numbers one vertex per distinct ``(v, vt, vn, smoothing group)`` of a part, in order of first
-use, and fans the polygons into triangles.
+``f``), which are most of a file, are read in a loop of their own. :mod:`nmbake._obj_weld`
+then numbers the vertices.
 
-Lines end at ``\\n``, ``\\r\\n`` or a lone ``\\r``; spaces, tabs, ``\\v`` and ``\\f`` separate
-words; ``#`` starts a comment (also after the values of a ``v``/``vt``/``vn``/``f`` line).
+Lines end at ``\\n``, ``\\r\\n`` or a lone ``\\r``; spaces and tabs separate words; ``#``
+starts a comment (also after the values of a ``v``/``vt``/``vn``/``f`` line).
 
 Floats give the float32 of Python's ``float()`` of the token, that is the float64 nearest the
 decimal value, then rounded to float32. Up to 18 significant digits and a power of ten within
@@ -32,7 +31,7 @@ L_BLANK, L_V, L_VT, L_VN, L_F, L_O, L_G, L_S, L_USEMTL, L_MTLLIB, L_LP, L_OTHER 
 
 # Error codes in ``info[ERR:]`` = (code, line, token start, token end, extra).
 E_STATEMENT, E_CONTINUATION, E_NUMBER, E_FEW_VALUES, E_FEW_CORNERS, E_CORNER, E_ZERO, \
-    E_RANGE, E_SMOOTH, E_INTERNAL = range(1, 11)
+    E_RANGE, E_SMOOTH = range(1, 10)
 # Indices into parse's info: counts of v, vt, vn, faces, corners, events, s lines, l/p lines.
 NV, NVT, NVN, NF, NC, NEV, NS, NLP = range(8)
 ERR = 8
@@ -47,7 +46,7 @@ _GUARD = 64  # float64 units around a float32 rounding midpoint sent to Python
 
 @kernel
 def _ws(c: Any) -> Any:
-    return c == 32 or c == 9 or c == 11 or c == 12
+    return c == 32 or c == 9
 
 
 @kernel
@@ -168,31 +167,40 @@ def _stop(b: Any, i: Any, n: Any) -> Any:
 def _float(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
     """The float at ``b[i:]``: (value, end, status): status 0 done, 1 for Python, 2 no number.
 
-    The common case (at most 18 digits) is one tight loop; longer mantissas go to
-    :func:`_float_long`."""
+    For what :func:`_values` does not read inline (exponents, long mantissas, nan and inf):
+    the first 18 significant digits are kept, later ones only counted (their value is below
+    the estimate's error)."""
     s = i
     neg = False
     if i < n and (b[i] == 45 or b[i] == 43):
         neg = b[i] == 45
         i += 1
-    m = 0
-    d0 = i
+    m = nd = ex = 0
+    seen = False
+    exact = True
     while i < n and 48 <= b[i] <= 57:
-        m = m * 10 + (b[i] - 48)
+        seen = True
+        if nd < _MANT_DIGITS:
+            if m > 0 or b[i] > 48:
+                m = m * 10 + (b[i] - 48)
+                nd += 1
+        else:
+            ex += 1
+            exact = exact and b[i] == 48
         i += 1
-    nd = i - d0
-    ex = 0
     if i < n and b[i] == 46:
         i += 1
-        f0 = i
         while i < n and 48 <= b[i] <= 57:
-            m = m * 10 + (b[i] - 48)
+            seen = True
+            if nd < _MANT_DIGITS:
+                if m > 0 or b[i] > 48:
+                    m = m * 10 + (b[i] - 48)
+                    nd += 1
+                ex -= 1
+            else:
+                exact = exact and b[i] == 48
             i += 1
-        ex = f0 - i
-        nd += i - f0
-    if nd > _MANT_DIGITS:
-        return _float_long(b, s, n, p10, bits)
-    if nd == 0:  # nan, inf, infinity: Python decides
+    if not seen:  # nan, inf, infinity: Python decides
         while i < n and ((97 <= b[i] <= 122) or (65 <= b[i] <= 90)):
             i += 1
         return 0.0, i, 1 if i > s and _stop(b, i, n) and i - s <= 9 else 2
@@ -204,7 +212,7 @@ def _float(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
         return 0.0, i, 2
     if m == 0:
         return -0.0 if neg else 0.0, i, 0
-    if m <= 9007199254740992 and -22 <= ex <= 22:  # one exact operation
+    if exact and m <= 9007199254740992 and -22 <= ex <= 22:  # one exact operation
         v = float(m) * p10[ex] if ex >= 0 else float(m) / p10[-ex]
         return -v if neg else v, i, 0
     v, status = _estimate(m, ex, p10, bits)
@@ -247,46 +255,6 @@ def _estimate(m: Any, ex: Any, p10: Any, bits: Any) -> Any:
     if abs(low - (1 << 28)) <= _GUARD:
         return 0.0, 1
     return v, 0
-
-
-@kernel
-def _float_long(b: Any, i: Any, n: Any, p10: Any, bits: Any) -> Any:
-    """:func:`_float` for mantissas of more than 18 digits: the first 18 significant digits
-    kept, the rest only counted (their value is below the estimate's error)."""
-    neg = False
-    if i < n and (b[i] == 45 or b[i] == 43):
-        neg = b[i] == 45
-        i += 1
-    m = 0
-    nd = 0
-    ex = 0
-    while i < n and 48 <= b[i] <= 57:
-        if nd < _MANT_DIGITS:
-            if m > 0 or b[i] > 48:
-                m = m * 10 + (b[i] - 48)
-                nd += 1
-        else:
-            ex += 1
-        i += 1
-    if i < n and b[i] == 46:
-        i += 1
-        while i < n and 48 <= b[i] <= 57:
-            if nd < _MANT_DIGITS:
-                if m > 0 or b[i] > 48:
-                    m = m * 10 + (b[i] - 48)
-                    nd += 1
-                ex -= 1
-            i += 1
-    if i < n and (b[i] == 101 or b[i] == 69):
-        i, ex, ok = _exponent(b, i + 1, n, ex)
-        if not ok:
-            return 0.0, i, 2
-    if not _stop(b, i, n):
-        return 0.0, i, 2
-    if m == 0:
-        return -0.0 if neg else 0.0, i, 0
-    v, status = _estimate(m, ex, p10, bits)
-    return -v if neg else v, i, status
 
 
 @kernel
@@ -608,189 +576,6 @@ def parse(b: Any, p10: Any) -> Any:
     info[NS] = ns
     return (info, pos[:counts[0]], tex[:counts[1]], nrm[:counts[2]], fsize[:counts[6], 0],
             corners[:counts[7]], events[:nev], smooth[:ns], slow[:info[INFO]])
-
-
-@kernel
-def _hash(v: Any, t: Any, m: Any, g: Any, mask: Any) -> Any:
-    h = (v * 0x9E3779B1 + t * 0x85EBCA77 + m * 0xC2B2AE3D + g * 0x27D4EB2F) & 0x7FFFFFFFFFFFFFFF
-    h ^= h >> 29
-    h = (h * 0x165667B1) & 0x7FFFFFFFFFFFFFFF
-    return (h ^ (h >> 32)) & mask
-
-
-@kernel
-def _rehash(table: Any) -> Any:
-    """The table at twice the size, every entry placed again."""
-    size = table.shape[0] * 2
-    new = np.zeros((size, 5), np.int32)
-    mask = size - 1
-    for r in range(table.shape[0]):
-        if table[r, 4] != 0:
-            h = _hash(table[r, 0], table[r, 1], table[r, 2], table[r, 3], mask)
-            while new[h, 4] != 0:
-                h = (h + 1) & mask
-            for c in range(5):
-                new[h, c] = table[r, c]
-    return new
-
-
-@kernel
-def weld(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts: Any,
-         table_size: Any) -> Any:
-    """Vertices and triangles of faces grouped into parts.
-
-    ``segments`` (S, 3): (first face, face count, part), in output order (by part, then file
-    order). ``group`` (F,) int32: where corners that differ only in their face's smoothing
-    group must not share a vertex, that group as a number >= 0, or -1 (flat: every corner its
-    own vertex); empty otherwise. Returns the vertex table's rows of ``corners`` columns (v,
-    vt, vn), its size, the (ntri, 3) fan triangles and the (vertices, triangles) of each part.
-    The hash table holds each key beside its vertex, so a look-up costs one cache line.
-    """
-    nc = corners.shape[0]
-    nf = fsize.shape[0]
-    grouped = group.shape[0] > 0
-    start = np.empty(nf, np.int64)
-    acc = 0
-    for f in range(nf):
-        start[f] = acc
-        acc += fsize[f]
-    tv = np.empty(nc, np.int32)
-    tt = np.empty(nc, np.int32)
-    tn = np.empty(nc, np.int32)
-    table = np.zeros((table_size, 5), np.int32)  # v, vt, vn, group, vertex + 1 (0: empty)
-    tri = np.empty((ntri, 3), np.int64)
-    counts = np.zeros((nparts, 2), np.int64)
-    ids = np.empty(max(3, fsize.max()) if nf else 3, np.int64)
-    nvert = 0
-    nkeys = 0
-    nt = 0
-    base = 0
-    part = -1
-    for si in range(segments.shape[0]):
-        if segments[si, 2] != part:
-            if part >= 0:
-                counts[part, 0] = nvert - base
-            part = segments[si, 2]
-            base = nvert
-        for f in range(segments[si, 0], segments[si, 0] + segments[si, 1]):
-            g = group[f] if grouped else 0
-            k = fsize[f]
-            for c in range(k):
-                a = start[f] + c
-                v, t, m = corners[a, 0], corners[a, 1], corners[a, 2]
-                vid = -1
-                if g >= 0:
-                    if 2 * nkeys >= table.shape[0]:
-                        table = _rehash(table)
-                    mask = table.shape[0] - 1
-                    h = _hash(v, t, m, g, mask)
-                    while table[h, 4] != 0:
-                        cand = table[h, 4] - 1
-                        if (cand >= base and table[h, 0] == v and table[h, 1] == t
-                                and table[h, 2] == m and table[h, 3] == g):
-                            vid = cand
-                            break
-                        h = (h + 1) & mask
-                    if vid < 0:
-                        table[h, 0] = v
-                        table[h, 1] = t
-                        table[h, 2] = m
-                        table[h, 3] = g
-                        table[h, 4] = nvert + 1
-                        nkeys += 1
-                if vid < 0:
-                    vid = nvert
-                    tv[vid] = v
-                    tt[vid] = t
-                    tn[vid] = m
-                    nvert += 1
-                ids[c] = vid
-            for c in range(1, k - 1):
-                tri[nt, 0] = ids[0]
-                tri[nt, 1] = ids[c]
-                tri[nt, 2] = ids[c + 1]
-                nt += 1
-            counts[part, 1] += k - 2
-    if part >= 0:
-        counts[part, 0] = nvert - base
-    return tv, tt, tn, nvert, tri, counts
-
-
-_CHAIN = 64  # longest search at one position before weld_chain gives way to weld
-
-
-@kernel
-def weld_chain(corners: Any, fsize: Any, segments: Any, group: Any, ntri: Any, nparts: Any,
-               npos: Any) -> Any:
-    """:func:`weld` by a list per position of the part's vertices at it (newest first), which
-    follows the file's locality instead of a hash table's scatter: the same results, about
-    three times as fast on a real mesh. Returns ``nvert = -1`` when one position carries more
-    than ``_CHAIN`` distinct vertices (then :func:`weld` bounds the work)."""
-    nc = corners.shape[0]
-    nf = fsize.shape[0]
-    grouped = group.shape[0] > 0
-    start = np.empty(nf, np.int64)
-    acc = 0
-    for f in range(nf):
-        start[f] = acc
-        acc += fsize[f]
-    tv = np.empty(nc, np.int32)
-    tt = np.empty(nc, np.int32)
-    tn = np.empty(nc, np.int32)
-    tg = np.empty(nc, np.int32)
-    nxt = np.empty(nc, np.int32)
-    head = np.full(npos, -1, np.int32)
-    tri = np.empty((ntri, 3), np.int64)
-    counts = np.zeros((nparts, 2), np.int64)
-    ids = np.empty(max(3, fsize.max()) if nf else 3, np.int64)
-    nvert = 0
-    nt = 0
-    base = 0
-    part = -1
-    for si in range(segments.shape[0]):
-        if segments[si, 2] != part:
-            if part >= 0:
-                counts[part, 0] = nvert - base
-            part = segments[si, 2]
-            base = nvert
-        for f in range(segments[si, 0], segments[si, 0] + segments[si, 1]):
-            g = group[f] if grouped else 0
-            k = fsize[f]
-            for c in range(k):
-                a = start[f] + c
-                v, t, m = corners[a, 0], corners[a, 1], corners[a, 2]
-                vid = -1
-                if g >= 0:
-                    cand = head[v]
-                    steps = 0
-                    while cand >= base:
-                        if tt[cand] == t and tn[cand] == m and tg[cand] == g:
-                            vid = cand
-                            break
-                        cand = nxt[cand]
-                        steps += 1
-                        if steps > _CHAIN:
-                            return tv, tt, tn, -1, tri, counts
-                if vid < 0:
-                    vid = nvert
-                    tv[vid] = v
-                    tt[vid] = t
-                    tn[vid] = m
-                    tg[vid] = g
-                    if g >= 0:
-                        nxt[vid] = head[v]
-                        head[v] = vid
-                    nvert += 1
-                ids[c] = vid
-            for c in range(1, k - 1):
-                tri[nt, 0] = ids[0]
-                tri[nt, 1] = ids[c]
-                tri[nt, 2] = ids[c + 1]
-                nt += 1
-            counts[part, 1] += k - 2
-    if part >= 0:
-        counts[part, 0] = nvert - base
-    return tv, tt, tn, nvert, tri, counts
 
 
 @kernel

@@ -1,6 +1,6 @@
 """OBJ: a compiled byte parser of our own and a plain writer.
 
-Reading (the loops are in :mod:`nmbake._obj_kernels`):
+Reading (the loops are in :mod:`nmbake._obj_kernels` and :mod:`nmbake._obj_weld`):
 
 - ``v``, ``vt``, ``vn`` and ``f`` with corners ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn``,
   1-based or negative (counted back from the elements read so far). Polygons are fanned by
@@ -40,6 +40,7 @@ _WHAT = ("vertex", "texture coordinate", "normal")
 
 def read_obj(p: Path) -> Mesh:
     from nmbake import _obj_kernels as K
+    from nmbake import _obj_weld as W
 
     name = str(p)
     data = p.read_bytes()
@@ -55,12 +56,12 @@ def read_obj(p: Path) -> Mesh:
     colors = _colors(p, mtls, [m for m in mats if m is not None])
     group = _groups(smooth, nf) if not has_n and len(smooth) else np.zeros(0, np.int32)
     ntri = int(fsize.sum()) - 2 * nf
-    tv, tt, tn, nvert, tri, counts = K.weld_chain(corners, fsize, segments, group, ntri,
-                                                  len(names), len(pos))
+    tv, tt, tn, nvert, tri, counts = W.weld(corners, fsize, segments, group, ntri, len(names),
+                                            len(pos), 0)
     if nvert < 0:  # a position with very many uvs/normals: the hash table bounds the work
-        width = max(16, len(pos), len(tex), len(nrm))
-        tv, tt, tn, nvert, tri, counts = K.weld(corners, fsize, segments, group, ntri,
-                                                len(names), 1 << (2 * width - 1).bit_length())
+        size = 1 << (2 * max(16, len(pos), len(tex), len(nrm)) - 1).bit_length()
+        tv, tt, tn, nvert, tri, counts = W.weld(corners, fsize, segments, group, ntri,
+                                                len(names), len(pos), size)
     del corners, fsize
     positions = pos[tv[:nvert]]
     normals = nrm[tn[:nvert]] if has_n else None
@@ -305,10 +306,12 @@ def write_obj(path: Path, mesh: Mesh) -> None:
     counts = [nt for _, nt in mesh.parts] or [mesh.n_triangles]
     t0 = 0
     for i, nt in enumerate(counts):
-        if i < len(mesh.part_names) and mesh.part_names[i]:
-            lines.append(f"o {mesh.part_names[i]}")
-        if i < len(mesh.part_materials) and mesh.part_materials[i]:
-            lines.append(f"usemtl {mesh.part_materials[i]}")
+        # names on one line each (a glTF name may hold a line break)
+        if i < len(mesh.part_names) and mesh.part_names[i].split():
+            lines.append("o " + " ".join(mesh.part_names[i].split()))
+        material = mesh.part_materials[i] if i < len(mesh.part_materials) else None
+        if material and material.split():
+            lines.append("usemtl " + " ".join(material.split()))
         lines += faces[t0:t0 + nt]
         t0 += nt
     path.write_text("\n".join(lines) + "\n")
