@@ -227,12 +227,16 @@ def cast_shade(
     isect: Any, scene: Any, table: Any, low_tri: Any, tri: Any, bary: Any, mode: Any,
     front: Any, rear: Any, face_n: Any, high_n: Any, high_tri: Any, prim_map: Any,
     tangent: Any, backfaces: Any, eps: Any, out_vec: Any, out_hit: Any, a: Any, b: Any,
+    texel: Any, acc: Any,
 ) -> Any:
     """Samples ``a..b`` from ray to stored normal in one loop: :func:`_ray`, Embree's
     ``rtcIntersect1`` (``isect`` on scene handle ``scene``), back faces (``Ng . dir > 0``)
     stepped through up to 4 times unless ``backfaces``, :func:`_shade_one`; the arithmetic of
     :func:`ray_inputs`, the batch loop and :func:`shade`, so maps are the same bit for bit.
     ``prim_map`` maps the scene's primitives to rows of ``high_tri`` (empty: the same).
+    With ``acc`` (T, 3) non-empty, each normal is added straight into its texel's row
+    (``texel``), as :func:`splat` would: only where every texel has one sample, so that
+    threads never share a row; else it goes to ``out_vec``.
     Returns (rays cast, back faces stepped through)."""
     buf = np.zeros(48, np.float32)
     off = ((16 - buf.ctypes.data % 16) % 16) // 4  # RTCRayHit is 16-byte aligned
@@ -261,8 +265,15 @@ def cast_shade(
         out_hit[i] = hit
         if hit:
             g = prim_map[prim] if prim_map.shape[0] else prim
-            out_vec[0, i], out_vec[1, i], out_vec[2, i] = _shade_one(
-                table, low_tri, tri, bary, i, high_n, high_tri, g, u, v, tangent)
+            x, y, z = _shade_one(table, low_tri, tri, bary, i, high_n, high_tri, g, u, v,
+                                 tangent)
+            if acc.shape[0]:
+                r = texel[i]
+                acc[r, 0] += x
+                acc[r, 1] += y
+                acc[r, 2] += z
+            else:
+                out_vec[0, i], out_vec[1, i], out_vec[2, i] = x, y, z
     return rays, stepped
 
 

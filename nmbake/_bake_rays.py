@@ -132,29 +132,34 @@ def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> H
     if high.n_vertices >= 2**31 or high.n_triangles >= 2**31:
         raise InputError("the high mesh has more than 2**31 vertices or triangles; split it")
     tri = np.ascontiguousarray(high.triangles, np.int32)
-    nrm = high.normals if high.normals is not None else smooth_normals(high.positions,
-                                                                       high.triangles)
+    nrm = np.ascontiguousarray(high.normals if high.normals is not None else
+                               smooth_normals(high.positions, high.triangles), np.float32)
     names = tuple(part_labels(high))
-    bbox = np.stack([high.positions.min(0), high.positions.max(0)]).astype(np.float64)
+    ranges = part_ranges(high)
+    pos = high.positions
+    bbox = np.stack([pos.min(0), pos.max(0)]).astype(np.float64)
+    # Only what the bake needs stays: the mesh (its int64 triangles, uvs, ...) goes before the
+    # BVH is built, where the caller holds no other reference to it.
+    del high
     if match == "none":
-        scenes: list[Any] = [_scene(high.positions, tri, backend)]
+        scenes: list[Any] = [_scene(pos, tri, backend)]
         maps: list[npt.NDArray[np.int64] | None] = [None]
         keys = [""]
     else:
         scenes, maps, keys = [], [], []
-        ranges = part_ranges(high)
         for key in dict.fromkeys(match_key(n) for n in names):
             pick = [r for r, n in zip(ranges, names, strict=True) if match_key(n) == key]
-            pos = np.concatenate([high.positions[v0:v0 + nv] for v0, nv, _, _ in pick])
+            sub_pos = np.concatenate([pos[v0:v0 + nv] for v0, nv, _, _ in pick])
             offs = np.cumsum([0] + [nv for _, nv, _, _ in pick])[:-1]
             sub = np.concatenate([tri[t0_:t0_ + nt] - (v0 - o)
                                   for (v0, _, t0_, nt), o in zip(pick, offs, strict=True)])
-            scenes.append(_scene(pos, np.ascontiguousarray(sub, np.int32), backend))
+            scenes.append(_scene(sub_pos, np.ascontiguousarray(sub, np.int32), backend))
             maps.append(np.concatenate([np.arange(t0_, t0_ + nt) for _, _, t0_, nt in pick]))
             keys.append(key)
+    del pos  # Embree holds its own (padded) copy
     return HighSurface(scenes=tuple(scenes), prim_maps=tuple(maps), keys=tuple(keys),
-                       triangles=tri, normals=np.ascontiguousarray(nrm, np.float32),
-                       bbox=bbox, part_names=names, seconds=time.perf_counter() - t0)
+                       triangles=tri, normals=nrm, bbox=bbox, part_names=names,
+                       seconds=time.perf_counter() - t0)
 
 
 def pair_parts(low_names: list[str], high: HighSurface, *, low_label: str, high_label: str
@@ -187,6 +192,7 @@ class RayJob:
 
     table: npt.NDArray[np.float32]
     low_tri: npt.NDArray[np.int64]
+    texel: npt.NDArray[np.int64]
     tri: npt.NDArray[np.int64]
     bary: npt.NDArray[np.float32]
     mode: int
@@ -196,6 +202,9 @@ class RayJob:
     eps: float
     tangent: bool
     backfaces: bool
+    acc: npt.NDArray[np.float32]
+    """(T, 3): where batches Embree casts directly add their normals (one sample a texel);
+    (0, 3): they write ``out_vec``."""
 
 
 def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
@@ -214,7 +223,7 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
             scene.intersect, scene.handle, job.table, job.low_tri, job.tri, job.bary, job.mode,
             np.float32(job.front), np.float32(job.rear), job.face_n, high.normals,
             high.triangles, _NO_MAP if pm is None else pm, job.tangent, job.backfaces,
-            np.float32(job.eps), out_vec, out_hit, a, b)
+            np.float32(job.eps), out_vec, out_hit, a, b, job.texel, job.acc)
         return rays, stepped, b - a, time.perf_counter() - t0
     tri, bary = job.tri[a:b], job.bary[a:b]
     org = np.empty((b - a, 3), np.float32)

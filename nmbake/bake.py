@@ -366,18 +366,23 @@ def bake_prepared(
         texel, tri, bary, groups = texel[order], tri[order], bary[order], groups[order]
     from nmbake import _bake_kernels as k
 
-    job = RayJob(table=low.table, low_tri=low.triangles, tri=tri, bary=bary, mode=low.mode,
+    W, H = o.width, o.height
+    acc = np.zeros((W * H, 3), np.float32)
+    # One sample a texel and Embree called directly: normals go straight into the map.
+    direct = o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes)
+    job = RayJob(table=low.table, low_tri=low.triangles, texel=texel, tri=tri, bary=bary,
+                 mode=low.mode,
                  face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
                  front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
-                 tangent=o.space == "tangent", backfaces=o.backfaces)
+                 tangent=o.space == "tangent", backfaces=o.backfaces,
+                 acc=acc if direct else np.zeros((0, 3), np.float32))
     n = len(texel)
-    out_vec = np.empty((3, n), np.float32)
+    out_vec = np.empty((3, 0 if direct else n), np.float32)
     out_hit = np.zeros(n, np.bool_)
     t0 = time.perf_counter()
     stats = cast_all(job, high, spans_of(groups, n, o.batch), threads=o.threads,
                      out_vec=out_vec, out_hit=out_hit, progress=progress)
     t_cast = time.perf_counter() - t0
-    W, H = o.width, o.height
     covered = np.zeros(W * H, bool)
     covered[texel] = True
     hit_tex = np.zeros(W * H, bool)
@@ -394,8 +399,8 @@ def bake_prepared(
     if fraction > o.max_missed:
         raise StepError(_missed_message(fraction, n_missed, n_paired, o, low, high, names))
     t1 = time.perf_counter()
-    acc = np.zeros((W * H, 3), np.float32)
-    k.splat(texel, out_hit, out_vec, acc)
+    if not direct:
+        k.splat(texel, out_hit, out_vec, acc)
     del out_vec
     if o.space == "object" and (missed.any() or lonely.any()):
         # An object-space miss keeps the low surface's own normal (tangent space: flat).

@@ -112,8 +112,9 @@ def _load_high(path: Path, match: str) -> tuple[Any, dict[str, Any]]:
     from nmbake.bake import prepare_high
     from nmbake.io.meshes import read_mesh, read_report
 
-    mesh = read_mesh(path)
-    return prepare_high(mesh, match=match), read_report(mesh)
+    box = [read_mesh(path)]
+    report = read_report(box[0])
+    return prepare_high(box.pop(), match=match), report  # prepare_high holds the only ref
 
 
 def _low_with_tangents(low: Any, space: str) -> tuple[Any, str | None, float]:
