@@ -200,34 +200,62 @@ def _groups(pairs: npt.NDArray[np.int64], tri_orient: npt.NDArray[np.int8],
     corner_good = np.repeat(good, 3)
     if not touch:
         return labels, corner_good, tri_orient
-    orient = tri_orient.copy()
-    in_group = corner_good.copy()
-    links = _corner_links(pairs)
-    pf0 = pairs[:, 0] // 3
-    pf1 = pairs[:, 1] // 3
-    tri_any = (orient < 0) & ~good
-    ptouch = tri_any[pf0] | tri_any[pf1]
-    lk = links[np.concatenate([ptouch, ptouch])]
-    lk = np.concatenate([lk, lk[:, ::-1]], axis=0)
-    lk = lk[np.argsort(lk[:, 0], kind="stable")]
+    lk = _links_to_any(pairs, tri_orient, good)
     adj: dict[int, list[int]] = {}
     for c, d in lk.tolist():
         adj.setdefault(c, []).append(d)
     nl = int(labels.max(initial=-1)) + 1
-    big = np.iinfo(np.int64).max
-    key = np.full(nl, big, dtype=np.int64)
+    seeds, order = _flood_seeds(labels, corner_good, lk, nl)
+    orient_l = tri_orient.tolist()
+    root, any_group = _flood(order, seeds, adj, labels, orient_l, good.tolist())
+    remap = np.arange(nl, dtype=np.intp)
+    if root:
+        remap[np.fromiter(root.keys(), dtype=np.intp)] = np.fromiter(root.values(), dtype=np.intp)
+    labels = remap[labels]
+    in_group = corner_good.copy()
+    if any_group:
+        ac = np.fromiter(any_group.keys(), dtype=np.intp)
+        labels[ac] = np.fromiter(any_group.values(), dtype=np.intp)
+        in_group[ac] = True
+    return labels, in_group, np.asarray(orient_l, dtype=np.int8)
+
+
+def _links_to_any(pairs: npt.NDArray[np.int64], tri_orient: npt.NDArray[np.int8],
+                  good: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """Corner links (both directions, sorted by their first corner) across the paired edges
+    that have a *group with any* triangle on one side."""
+    links = _corner_links(pairs)
+    tri_any = (tri_orient < 0) & ~good
+    ptouch = tri_any[pairs[:, 0] // 3] | tri_any[pairs[:, 1] // 3]
+    lk = links[np.concatenate([ptouch, ptouch])]
+    lk = np.concatenate([lk, lk[:, ::-1]], axis=0)
+    return lk[np.argsort(lk[:, 0], kind="stable")]
+
+
+def _flood_seeds(labels: npt.NDArray[np.int64], corner_good: npt.NDArray[np.bool_],
+                 lk: npt.NDArray[np.int64], nl: int) -> tuple[dict[int, list[int]], list[int]]:
+    """The good corners of each group that links reach (the flood's seeds), and the groups in
+    the reference's order of creation (by their first good corner)."""
+    key = np.full(nl, np.iinfo(np.int64).max, dtype=np.int64)
     gc = np.flatnonzero(corner_good)
     np.minimum.at(key, labels[gc], gc)
     seeds: dict[int, list[int]] = {}
     for c in np.unique(lk[:, 0]).tolist():
         if corner_good[c]:
             seeds.setdefault(int(labels[c]), []).append(c)
-    order = sorted(seeds, key=lambda lab: key[lab])
+    return seeds, sorted(seeds, key=lambda lab: key[lab])
+
+
+def _flood(order: list[int], seeds: dict[int, list[int]], adj: dict[int, list[int]],
+           labels: npt.NDArray[np.int64], orient_l: list[int], good_l: list[bool]
+           ) -> tuple[dict[int, int], dict[int, int]]:
+    """Grow each group, in ``order``, through the *group with any* corners it reaches.
+
+    Returns (group merged -> the group that absorbed it, any-corner -> its group); a reached
+    any-triangle takes the group's orientation in ``orient_l`` (in place).
+    """
     root: dict[int, int] = {}
     any_group: dict[int, int] = {}
-    lab_list = labels
-    orient_l = orient.tolist()
-    good_l = good.tolist()
     for lab in order:
         if lab in root:
             continue
@@ -239,7 +267,7 @@ def _groups(pairs: npt.NDArray[np.int64], tri_orient: npt.NDArray[np.int8],
             for d in adj.get(c, ()):
                 t = d // 3
                 if good_l[t]:
-                    l2 = int(lab_list[d])
+                    l2 = int(labels[d])
                     if l2 in root or orient_l[t] != g_or:
                         continue
                     root[l2] = lab
@@ -253,16 +281,7 @@ def _groups(pairs: npt.NDArray[np.int64], tri_orient: npt.NDArray[np.int8],
                         continue
                     any_group[d] = lab
                     stack.append(d)
-    remap = np.arange(nl, dtype=np.intp)
-    if root:
-        remap[np.fromiter(root.keys(), dtype=np.intp)] = np.fromiter(root.values(), dtype=np.intp)
-    labels = remap[labels]
-    if any_group:
-        ac = np.fromiter(any_group.keys(), dtype=np.intp)
-        labels[ac] = np.fromiter(any_group.values(), dtype=np.intp)
-        in_group[ac] = True
-    orient = np.asarray(orient_l, dtype=np.int8)
-    return labels, in_group, orient
+    return root, any_group
 
 
 def _subgroup_candidates(members: npt.NDArray[np.float64], s: npt.NDArray[np.float64]
@@ -387,57 +406,36 @@ def compute_corner_frames(
     """
     if method not in METHODS:
         raise ValueError(f"unknown tangent method {method!r}; choose one of {', '.join(METHODS)}")
-    # C-contiguous float32 / intp: the layout and types the kernels are compiled for
-    pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).reshape(-1, 3))
-    nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float32).reshape(-1, 3))
-    uv = np.ascontiguousarray(np.asarray(uvs, dtype=np.float32).reshape(-1, 2))
-    tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3).astype(np.intp, copy=False))
+    pos, nrm, uv, tri = _kernel_arrays(positions, normals, uvs, triangles)
     nf = len(tri)
-    nc = 3 * nf
     corner_v = tri.ravel()
-
     n_unit_v, zero_normals = _unit_normals(nrm)
-
     terms = _triangle_terms(pos, uv, tri)
-    area, vos, orient_tri = terms["area"], terms["vos"], terms["orient"]
     degenerate_pos = terms["degenerate"]
     good = terms["good"] & ~degenerate_pos
-    zero_area_3d = terms["zero_area_3d"]
-    zero_area_uv = ~(np.abs(area) > _FLT_MIN)
+    zero_area_uv = ~(np.abs(terms["area"]) > _FLT_MIN)
     wid, n_weld = weld_vertices(pos, nrm, uv)
-
     charts = None
     if method == "mikktspace":
         frames, valid, keys, charts = _mikktspace(pos, nrm, n_unit_v, corner_v, wid, n_weld,
                                                   tri, terms, good, degenerate_pos)
     else:
-        n_c = n_unit_v[corner_v]
-        vos_c = np.repeat(vos.astype(np.float64), 3, axis=0)
-        if method == "face":
-            t, ok = _normalize64(_project(vos_c, n_c))
-            w = np.where(np.repeat(orient_tri, 3), 1.0, -1.0)
-            valid = ok & np.repeat(good, 3)
-            keys = np.arange(nc, dtype=np.intp)
-        else:
-            t, w, valid = _lengyel(pos[tri], uv, tri, area, zero_area_uv, n_unit_v)
-            keys = corner_v.copy()
-        t, _ = _normalize64(_project(t, n_c), eps=0.0)
-        t = t.astype(np.float32)
-        valid &= np.isfinite(t).all(axis=1)
-        frames = _frames(t, w)
-    n_fallback = int(nc - valid.sum())
+        frames, valid, keys = _simple_frames(method, pos, uv, tri, terms, good, zero_area_uv,
+                                             n_unit_v)
+    n_fallback = int(3 * nf - valid.sum())
     from_neigh = 0
     from_axes = 0
     if n_fallback:
         t, w, keys, from_neigh, from_axes = _fallback(
             frames[:, :3], frames[:, 3], keys, valid, n_unit_v, corner_v, wid[corner_v],
-            n_weld, vos, area, nf)
+            n_weld, terms["vos"], terms["area"], nf)
         frames = _frames(t, w)
     report = {
         "method": method,
         "triangles": nf,
-        "mirrored_triangles": int(np.sum((area < 0) & ~degenerate_pos & ~zero_area_uv)),
-        "degenerate_triangles": int(np.sum(zero_area_3d | zero_area_uv | degenerate_pos)),
+        "mirrored_triangles": int(np.sum((terms["area"] < 0) & ~degenerate_pos & ~zero_area_uv)),
+        "degenerate_triangles": int(np.sum(terms["zero_area_3d"] | zero_area_uv
+                                           | degenerate_pos)),
         "fallback_frames": n_fallback,
         "fallback_from_neighbours": from_neigh,
         "fallback_from_axes": from_axes,
@@ -446,6 +444,38 @@ def compute_corner_frames(
     if charts is not None:
         report["charts"] = charts
     return frames.reshape(nf, 3, 4), keys.reshape(nf, 3), report
+
+
+def _kernel_arrays(positions: npt.ArrayLike, normals: npt.ArrayLike, uvs: npt.ArrayLike,
+                   triangles: npt.ArrayLike) -> tuple[
+                       npt.NDArray[np.float32], npt.NDArray[np.float32],
+                       npt.NDArray[np.float32], npt.NDArray[np.intp]]:
+    """The inputs as C-contiguous float32 / intp: the layout and types the kernels take."""
+    pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).reshape(-1, 3))
+    nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float32).reshape(-1, 3))
+    uv = np.ascontiguousarray(np.asarray(uvs, dtype=np.float32).reshape(-1, 2))
+    tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3).astype(np.intp, copy=False))
+    return pos, nrm, uv, tri
+
+
+def _simple_frames(method: str, pos: Any, uv: Any, tri: Any, terms: dict[str, Any], good: Any,
+                   zero_area_uv: Any, n_unit_v: Any) -> tuple[Any, Any, Any]:
+    """``face`` or ``lengyel`` frames per corner: (frames (3F, 4) float32, valid, keys)."""
+    corner_v = tri.ravel()
+    n_c = n_unit_v[corner_v]
+    if method == "face":
+        vos_c = np.repeat(terms["vos"].astype(np.float64), 3, axis=0)
+        t, ok = _normalize64(_project(vos_c, n_c))
+        w = np.where(np.repeat(terms["orient"], 3), 1.0, -1.0)
+        valid = ok & np.repeat(good, 3)
+        keys = np.arange(3 * len(tri), dtype=np.intp)
+    else:
+        t, w, valid = _lengyel(pos[tri], uv, tri, terms["area"], zero_area_uv, n_unit_v)
+        keys = corner_v.copy()
+    t, _ = _normalize64(_project(t, n_c), eps=0.0)
+    t = t.astype(np.float32)
+    valid &= np.isfinite(t).all(axis=1)
+    return _frames(t, w), valid, keys
 
 
 def _lengyel(p_c32: Any, uv: Any, tri: Any, area: Any, zero_area_uv: Any,
