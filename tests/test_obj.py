@@ -113,6 +113,17 @@ def test_missing_mtl_keeps_material_names(tmp_path: Path) -> None:
     assert mesh.part_materials == ("red", "blue", "red") and mesh.material_colors == ()
 
 
+def test_several_libraries_and_a_dangling_link(tmp_path: Path) -> None:
+    write(tmp_path, "a.mtl", "newmtl red\nKd 0.5 0 0\n")
+    write(tmp_path, "b.mtl", "newmtl red\nKd 0 1 0\nnewmtl blue\nKd 0 0 1\n")
+    (tmp_path / "gone.mtl").symlink_to(tmp_path / "nowhere.mtl")
+    text = PARTS_OBJ.replace("mtllib m.mtl", "mtllib gone.mtl a.mtl b.mtl")
+    mesh = read_mesh(write(tmp_path, "scene.obj", text))
+    # the first library that defines a material gives its colour
+    assert dict(mesh.material_colors) == {"red": (0.5, 0.0, 0.0, 1.0),
+                                          "blue": (0.0, 0.0, 1.0, 1.0)}
+
+
 def test_parts_survive_writing_obj(tmp_path: Path) -> None:
     write(tmp_path, "m.mtl", MTL)
     mesh = read_mesh(write(tmp_path, "scene.obj", PARTS_OBJ))
@@ -126,7 +137,8 @@ def test_parts_survive_writing_obj(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("ref", ["/etc/hostname", "../m.mtl", "sub/../../m.mtl",
-                                 "C:\\materials\\m.mtl", "link.mtl", "folder.mtl", "fifo.mtl"])
+                                 "C:\\materials\\m.mtl", "link.mtl", "folder.mtl", "fifo.mtl",
+                                 "loop.mtl"])
 def test_hostile_mtllib_is_refused(tmp_path: Path, ref: str) -> None:
     (tmp_path / "m.mtl").write_text(MTL)
     inner = tmp_path / "asset"
@@ -134,6 +146,7 @@ def test_hostile_mtllib_is_refused(tmp_path: Path, ref: str) -> None:
     (inner / "link.mtl").symlink_to(tmp_path / "m.mtl")
     (inner / "folder.mtl").mkdir()
     os.mkfifo(inner / "fifo.mtl")  # reading it would block: refused from its type alone
+    (inner / "loop.mtl").symlink_to(inner / "loop.mtl")
     src = write(inner, "a.obj", f"mtllib {ref}\n" + QUAD + "usemtl red\nf 1 2 3\n")
     with pytest.raises(InputError, match="mtllib") as err:
         read_mesh(src)

@@ -224,10 +224,17 @@ def _mtl_path(obj: Path, ref: str, line: int) -> Path | None:
     target = obj.parent / rel
     if not os.path.lexists(target):
         return None
-    real = target.resolve()
-    if not real.is_relative_to(obj.parent.resolve()):
+    try:
+        real = target.resolve()
+        inside = real.is_relative_to(obj.parent.resolve())
+        info = os.stat(real) if inside and real.exists() else None
+    except (OSError, RuntimeError) as exc:  # a link loop, a name too long
+        raise InputError(f"{at} cannot be resolved ({type(exc).__name__}); give the name of "
+                         "a .mtl file beside the OBJ") from None
+    if not inside:
         raise InputError(f"{at} links out of the OBJ's folder; copy the library beside the OBJ")
-    info = os.stat(real)
+    if info is None:
+        return None  # a link to nothing: as if the library were missing
     if not stat.S_ISREG(info.st_mode):
         raise InputError(f"{at} is not a regular file; give a .mtl text file")
     if info.st_size > _MTL_MAX_BYTES:
