@@ -267,7 +267,8 @@ def cast_all(job: RayJob, high: HighSurface, spans: list[tuple[int, int, int]], 
              out_hit: npt.NDArray[np.bool_], progress: Callable[[int], None] | None = None
              ) -> dict[str, Any]:
     """Cast every span ``(a, b, scene)`` on ``threads`` threads (None: all cores) sharing the
-    scenes; returns rays, back-face steps, threads and Embree's seconds summed over threads."""
+    scenes; returns rays, back-face steps, threads and the cast loops' seconds summed over
+    threads."""
     n = max(1, min(threads or os.cpu_count() or 1, len(spans) or 1))
     rays = stepped = 0
     embree = 0.0
@@ -286,7 +287,8 @@ def cast_all(job: RayJob, high: HighSurface, spans: list[tuple[int, int, int]], 
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    return {"rays": rays, "backface_steps": stepped, "threads": n, "embree_seconds": embree}
+    return {"rays": rays, "backface_steps": stepped, "threads": n,
+            "cast_thread_seconds": embree}
 
 
 def spans_of(groups: npt.NDArray[np.int64] | None, n: int, batch: int

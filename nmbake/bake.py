@@ -40,6 +40,7 @@ from nmbake._bake_rays import (
     spans_of,
 )
 from nmbake._bake_rays import build_scene as _build_scene  # noqa: F401  (nmbake.bench)
+from nmbake._bake_report import bake_report, missed_message
 from nmbake._bake_samples import sample_points
 from nmbake.errors import InputError, OptionError, StepError
 from nmbake.mesh import Mesh, to_world
@@ -368,14 +369,7 @@ def bake_prepared(
 
     W, H = o.width, o.height
     acc = np.zeros((W * H, 3), np.float32)
-    # One sample a texel and Embree called directly: normals go straight into the map.
-    direct = o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes)
-    job = RayJob(table=low.table, low_tri=low.triangles, texel=texel, tri=tri, bary=bary,
-                 mode=low.mode,
-                 face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
-                 front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
-                 tangent=o.space == "tangent", backfaces=o.backfaces,
-                 acc=acc if direct else np.zeros((0, 3), np.float32))
+    job, direct = _job(low, high, o, texel, tri, bary, acc)
     n = len(texel)
     out_vec = np.empty((3, 0 if direct else n), np.float32)
     out_hit = np.zeros(n, np.bool_)
@@ -383,21 +377,13 @@ def bake_prepared(
     stats = cast_all(job, high, spans_of(groups, n, o.batch), threads=o.threads,
                      out_vec=out_vec, out_hit=out_hit, progress=progress)
     t_cast = time.perf_counter() - t0
-    covered = np.zeros(W * H, bool)
-    covered[texel] = True
-    hit_tex = np.zeros(W * H, bool)
-    hit_tex[texel[out_hit]] = True
-    lonely = np.zeros(W * H, bool)
-    if groups is not None:
-        paired = np.zeros(W * H, bool)
-        paired[texel[groups >= 0]] = True
-        lonely = covered & ~paired
-    missed = covered & ~hit_tex & ~lonely
+    covered, missed, lonely = _masks(texel, out_hit, groups, W * H)
     n_paired = int(covered.sum() - lonely.sum())
     n_missed = int(missed.sum())
     fraction = n_missed / max(n_paired, 1) if n_paired else 1.0
     if fraction > o.max_missed:
-        raise StepError(_missed_message(fraction, n_missed, n_paired, o, low, high, names))
+        raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
+                                       names))
     t1 = time.perf_counter()
     if not direct:
         k.splat(texel, out_hit, out_vec, acc)
@@ -416,81 +402,42 @@ def bake_prepared(
     t3 = time.perf_counter()
     phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
               "pad": t3 - t2}
-    report = _report(o, low, high, stats, pairing, phases, covered=int(covered.sum()), n=n,
-                     n_missed=n_missed, n_lonely=int(lonely.sum()), fraction=fraction)
+    report = bake_report(o, low, high, stats, pairing, phases, covered=int(covered.sum()),
+                         n=n, n_missed=n_missed, n_lonely=int(lonely.sum()), fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
 
 
-def _report(o: BakeOptions, low: LowSamples, high: HighSurface, stats: dict[str, Any],
-            pairing: dict[str, Any], phases: dict[str, float], *, covered: int, n: int,
-            n_missed: int, n_lonely: int, fraction: float) -> dict[str, Any]:
-    warnings = []
-    if n_missed:
-        warnings.append(f"{100 * fraction:.2g}% of the covered texels ({n_missed}) missed the "
-                        "high mesh and are flat in the map; see them with --miss-mask, and "
-                        "raise --extrusion or --max-distance, or give a --cage")
-    if pairing.get("unmatched_low_parts") or pairing.get("unmatched_high_parts"):
-        warnings.append("--match name: parts without a partner: low "
-                        f"{', '.join(pairing['unmatched_low_parts']) or '(none)'}; high "
-                        f"{', '.join(pairing['unmatched_high_parts']) or '(none)'} (low parts "
-                        "without one are not baked: flat)")
-    embree = stats["embree_seconds"]
-    return {
-        "size": [o.width, o.height], "samples": o.samples,
-        "projection": "cage" if low.mode == 2 else o.projection, "space": o.space,
-        "extrusion": low.extrusion, "max_front": low.front, "max_rear": low.rear,
-        "padding": o.padding, "match": o.match, **pairing,
-        "texels_covered": covered, "texels_conservative": int(n - low.n_fine),
-        "texels_missed": n_missed, "texels_unmatched": n_lonely,
-        "missed_fraction": round(fraction, 6), "max_missed": o.max_missed,
-        "uv_overlap_subsamples": low.uv_overlap, "rays": int(stats["rays"]),
-        "backface_steps": int(stats["backface_steps"]), "threads": stats["threads"],
-        "high_triangles": high.n_triangles, "low_triangles": int(len(low.triangles)),
-        "bbox_low": low.bbox.tolist(), "bbox_high": high.bbox.tolist(),
-        "phases": {k: round(v, 4) for k, v in phases.items()},
-        # the names of earlier reports (nmbake bench reads them)
-        "raster_seconds": round(phases["rasterise"], 4),
-        "setup_seconds": round(phases["bvh"], 4), "trace_seconds": round(phases["cast"], 4),
-        "shade_seconds": round(phases["shade"] + phases["pad"], 4),
-        # the cast loops' time summed over threads: rays per second per busy core
-        "cast_thread_seconds": round(embree, 4),
-        "rays_per_second_per_core": stats["rays"] / max(embree, 1e-9),
-        "warnings": warnings,
-    }
+def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[np.int64],
+         tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32],
+         acc: npt.NDArray[np.float32]) -> tuple[RayJob, bool]:
+    """What every batch reads; and whether the normals go straight into ``acc`` (one sample
+    a texel, Embree called directly) rather than per-sample vectors."""
+    direct = o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes)
+    job = RayJob(table=low.table, low_tri=low.triangles, texel=texel, tri=tri, bary=bary,
+                 mode=low.mode,
+                 face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
+                 front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
+                 tangent=o.space == "tangent", backfaces=o.backfaces,
+                 acc=acc if direct else np.zeros((0, 3), np.float32))
+    return job, direct
 
 
-def _box(b: npt.NDArray[np.float64]) -> str:
-    return "({:.4g}, {:.4g}, {:.4g})..({:.4g}, {:.4g}, {:.4g})".format(*b.reshape(-1))
-
-
-def _missed_message(fraction: float, n_missed: int, n_covered: int, o: BakeOptions,
-                    low: LowSamples, high: HighSurface,
-                    names: tuple[str | None, str | None]) -> str:
-    """Why most rays missed, from the two world-space bounding boxes."""
-    lname, hname = names[0] or "the low mesh", names[1] or "the high mesh"
-    d_low = float(np.linalg.norm(low.bbox[1] - low.bbox[0]))
-    d_high = float(np.linalg.norm(high.bbox[1] - high.bbox[0]))
-    ratio = d_high / max(d_low, 1e-30)
-    reach = max(low.front, low.rear)
-    apart = (low.bbox[0] - reach > high.bbox[1]).any() or (high.bbox[0] > low.bbox[1] + reach
-                                                           ).any()
-    if not 2 / 3 < ratio < 3 / 2:
-        cause = (f"their sizes differ by a factor of ~{ratio:.3g} (bounding-box diagonals "
-                 f"{d_high:.4g} and {d_low:.4g}): the units differ (100: m and cm; 2.54: inches "
-                 "and cm); scale one when exporting")
-    elif apart:
-        cause = ("they do not overlap: a node transform or the export moved one of them "
-                 "(nmbake bakes in world space, every glTF node applied), the axes differ "
-                 "(Y up against Z up), or it is the wrong file")
-    else:
-        cause = (f"the surfaces lie further apart than the search distance ({low.front:.4g} "
-                 f"out, {low.rear:.4g} in): raise --extrusion or --max-distance, or give a "
-                 "--cage")
-    return (f"{100 * fraction:.0f}% of the {n_covered} covered texels missed {hname} (more "
-            f"than --max-missed {o.max_missed:g}); {lname} spans {_box(low.bbox)}, {hname} "
-            f"{_box(high.bbox)}: {cause}; no map written")
-
+def _masks(texel: npt.NDArray[np.int64], hit: npt.NDArray[np.bool_],
+           groups: npt.NDArray[np.int64] | None, size: int
+           ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Per texel: covered; missed (covered, paired, no ray hit); lonely (covered only by parts
+    without a partner, which cast nothing)."""
+    covered = np.zeros(size, bool)
+    covered[texel] = True
+    hit_tex = np.zeros(size, bool)
+    hit_tex[texel[hit]] = True
+    lonely = np.zeros(size, bool)
+    if groups is not None:
+        paired = np.zeros(size, bool)
+        paired[texel[groups >= 0]] = True
+        lonely = covered & ~paired
+    return covered, covered & ~hit_tex & ~lonely, lonely
 
 
 def averaged_normals(positions: npt.NDArray[np.float32],

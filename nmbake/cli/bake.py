@@ -131,23 +131,19 @@ def _low_with_tangents(low: Any, space: str) -> tuple[Any, str | None, float]:
     return out, note, time.perf_counter() - t0
 
 
-def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path, *,
-             options: BakeOptions, cage_path: Path | None, miss_mask: Path | None,
-             bits: int | None, convention: str) -> Asset:
+def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Path | None,
+            options: BakeOptions) -> tuple[Any, ...]:
+    """Both halves of the bake's input: the high mesh read and its BVH built in a thread
+    while the low mesh is read, gets its tangents and is sampled (the readers and the
+    compiled loops release the GIL). Returns the low mesh (its own space, with tangents),
+    its name, the tangents note and seconds, the cage, the low samples, the high surface,
+    its read report and how long the main thread waited for it."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from nmbake.bake import bake_prepared, prepare_low
+    from nmbake.bake import prepare_low
     from nmbake.errors import InputError
-    from nmbake.io.images import check_image_output, output_bits
-    from nmbake.io.meshes import read_mesh, read_report
+    from nmbake.io.meshes import read_mesh
 
-    t0 = time.perf_counter()
-    out_bits = output_bits(output, bits, 16)
-    check_image_output(output, out_bits)
-    if miss_mask is not None:
-        check_image_output(miss_mask, 8)
-    # The high mesh is read and its BVH built in a thread while the low mesh is read, gets its
-    # tangents and is sampled (file reading and the compiled loops release the GIL).
     pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
     high_job = pool.submit(_load_high, high_path, options.match)
     try:
@@ -156,7 +152,7 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
         if low.uvs is None:
             raise InputError(f"{low_name}: the low mesh has no UVs; run `nmbake unwrap "
                              f"{low_name} tangents bake ...` first")
-        low, tangents_note, t_tangents = _low_with_tangents(low, options.space)
+        low, note, t_tangents = _low_with_tangents(low, options.space)
         cage = read_mesh(cage_path) if cage_path is not None else None
         prep = prepare_low(low, options=options, cage=cage, name=low_name)
         t_wait = time.perf_counter()
@@ -164,6 +160,23 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
         t_wait = time.perf_counter() - t_wait
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+    return low, low_name, note, t_tangents, cage, prep, surface, high_read, t_wait
+
+
+def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path, *,
+             options: BakeOptions, cage_path: Path | None, miss_mask: Path | None,
+             bits: int | None, convention: str) -> Asset:
+    from nmbake.bake import bake_prepared
+    from nmbake.io.images import check_image_output, output_bits
+    from nmbake.io.meshes import read_report
+
+    t0 = time.perf_counter()
+    out_bits = output_bits(output, bits, 16)
+    check_image_output(output, out_bits)
+    if miss_mask is not None:
+        check_image_output(miss_mask, 8)
+    low, low_name, tangents_note, t_tangents, cage, prep, surface, high_read, t_wait = \
+        _inputs(asset, high_path, low_path, cage_path, options)
     names = (low_name, str(high_path))
     with progress("bake", options.width * options.height * options.samples) as bar:
         result = bake_prepared(prep, surface, options=options, progress=bar, names=names)
@@ -173,8 +186,7 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
                          [high_path, low_path, cage_path])
     rep = result.report
     phases = {"read_low": low.read_seconds, "read_high": high_read["seconds"],
-              "tangents": t_tangents, **rep["phases"],
-              "write": time.perf_counter() - t_write,
+              "tangents": t_tangents, **rep["phases"], "write": time.perf_counter() - t_write,
               "waiting_for_high": t_wait}
     read = {"high": high_read, "low": read_report(low)}
     if cage is not None:
