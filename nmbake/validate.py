@@ -109,12 +109,15 @@ class ValidateOptions:
         mesh's own normal.
     max_compression_deg, fail_compression_deg : float
         Textures (.dds, .ktx2) against their source map: mean angle (degrees) between level 0
-        as decoded and the source. Good BC5 costs 0.03-0.8 (docs/engine-formats.md).
+        as decoded and the source. BC5 costs 0.03-0.8 on 2K maps, 1.5 on busy small ones; a
+        different map tens of degrees (docs/validate.md).
     max_compression_p99_deg, fail_compression_p99_deg : float
         The same angle's 99th percentile (busy maps in BC5: about 2.5).
     max_mip_deg, fail_mip_deg : float
         Textures: the worst mip level's mean angle (degrees) to the renormalised average of
-        the source (or of level 0); issue 14's target is 1, busy maps reach 2.4.
+        the source (or of level 0). Middle levels are busy: BC5 reaches 2.5 there, bc3n 3.8
+        (issue 14's 1-degree target holds on smooth 2K maps only). Which rule the chain
+        follows is tested apart (:mod:`nmbake.validate_texture`).
     """
 
     convention: str | None = None
@@ -148,12 +151,12 @@ class ValidateOptions:
     max_mirrored: float | None = None
     max_mesh_disagree: float = 0.0
     fail_mesh_disagree: float = 0.05
-    max_compression_deg: float = 1.0
-    fail_compression_deg: float = 3.0
-    max_compression_p99_deg: float = 3.0
-    fail_compression_p99_deg: float = 10.0
-    max_mip_deg: float = 1.0
-    fail_mip_deg: float = 3.0
+    max_compression_deg: float = 2.0
+    fail_compression_deg: float = 5.0
+    max_compression_p99_deg: float = 5.0
+    fail_compression_p99_deg: float = 15.0
+    max_mip_deg: float = 3.0
+    fail_mip_deg: float = 10.0
 
 
 def length_bound(bits: int, is_float: bool = False) -> float:

@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from nmbake.blocks import FORMATS, decode_texels
 from nmbake.io.dds import Texture
-from nmbake.mips import angles_deg, mip_chain, normalise
+from nmbake.mips import angles_deg, box_halve, mip_chain, normalise
 from nmbake.validate import ValidateOptions, validate_map
 from nmbake.validate_report import Check, Report, _r, grade, info
 
@@ -82,33 +82,83 @@ def _against_source(level0: npt.NDArray[np.float32], source: npt.NDArray[np.floa
     return checks, source, flip
 
 
-def _tilt_deg(v: npt.NDArray[np.float32]) -> float:
-    return float(np.degrees(np.arccos(np.clip(v[..., 2], -1, 1))).mean())
+RULE_FORMATS = ("bc5", "rg8")
+"""Formats whose decoded x and y are unbiased 8-bit values, so the fit of
+:func:`channel_average_fit` tells the two mip rules apart; bc3n's 6-bit green is biased
+(a renormalised bc3n chain fits 0.6-1.6, measured), and formats that store z make both rules
+the same direction once a shader renormalises."""
+RULE_MAX_ERROR = 0.2
+"""The fit decides only when its standard error is below this (0 and 1 are 5 errors apart)."""
+
+
+def channel_chain(reference: npt.NDArray[np.float32], levels: int
+                  ) -> list[npt.NDArray[np.float32]]:
+    """The mips of the wrong rule: x and y box-averaged level by level, z rebuilt, as a tool
+    that averages a two-channel texture's codes makes them."""
+    xy, out = reference[..., :2], [reference]
+    for _ in range(levels - 1):
+        xy = box_halve(xy)
+        z = np.sqrt(np.maximum(np.float32(0), 1 - xy[..., 0] ** 2 - xy[..., 1] ** 2))
+        out.append(normalise(np.concatenate([xy, z[..., None]], axis=-1)))
+    return out
+
+
+def channel_average_fit(levels: list[npt.NDArray[np.float32]],
+                        right: list[npt.NDArray[np.float32]],
+                        wrong: list[npt.NDArray[np.float32]]) -> tuple[float | None, float]:
+    """Where the chain sits between the two rules, and the standard error of that.
+
+    The least-squares coefficient ``t`` of the levels' deviation from the renormalised
+    averages (``right``) on the difference of the rules (``wrong - right``), over levels 1..:
+    0 for a renormalised chain, 1 for channel averages; compression noise, unbiased, averages
+    out. The error is the deviation's RMS over ``sqrt(sum |wrong - right|²)``.
+    """
+    num = den = resid = 0.0
+    count = 0
+    for d, r, w in zip(levels[1:], right[1:], wrong[1:], strict=True):
+        diff, dev = (w - r).astype(np.float64), (d - r).astype(np.float64)
+        num += float(np.vdot(dev, diff))
+        den += float(np.vdot(diff, diff))
+        resid += float(np.vdot(dev, dev))
+        count += dev.size
+    if den <= 0 or count == 0:
+        return None, float("inf")
+    return num / den, float(np.sqrt(resid / count / den))
 
 
 def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.float32],
-               o: ValidateOptions, *, of: str) -> Check:
+               o: ValidateOptions, *, of: str, rule_test: bool) -> Check:
     """Each level's mean angle to the renormalised average of ``reference`` (level 0 size).
 
-    ``tilt_bias_deg`` per level: the reference's mean tilt minus the level's. Averaging the
-    encoded x and y and rebuilding z makes mips less tilted than the renormalised average of
-    the vectors (positive bias); compression error alone has no such sign.
+    With ``rule_test`` (:data:`RULE_FORMATS`) it also asks which rule the chain follows:
+    averaging the encoded x and y (then rebuilding z) makes mips flatter than the renormalised
+    averages; a chain that fits that rule fails (DESIGN.md's mip rule), whatever its angles.
     """
     if len(levels) < 2:
         return info("mips", None, "one level: no mip chain to check")
     chain = mip_chain(reference, levels=len(levels), unit=True)
     means = [float(angles_deg(d, c, unit=True).mean()) for d, c in zip(levels, chain,
                                                                         strict=True)]
-    bias = [_tilt_deg(c) - _tilt_deg(d) for d, c in zip(levels, chain, strict=True)]
     worst = 1 + int(np.argmax(means[1:]))
+    fit, error = (None, float("inf"))
+    if rule_test:
+        fit, error = channel_average_fit(levels, chain, channel_chain(reference, len(levels)))
+    decided = fit is not None and error < RULE_MAX_ERROR
     msg = (f"worst mip level's mean angle (degrees) to the renormalised average of {of} "
            f"(level {worst} of {len(levels) - 1})")
-    if means[worst] > o.max_mip_deg and bias[worst] > 0.5 * means[worst]:
-        msg += ("; the mips are flatter than the renormalised averages: the encoded channels "
-                "were averaged, not the unit vectors (re-encode: nmbake encode MAP -o OUT.dds)")
-    return grade("mips", means[worst], warn=o.max_mip_deg, fail=o.fail_mip_deg,
-                 strict=o.strict, nd=4, message=msg, against=of, worst_level=worst,
-                 mean_deg=[_r(m, 4) for m in means], tilt_bias_deg=[_r(b, 4) for b in bias])
+    c = grade("mips", means[worst], warn=o.max_mip_deg, fail=o.fail_mip_deg,
+              strict=o.strict, nd=4, message=msg, against=of, worst_level=worst,
+              mean_deg=[_r(m, 4) for m in means],
+              channel_average_fit=None if fit is None else _r(fit, 3),
+              fit_error=None if not np.isfinite(error) else _r(error, 3),
+              rule="channel average" if decided and fit > 0.5 else
+                   "renormalised" if decided else "undetermined")
+    if c.detail["rule"] == "channel average":
+        c.status = "fail"
+        c.message = (f"the mips are averages of the encoded channels, not renormalised "
+                     f"averages (fit {fit:.2f}: 0 renormalised, 1 channel average); "
+                     "re-encode: nmbake encode MAP -o OUT.dds; " + msg)
+    return c
 
 
 def validate_texture(texture: Texture, levels: list[npt.NDArray[np.float32]], *,
@@ -143,7 +193,8 @@ def validate_texture(texture: Texture, levels: list[npt.NDArray[np.float32]], *,
         report.info["source_green_flipped"] = flipped
         if checks[0].status != "fail":  # a different map says nothing about the mips
             reference, of = src, "the source" + (" (green flipped)" if flipped else "")
-    mips = check_mips(levels, reference, options, of=of)
+    mips = check_mips(levels, reference, options, of=of,
+                      rule_test=texture.fmt in RULE_FORMATS)
     extra.append(mips)
     report.checks.extend(extra)
     report.info["texture"] = {"format": texture.fmt, "levels": len(texture.levels),
