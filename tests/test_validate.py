@@ -642,3 +642,33 @@ def test_cli_chain_bake_object_space_then_validate(tmp_path, sphere_bakes):
     step = json.loads(res.output)["steps"][-1]
     assert step["space"] == "object" and step["passed"], step["diagnosis"]
     assert "mesh_normals" in [c["name"] for c in step["checks"]]
+
+
+def test_every_limit_of_validate_options_is_a_command_line_option():
+    import dataclasses
+
+    from nmbake.cli.validate import THRESHOLDS, validate_command
+
+    limits = {f.name for f in dataclasses.fields(ValidateOptions)
+              if f.name.startswith(("max_", "fail_", "min_")) or f.name in (
+                  "length_tolerance", "low_z")}
+    assert limits <= set(THRESHOLDS), limits - set(THRESHOLDS)
+    flags = {o for p in validate_command.params for o in getattr(p, "opts", [])}
+    assert {f"--{name.replace('_', '-')}" for name in THRESHOLDS} <= flags
+
+
+def test_texture_limits_change_the_verdict(tmp_path):
+    from click.testing import CliRunner
+
+    from nmbake.cli import cli
+    from nmbake.io.images import write_image
+
+    src = write_image(tmp_path / "n.png", wave_normal_map(64))
+    out = tmp_path / "n.dds"
+    run = CliRunner().invoke
+    assert run(cli, ["encode", str(src), "-o", str(out)]).exit_code == 0
+    assert run(cli, ["validate", str(out), "--against", str(src)]).exit_code == 0
+    tight = ["--max-compression-deg", "0", "--fail-compression-deg", "0.001",
+             "--max-mip-deg", "0", "--fail-mip-deg", "0.001"]  # BC5 is lossy: above these
+    res = run(cli, ["validate", str(out), "--against", str(src), *tight])
+    assert res.exit_code == 1 and "compression" in res.output and "mips" in res.output
