@@ -69,6 +69,18 @@ def _collect(atlas: Any, n_meshes: int) -> tuple[Any, Any, Any, Any]:
             np.concatenate(tris))
 
 
+def _chart_ids(atlas: Any, n_meshes: int) -> list[Any]:
+    """Each output vertex's chart, per mesh, numbered over all meshes (xatlas numbers charts
+    per mesh); -1 for vertices of faces xatlas ignored (degenerate to its tolerance)."""
+    charts, base = [], 0
+    for i in range(n_meshes):
+        raw = atlas.get_mesh_vertex_assignment(i)[1].astype(np.int64)
+        cid = np.where((raw >= 0) & (raw < 2**31), raw + base, -1)
+        charts.append(cid)
+        base = int(cid.max()) + 1 if (cid >= 0).any() else base
+    return charts
+
+
 def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[str, Any]
          ) -> tuple[tuple[Any, ...], dict[str, Any]]:
     """Repack the charts of ``first`` until they fill one ``resolution``² atlas.
@@ -80,6 +92,44 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     o = job["options"]
     res = int(o["resolution"])
     mesh_id, vert, uv, tri = meshes
+    packer = _Packer(_unmirrored_charts(job, first, uv, tri, info), tri, o)
+    xpad = (int(o["padding"]) + 1) // 2
+    # Measured (tori, spheres; 512..4096 texels): the largest scale that fits is 0.90..1.02
+    # times this guess, so the search starts just below it.
+    t = (0.97 * float(first.texels_per_unit) * res / max(first.width, first.height)
+         / np.sqrt(first.atlas_count))
+    budget = int(o["fit_tries"])
+    coarse = False
+    k = next((k for k in (4, 2) if res // k >= 1024 and res % k == 0 and xpad % k == 0), 1)
+    if k > 1:
+        # Bracket on an atlas k times smaller (1/k² of the packing work), then pack once or
+        # twice at full size (the small atlas fits 0..5 % less, and packing is not monotonic
+        # in the scale, so aiming above costs more packs than it gains; measured).
+        lo, _ = packer.bracket(t / k, res // k, xpad // k, budget, first_fit=False)
+        t = k * lo if lo is not None else t
+        budget = max(2, budget - len(packer.tries))
+        coarse = lo is not None
+    lo, atlas = packer.bracket(t, res, xpad, budget, first_fit=coarse)
+    best = None
+    if atlas is not None:
+        vm2, ind2, uv2 = atlas.get_mesh(0)
+        best = (mesh_id[vm2], vert[vm2], uv2 * np.float32(atlas.width / res),
+                ind2.reshape(-1, 3).astype(np.int64))
+        info.update(width=res, height=res, texels_per_unit=lo, atlas_count=1,
+                    utilization=float(atlas.get_utilization(0)) * atlas.width
+                    * atlas.height / res**2)
+    info["fit_tries"] = packer.tries
+    if best is None:
+        raise Misfit(f"{int(first.chart_count)} charts with {o['padding']} texels of padding do "
+                     f"not fit one {res}x{res} atlas (tried {len(packer.tries)} scales); "
+                     "raise --resolution, lower --padding or make fewer charts (--max-cost)")
+    return best, info
+
+
+def _unmirrored_charts(job: dict[str, Any], first: Any, uv: Any, tri: Any,
+                       info: dict[str, Any]) -> Any:
+    """The charts of the first pack in surface units (float32), every one in the surface's
+    winding; counts the charts it mirrored back in ``info``."""
     tpu0 = float(first.texels_per_unit)
     # Charts in surface units (xatlas scaled them by tpu0 and normalised by the atlas size).
     chart_uv = uv.astype(np.float64) * [first.width, first.height] / tpu0
@@ -95,33 +145,41 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
     flip = (chart >= 0) & (per_chart[np.maximum(chart, 0)] < 0)
     chart_uv[flip, 0] *= -1
     info["mirrored_charts_fixed"] = int((per_chart < 0).sum())
-    chart_uv = chart_uv.astype(np.float32)
-    tol = float(o["fit_tolerance"])
-    tries: list[dict[str, Any]] = []
-    xpad = (int(o["padding"]) + 1) // 2
+    return chart_uv.astype(np.float32)
 
-    def pack(t: float, size: int, pad: int) -> tuple[bool, Any]:
+
+class _Packer:
+    """Packs fixed charts (a UV mesh) into atlases at chosen scales; keeps a row per try."""
+
+    def __init__(self, chart_uv: Any, tri: Any, o: dict[str, Any]) -> None:
+        self.chart_uv, self.tri, self.o = chart_uv, tri, o
+        self.tol = float(o["fit_tolerance"])
+        self.tries: list[dict[str, Any]] = []
+
+    def pack(self, t: float, size: int, pad: int) -> tuple[bool, Any]:
+        """Pack at ``t`` texels per unit into ``size``²: (fits one atlas, the atlas)."""
         t_try = time.perf_counter()
         atlas = xatlas.Atlas()
-        atlas.add_uv_mesh(chart_uv, tri.astype(np.uint32))
-        po = _pack_options(o, size, t)
+        atlas.add_uv_mesh(self.chart_uv, self.tri.astype(np.uint32))
+        po = _pack_options(self.o, size, t)
         po.padding = pad
         # Rotations only: xatlas's "rotate_charts" also transposes charts, which mirrors them.
         po.rotate_charts = False
-        atlas.generate(_chart_options(o), po)
+        atlas.generate(_chart_options(self.o), po)
         fits = atlas.atlas_count == 1
-        tries.append({"size": size, "texels_per_unit": round(t, 4), "fits": fits,
-                      "seconds": round(time.perf_counter() - t_try, 4)})
+        self.tries.append({"size": size, "texels_per_unit": round(t, 4), "fits": fits,
+                           "seconds": round(time.perf_counter() - t_try, 4)})
         return fits, atlas
 
-    def bracket(t: float, size: int, pad: int, budget: int, first_fit: bool
+    def bracket(self, t: float, size: int, pad: int, budget: int, first_fit: bool
                 ) -> tuple[float | None, Any]:
-        """Largest fitting scale within ``tol`` (or the first that fits), and its atlas."""
+        """Largest fitting scale within the tolerance (or the first that fits), and its atlas."""
+        tol = self.tol
         lo = hi = None  # texels per unit known to fit / known not to fit
         best = None
         fails = 0
         for _ in range(budget):
-            fits, atlas = pack(t, size, pad)
+            fits, atlas = self.pack(t, size, pad)
             if fits:
                 lo, best = t, atlas
                 if first_fit:
@@ -140,36 +198,6 @@ def _fit(job: dict[str, Any], first: Any, meshes: tuple[Any, ...], info: dict[st
             else:
                 t = float(np.sqrt(lo * hi))
         return lo, best
-
-    # Measured (tori, spheres; 512..4096 texels): the largest scale that fits is 0.90..1.02
-    # times this guess, so the search starts just below it.
-    t = 0.97 * tpu0 * res / max(first.width, first.height) / np.sqrt(first.atlas_count)
-    budget = int(o["fit_tries"])
-    coarse = False
-    k = next((k for k in (4, 2) if res // k >= 1024 and res % k == 0 and xpad % k == 0), 1)
-    if k > 1:
-        # Bracket on an atlas k times smaller (1/k² of the packing work), then pack once or
-        # twice at full size (the small atlas fits 0..5 % less, and packing is not monotonic
-        # in the scale, so aiming above costs more packs than it gains; measured).
-        lo, _ = bracket(t / k, res // k, xpad // k, budget, first_fit=False)
-        t = k * lo if lo is not None else t
-        budget = max(2, budget - len(tries))
-        coarse = lo is not None
-    lo, atlas = bracket(t, res, xpad, budget, first_fit=coarse)
-    best = None
-    if atlas is not None:
-        vm2, ind2, uv2 = atlas.get_mesh(0)
-        best = (mesh_id[vm2], vert[vm2], uv2 * np.float32(atlas.width / res),
-                ind2.reshape(-1, 3).astype(np.int64))
-        info.update(width=res, height=res, texels_per_unit=lo, atlas_count=1,
-                    utilization=float(atlas.get_utilization(0)) * atlas.width
-                    * atlas.height / res**2)
-    info["fit_tries"] = tries
-    if best is None:
-        raise Misfit(f"{int(first.chart_count)} charts with {o['padding']} texels of padding do "
-                     f"not fit one {res}x{res} atlas (tried {len(tries)} scales); "
-                     "raise --resolution, lower --padding or make fewer charts (--max-cost)")
-    return best, info
 
 
 def run(folder: Path) -> dict[str, Any]:
@@ -199,15 +227,7 @@ def run(folder: Path) -> dict[str, Any]:
     first_res = 0 if search and res > 1024 else res
     atlas.generate(_chart_options(o), _pack_options(o, first_res, tpu))
     meshes = _collect(atlas, len(job["chunks"]))
-    # Chart ids, unique over all meshes (xatlas numbers charts per mesh).
-    charts, base = [], 0
-    for i in range(len(job["chunks"])):
-        raw = atlas.get_mesh_vertex_assignment(i)[1].astype(np.int64)
-        # Vertices of faces xatlas ignored (degenerate to its tolerance) have no chart (-1).
-        cid = np.where((raw >= 0) & (raw < 2**31), raw + base, -1)
-        charts.append(cid)
-        base = int(cid.max()) + 1 if (cid >= 0).any() else base
-    job["_charts"] = charts
+    job["_charts"] = _chart_ids(atlas, len(job["chunks"]))
     info: dict[str, Any] = {"charts": int(atlas.chart_count), "mirrored_charts_fixed": 0,
                             "xatlas_width": int(atlas.width),
                             "xatlas_height": int(atlas.height),
