@@ -41,6 +41,7 @@ Examples:
   nmbake bake --high statue_high.obj --low statue_low.glb -o statue_n.png --size 2048
   nmbake unwrap low.obj tangents bake --high high.obj -o n.png validate
   nmbake bake --high h.ply --low l.obj -o n.png --samples 4 --cage l_cage.obj --bits 16
+  nmbake bake --high props_high.glb --low props_low.glb -o props_n.png --match name
 """,
 )
 @click.option("--high", "high_path", type=click.Path(path_type=Path, dir_okay=False),
