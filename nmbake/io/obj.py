@@ -39,6 +39,7 @@ _WHAT = ("vertex", "texture coordinate", "normal")
 
 
 def read_obj(p: Path) -> Mesh:
+    """The mesh of the OBJ file ``p`` (see the module docstring); InputError for a bad file."""
     from nmbake import _obj_kernels as K
     from nmbake import _obj_weld as W
 
