@@ -183,3 +183,24 @@ def test_write_image_png_to_a_full_disk_is_one_output_error(tmp_path, monkeypatc
     with pytest.raises(OutputError, match="No space left on device.*free in"):
         write_image(tmp_path / "n.png", np.zeros((4, 4, 3), np.uint8))
     assert list(tmp_path.iterdir()) == []  # neither the output nor a temporary file
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_deflate_in_parallel_pieces_is_one_valid_stream(tmp_path, monkeypatch, dtype):
+    import zlib
+
+    import nmbake.io.png as png
+
+    monkeypatch.setattr(png, "PARALLEL_MIN_BYTES", 1000)
+    monkeypatch.setattr(png.os, "cpu_count", lambda: 4)
+    px = pixels((64, 50, 3), dtype, seed=9)
+    rows = png.filtered_rows(px)
+    assert len(png._pieces(memoryview(rows).cast("B"))) == 4
+    stream = png.deflate(memoryview(rows).cast("B"), 1)
+    assert zlib.decompress(stream) == rows.tobytes()  # checks the header and the Adler-32
+    out = write_png(tmp_path / "n.png", px)
+    np.testing.assert_array_equal(read_image(out)[0], px)
+    image = pytest.importorskip("PIL.Image")
+    if dtype == np.uint8:
+        with image.open(out) as im:
+            np.testing.assert_array_equal(np.asarray(im), px)

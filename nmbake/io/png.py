@@ -19,6 +19,7 @@ reader sees, a slower write).
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Iterable
@@ -113,15 +114,52 @@ def adaptive_rows(pixels: Pixels) -> npt.NDArray[np.uint8]:
     return out
 
 
+PARALLEL_MIN_BYTES = 1 << 21
+"""Rows of at least this many bytes per thread are deflated in parallel pieces (2K 8-bit RGB:
+12 MB, 32 ms in one piece, 20 ms in two on this 2-core machine, measured)."""
+MAX_PIECES = 4
+
+
+def _pieces(data: memoryview) -> list[memoryview]:
+    count = min(MAX_PIECES, os.cpu_count() or 1, max(1, len(data) // PARALLEL_MIN_BYTES))
+    step = -(-len(data) // count)
+    return [data[i:i + step] for i in range(0, len(data), step)]
+
+
+def _isal_parallel(data: memoryview, level: int) -> bytes:
+    """One zlib stream deflated in pieces on threads (ISA-L releases the GIL), as pigz does:
+    each piece a raw deflate stream ended by a sync flush (a byte-aligned empty stored block),
+    the last one finished; then the zlib header and the Adler-32 of the whole."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from isal import isal_zlib
+
+    pieces = _pieces(data)
+
+    def piece(i: int) -> bytes:
+        c = isal_zlib.compressobj(level, isal_zlib.DEFLATED, -15)
+        last = i == len(pieces) - 1
+        return c.compress(pieces[i]) + c.flush(isal_zlib.Z_FINISH if last else
+                                               isal_zlib.Z_SYNC_FLUSH)
+
+    if len(pieces) == 1:
+        return bytes(isal_zlib.compress(data, level))
+    with ThreadPoolExecutor(len(pieces), thread_name_prefix="nmbake-deflate") as pool:
+        body = list(pool.map(piece, range(len(pieces))))
+    # 0x78 0x01: deflate, 32 KB window, "fastest" (the check bits make it divisible by 31)
+    return b"\x78\x01" + b"".join(body) + struct.pack(">I", isal_zlib.adler32(data))
+
+
 def deflate(data: bytes | memoryview, level: int) -> bytes:
-    """A zlib stream of ``data``: ISA-L at levels 1-3 when installed, else zlib at ``level``."""
+    """A zlib stream of ``data``: ISA-L at levels 1-3 when installed (in parallel pieces for
+    large images), else zlib at ``level``."""
     if 1 <= level <= FAST_MAX_LEVEL:
         try:
-            from isal import isal_zlib
+            import isal  # noqa: F401
         except ImportError:  # pragma: no cover - isal is a dependency
             pass
         else:
-            return bytes(isal_zlib.compress(data, level))
+            return _isal_parallel(memoryview(data).cast("B"), level)
     return zlib.compress(data, level)
 
 
