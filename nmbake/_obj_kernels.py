@@ -274,61 +274,6 @@ def _int(b: Any, i: Any, n: Any) -> Any:
 
 
 @kernel
-def _values(b: Any, i: Any, e: Any, out: Any, row: Any, want: Any, least: Any, slow: Any,
-            kind: Any, line: Any, info: Any, p10: Any, bits: Any) -> Any:
-    """Read up to ``want`` floats of the line at ``b[i:]`` (up to its end, or ``e``) into
-    ``out[row]`` (at least ``least``); tokens for Python go to ``slow``. Returns where the
-    numbers end, or -1 after writing an error into ``info``.
-
-    Plain decimals (``-12.345678``: no exponent, at most 18 digits) are read here, inline,
-    which is most of the speed; anything else goes through :func:`_float`."""
-    k = 0
-    while k < want:
-        while i < e and (b[i] == 32 or b[i] == 9):
-            i += 1
-        if i >= e or b[i] == 35 or b[i] == 10 or b[i] == 13:
-            break
-        s = i
-        neg = b[i] == 45
-        if neg or b[i] == 43:
-            i += 1
-        m = 0
-        d0 = i
-        while i < e and 48 <= b[i] <= 57:
-            m = m * 10 + (b[i] - 48)
-            i += 1
-        nd = i - d0
-        ex = 0
-        if i < e and b[i] == 46:
-            i += 1
-            f0 = i
-            while i < e and 48 <= b[i] <= 57:
-                m = m * 10 + (b[i] - 48)
-                i += 1
-            ex = f0 - i
-            nd += i - f0
-        status = 0
-        if (0 < nd <= _MANT_DIGITS and m <= 9007199254740992 and ex >= -22
-                and (i >= e or b[i] == 32 or b[i] == 10 or b[i] == 9 or b[i] == 13)):
-            v = float(m) / p10[-ex]  # exact operands: the nearest float64
-            if neg:
-                v = -v
-        else:
-            v, i, status = _float(b, s, e, p10, bits)
-        if status == 2:
-            info[ERR:ERR + 5] = (E_NUMBER, line, s, _stop_at(b, i, e), kind)
-            return -1
-        if status == 1:
-            _keep(slow, info, kind, row * want + k, s, i, line)
-        out[row, k] = v
-        k += 1
-    if k < least:
-        info[ERR:ERR + 5] = (E_FEW_VALUES, line, i, e, kind * 16 + k)
-        return -1
-    return i
-
-
-@kernel
 def _keep(slow: Any, info: Any, kind: Any, flat: Any, s: Any, e: Any, line: Any) -> None:
     """Note a token for Python's float() (as many as ``slow`` holds; all are counted)."""
     ns = info[INFO]
@@ -349,69 +294,167 @@ def _stop_at(b: Any, i: Any, e: Any) -> Any:
 
 
 @kernel
-def _face(b: Any, i: Any, e: Any, corners: Any, c0: Any, counts: Any, info: Any,
-          line: Any) -> Any:
-    """Read the corners of the face line at ``b[i:]`` (up to its end, or ``e``) into
-    ``corners[c0:]``: (the count, -1 after an error in ``info`` or -2 when ``corners`` is
-    full; where the corners end).
-    ``counts`` = elements so far (v, vt, vn), then their limits."""
-    k = 0
-    cap = corners.shape[0]
+def _float_run(b: Any, s: Any, i: Any, n: Any, slot: Any, out: Any, counts: Any, slow: Any,
+               line: Any, info: Any, p10: Any, bits: Any) -> Any:
+    """Read the ``v``/``vt``/``vn`` line (``slot`` 0/1/2) whose keyword spans ``b[s:i]``, and
+    the plain lines of its kind after it, into ``out``: (line start, keyword end, line number,
+    status) as :func:`_face_run` returns them. Tokens for Python go to ``slow``.
+
+    Plain decimals (``-12.345678``: no exponent, at most 18 digits) are read here, inline, and
+    the line loop is here too: that is most of the speed. Anything else goes to
+    :func:`_float`."""
+    kind = L_V if slot == 0 else L_VT if slot == 1 else L_VN
+    want = out.shape[1]
+    least = 1 if slot == 1 else 3
     while True:
-        while i < e and (b[i] == 32 or b[i] == 9):
-            i += 1
-        if i >= e or b[i] == 35 or b[i] == 10 or b[i] == 13:
-            break
+        row = counts[slot]
+        if row >= out.shape[0] or info[INFO] + 3 > slow.shape[0]:
+            return s, i, line, 2
+        if slot == 1:
+            out[row, 1] = 0.0  # a missing v is 0, as the format says
+        t = i
+        k = 0
+        err = False
+        while k < want:
+            while t < n and (b[t] == 32 or b[t] == 9):
+                t += 1
+            if t >= n or b[t] == 35 or b[t] == 10 or b[t] == 13:
+                break
+            q = t
+            neg = b[t] == 45
+            if neg or b[t] == 43:
+                t += 1
+            m = 0
+            d0 = t
+            while t < n and 48 <= b[t] <= 57:
+                m = m * 10 + (b[t] - 48)
+                t += 1
+            nd = t - d0
+            ex = 0
+            if t < n and b[t] == 46:
+                t += 1
+                f0 = t
+                while t < n and 48 <= b[t] <= 57:
+                    m = m * 10 + (b[t] - 48)
+                    t += 1
+                ex = f0 - t
+                nd += t - f0
+            status = 0
+            if (0 < nd <= _MANT_DIGITS and m <= 9007199254740992 and ex >= -22
+                    and (t >= n or b[t] == 32 or b[t] == 10 or b[t] == 9 or b[t] == 13)):
+                v = float(m) / p10[-ex]  # exact operands: the nearest float64
+                if neg:
+                    v = -v
+            else:
+                v, t, status = _float(b, q, n, p10, bits)
+            if status == 2:
+                info[ERR:ERR + 5] = (E_NUMBER, line, q, _stop_at(b, t, n), slot)
+                err = True
+                break
+            if status == 1:
+                _keep(slow, info, slot, row * want + k, q, t, line)
+            out[row, k] = v
+            k += 1
+        if not err and k < least:
+            info[ERR:ERR + 5] = (E_FEW_VALUES, line, t, t, slot * 16 + k)
+            err = True
+        e = _line_end(b, t, n)  # from where the numbers end: a second pass over nothing
+        if _continued(b, s, e):
+            info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
+            return s, i, line, 1
+        if err:
+            return s, i, line, 1
+        counts[slot] = row + 1
+        i = _next_line(b, e, n)
+        line += 1
+        p = _plain(b, i, n, kind)
+        if p == 0:
+            return i, i, line, 0
         s = i
-        if c0 + k >= cap:
-            return -2, i  # full: the caller grows ``corners`` and reads the line again
-        slot = 0
-        bad = 0
-        while slot < 3:
-            neg = i < e and b[i] == 45
-            if neg:
-                i += 1
-            d0 = i
-            raw = 0
-            while i < e and 48 <= b[i] <= 57 and i - d0 < 12:
-                raw = raw * 10 + (b[i] - 48)
-                i += 1
-            if i == d0:
-                if slot == 1 and not neg and i < e and b[i] == 47:  # v//vn
-                    corners[c0 + k, 1] = -1
-                    slot = 2
-                    i += 1
+        i += p
+
+
+@kernel
+def _face_run(b: Any, s: Any, i: Any, n: Any, fsize: Any, corners: Any, counts: Any,
+              info: Any, line: Any) -> Any:
+    """Read the face line whose keyword spans ``b[s:i]``, and the plain ``f`` lines after it:
+    (line start, keyword end, line number, status): status 0 when the next line is of another
+    kind (start and end both at its start), 1 after an error in ``info``, 2 when an array is
+    full (the line at ``s`` is not read yet). ``counts``: v, vt, vn read, their limits, faces
+    and corners read."""
+    while True:
+        if counts[6] >= fsize.shape[0]:
+            return s, i, line, 2
+        c0 = counts[7]
+        t = tok = i
+        k = bad = slot = 0
+        while True:
+            while t < n and (b[t] == 32 or b[t] == 9):
+                t += 1
+            if t >= n or b[t] == 35 or b[t] == 10 or b[t] == 13:
+                break
+            tok = t
+            if c0 + k >= corners.shape[0]:
+                return s, i, line, 2
+            slot = 0
+            while slot < 3:
+                neg = t < n and b[t] == 45
+                if neg:
+                    t += 1
+                d0 = t
+                raw = 0
+                while t < n and 48 <= b[t] <= 57:
+                    raw = raw * 10 + (b[t] - 48)
+                    t += 1
+                if t == d0 or t - d0 > 12:
+                    if t == d0 and slot == 1 and not neg and t < n and b[t] == 47:  # v//vn
+                        corners[c0 + k, 1] = -1
+                        slot = 2
+                        t += 1
+                        continue
+                    bad = E_CORNER
+                    break
+                if raw == 0:
+                    bad = E_ZERO
+                    break
+                idx = counts[slot] - raw if neg else raw - 1
+                if idx < 0 or idx >= counts[3 + slot]:
+                    bad = E_RANGE
+                    break
+                corners[c0 + k, slot] = idx
+                slot += 1
+                if slot < 3 and t < n and b[t] == 47:
+                    t += 1
                     continue
+                break
+            if bad == 0 and not _stop(b, t, n):
                 bad = E_CORNER
+            if bad:
                 break
-            if neg:
-                raw = -raw
-            if raw == 0:
-                bad = E_ZERO
-                break
-            idx = raw - 1 if raw > 0 else counts[slot] + raw
-            if idx < 0 or idx >= counts[3 + slot]:
-                bad = E_RANGE
-                break
-            corners[c0 + k, slot] = idx
-            slot += 1
-            if slot < 3 and i < e and b[i] == 47:
-                i += 1
-                continue
-            break
-        if bad == 0 and not (i >= e or b[i] == 32 or b[i] == 9 or _stop(b, i, e)):
-            bad = E_CORNER
+            while slot < 3:
+                corners[c0 + k, slot] = -1
+                slot += 1
+            k += 1
+        e = _line_end(b, t, n)
+        if _continued(b, s, e):
+            info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
+            return s, i, line, 1
+        if bad == 0 and k < 3:
+            info[ERR:ERR + 5] = (E_FEW_CORNERS, line, t, e, k)
+            return s, i, line, 1
         if bad:
-            info[ERR:ERR + 5] = (bad, line, s, _stop_at(b, s, e), slot)
-            return -1, i
-        while slot < 3:
-            corners[c0 + k, slot] = -1
-            slot += 1
-        k += 1
-    if k < 3:
-        info[ERR:ERR + 5] = (E_FEW_CORNERS, line, i, e, k)
-        return -1, i
-    return k, i
+            info[ERR:ERR + 5] = (bad, line, tok, _stop_at(b, tok, n), slot)
+            return s, i, line, 1
+        fsize[counts[6]] = k
+        counts[6] += 1
+        counts[7] += k
+        i = _next_line(b, e, n)
+        line += 1
+        p = _plain(b, i, n, L_F)
+        if p == 0:
+            return i, i, line, 0
+        s = i
+        i += p
 
 
 @kernel
@@ -425,57 +468,6 @@ def _smooth(b: Any, i: Any, e: Any) -> Any:
     if not ok or v < 0 or v >= 1 << 40 or not _stop(b, j, e):
         return -1
     return v
-
-
-@kernel
-def _parse_run(b: Any, s: Any, i: Any, n: Any, kind: Any, out: Any, fsize: Any, corners: Any,
-               counts: Any, slow: Any, line: Any, info: Any, p10: Any, bits: Any) -> Any:
-    """Read the line whose keyword spans ``b[s:i]`` and the plain lines of the same kind
-    after it: (line start, keyword end, line number, status): status 0 when the next line is
-    of another kind (start and end then both at its start), 1 after an error in ``info``, 2
-    when an array is full (the line at ``s`` is not read yet). ``counts``: v, vt, vn read,
-    their limits, faces and corners read."""
-    slot = 0 if kind == L_V else 1 if kind == L_VT else 2 if kind == L_VN else 3
-    while True:
-        # the numbers are read up to the end of the line, which is found from where they end
-        if info[INFO] + 3 > slow.shape[0]:
-            return s, i, line, 2
-        if slot == 3:
-            if counts[6] >= fsize.shape[0]:
-                return s, i, line, 2
-            k, j = _face(b, i, n, corners, counts[7], counts, info, line)
-            if k == -2:
-                return s, i, line, 2
-            e = _line_end(b, j, n)
-            if k < 0 or _continued(b, s, e):
-                if _continued(b, s, e):
-                    info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
-                return s, i, line, 1
-            fsize[counts[6]] = k
-            counts[6] += 1
-            counts[7] += k
-        else:
-            row = counts[slot]
-            if row >= out.shape[0]:
-                return s, i, line, 2
-            if slot == 1:
-                out[row, 1] = 0.0  # a missing v is 0, as the format says
-            least = 1 if slot == 1 else 3
-            j = _values(b, i, n, out, row, out.shape[1], least, slow, slot, line, info, p10,
-                        bits)
-            e = _line_end(b, max(i, j), n)
-            if j < 0 or _continued(b, s, e):
-                if _continued(b, s, e):
-                    info[ERR:ERR + 5] = (E_CONTINUATION, line, s, e, 0)
-                return s, i, line, 1
-            counts[slot] = row + 1
-        i = _next_line(b, e, n)
-        line += 1
-        k = _plain(b, i, n, kind)
-        if k == 0:
-            return i, i, line, 0
-        s = i
-        i += k
 
 
 @kernel
@@ -519,23 +511,32 @@ def parse(b: Any, p10: Any) -> Any:
     line = 1
     while i < n:
         s, i, kind = _head(b, i, n)
-        if kind == L_V or kind == L_VT or kind == L_VN or kind == L_F:
+        if kind == L_F:
             status = 2
             while status == 2:
-                out = pos if kind == L_V else tex if kind == L_VT else nrm
-                s, i, line, status = _parse_run(b, s, i, n, kind, out, fsize[:, 0], corners,
-                                                counts, slow, line, info, p10, bits)
+                s, i, line, status = _face_run(b, s, i, n, fsize[:, 0], corners, counts, info,
+                                               line)
                 if status == 2:  # grow what is full, then go on at the same line
+                    fsize = _grow(fsize, counts[6] + 1)
+                    corners = _grow(corners, counts[7] + (_line_end(b, i, n) - i) // 2 + 1)
+            if status == 1:
+                break
+            continue
+        if kind == L_V or kind == L_VT or kind == L_VN:
+            slot = 0 if kind == L_V else 1 if kind == L_VT else 2
+            status = 2
+            while status == 2:
+                out = pos if slot == 0 else tex if slot == 1 else nrm
+                s, i, line, status = _float_run(b, s, i, n, slot, out, counts, slow, line, info,
+                                                p10, bits)
+                if status == 2:
                     slow = _grow(slow, info[INFO] + 3)
-                    if kind == L_V:
+                    if slot == 0:
                         pos = _grow(pos, counts[0] + 1)
-                    elif kind == L_VT:
+                    elif slot == 1:
                         tex = _grow(tex, counts[1] + 1)
-                    elif kind == L_VN:
-                        nrm = _grow(nrm, counts[2] + 1)
                     else:
-                        fsize = _grow(fsize, counts[6] + 1)
-                        corners = _grow(corners, counts[7] + (_line_end(b, i, n) - i) // 2 + 1)
+                        nrm = _grow(nrm, counts[2] + 1)
             if status == 1:
                 break
             continue
