@@ -262,33 +262,33 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
     return rays, stepped, b - a, t_ray
 
 
-def cast_all(job: RayJob, high: HighSurface, spans: list[tuple[int, int, int]], *,
-             threads: int | None, out_vec: npt.NDArray[np.float32],
-             out_hit: npt.NDArray[np.bool_], progress: Callable[[int], None] | None = None
-             ) -> dict[str, Any]:
-    """Cast every span ``(a, b, scene)`` on ``threads`` threads (None: all cores) sharing the
-    scenes; returns rays, back-face steps, threads and the cast loops' seconds summed over
-    threads."""
-    n = max(1, min(threads or os.cpu_count() or 1, len(spans) or 1))
+Task = tuple[RayJob, npt.NDArray[np.float32], npt.NDArray[np.bool_], tuple[int, int, int]]
+"""A batch: its samples' job, their output vectors and hits, and the span ``(a, b, scene)``."""
+
+
+def cast_all(high: HighSurface, tasks: list[Task], *, threads: int | None,
+             progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Cast every batch on ``threads`` threads (None: all cores) sharing the scenes; returns
+    rays, back-face steps, threads and the cast loops' seconds summed over threads."""
+    n = max(1, min(threads or os.cpu_count() or 1, len(tasks) or 1))
     rays = stepped = 0
-    embree = 0.0
+    busy = 0.0
     if n == 1:
-        results: Any = (_cast_batch(job, high, s, out_vec, out_hit) for s in spans)
+        results: Any = (_cast_batch(job, high, sp, ov, oh) for job, ov, oh, sp in tasks)
         pool = None
     else:
         pool = ThreadPoolExecutor(n, thread_name_prefix="nmbake-cast")
-        futures = [pool.submit(_cast_batch, job, high, s, out_vec, out_hit) for s in spans]
+        futures = [pool.submit(_cast_batch, job, high, sp, ov, oh) for job, ov, oh, sp in tasks]
         results = (f.result() for f in as_completed(futures))
     try:
         for r, st, done, te in results:
-            rays, stepped, embree = rays + r, stepped + st, embree + te
+            rays, stepped, busy = rays + r, stepped + st, busy + te
             if progress:
                 progress(done)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    return {"rays": rays, "backface_steps": stepped, "threads": n,
-            "cast_thread_seconds": embree}
+    return {"rays": rays, "backface_steps": stepped, "threads": n, "cast_thread_seconds": busy}
 
 
 def spans_of(groups: npt.NDArray[np.int64] | None, n: int, batch: int

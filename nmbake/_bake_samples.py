@@ -88,6 +88,30 @@ def _closest_point(
     return best, bary
 
 
+Segment = tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32]]
+"""Samples as (texel, triangle, barycentrics) arrays."""
+
+
+def sample_segments(
+    uvs: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.int64],
+    width: int,
+    height: int,
+    *,
+    samples: int = 1,
+) -> tuple[list[Segment], Raster]:
+    """:func:`sample_points` as its two parts, not joined: the sub-sample raster's samples
+    (the raster's own arrays) and the conservative ones. Joining copies every sample, which
+    at 4096 x 4096 costs more (fresh memory) than the raster itself."""
+    n = round(math.sqrt(samples))
+    fine = rasterize(uvs, triangles, width * n, height * n)
+    texel = fine.index if n == 1 else (fine.rows // n) * width + fine.cols // n
+    covered = np.zeros(width * height, bool)
+    covered[texel] = True
+    extra = _touched_texels(uvs, triangles, width, height, covered)
+    return [(texel, fine.triangle, fine.bary), extra], fine
+
+
 def sample_points(
     uvs: npt.NDArray[np.float32],
     triangles: npt.NDArray[np.int64],
@@ -113,13 +137,8 @@ def sample_points(
     fine : Raster
         The sub-sample raster (its coverage shows UV overlaps).
     """
-    n = round(math.sqrt(samples))
-    fine = rasterize(uvs, triangles, width * n, height * n)
-    texel = fine.index if n == 1 else (fine.rows // n) * width + fine.cols // n
-    covered = np.zeros(width * height, bool)
-    covered[texel] = True
-    t_tex, t_tri, t_bary = _touched_texels(uvs, triangles, width, height, covered)
     # Not sorted by texel: the raster's row-major order keeps neighbouring rays together (the
     # few conservative samples follow), and every consumer scatters by texel index.
-    return (np.concatenate([texel, t_tex]), np.concatenate([fine.triangle, t_tri]),
-            np.concatenate([fine.bary, t_bary]), fine)
+    segs, fine = sample_segments(uvs, triangles, width, height, samples=samples)
+    return (np.concatenate([s[0] for s in segs]), np.concatenate([s[1] for s in segs]),
+            np.concatenate([s[2] for s in segs]), fine)

@@ -28,10 +28,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from nmbake._bake_math import _interp32, _unit, averaged_normals, to_tangent_space
 from nmbake._bake_rays import (
     MATCHES,
     HighSurface,
     RayJob,
+    Task,
     cast_all,
     pair_parts,
     part_labels,
@@ -41,7 +43,7 @@ from nmbake._bake_rays import (
 )
 from nmbake._bake_rays import build_scene as _build_scene  # noqa: F401  (nmbake.bench)
 from nmbake._bake_report import bake_report, missed_message
-from nmbake._bake_samples import sample_points
+from nmbake._bake_samples import Segment, sample_points, sample_segments
 from nmbake.errors import InputError, OptionError, StepError
 from nmbake.mesh import Mesh, to_world
 
@@ -171,8 +173,9 @@ class LowSamples:
 
     Attributes
     ----------
-    texel, tri, bary
-        Per sample: flat texel index, low triangle and barycentrics (:func:`sample_points`).
+    segments : tuple of (texel, tri, bary)
+        Per sample: flat texel index, low triangle and barycentrics, in two runs: the
+        sub-sample raster's and the conservative samples (:func:`sample_points`, not joined).
     n_fine : int
         Samples from the sub-sample raster (the rest are conservative coverage).
     uv_overlap : int
@@ -193,9 +196,7 @@ class LowSamples:
         Sampling and the table.
     """
 
-    texel: npt.NDArray[np.int64]
-    tri: npt.NDArray[np.int64]
-    bary: npt.NDArray[np.float32]
+    segments: tuple[Segment, ...]
     n_fine: int
     uv_overlap: int
     table: npt.NDArray[np.float32]
@@ -248,8 +249,8 @@ def prepare_low(low: Mesh, *, options: BakeOptions = BakeOptions(),  # noqa: B00
     _check_low(low, o, cage, name)
     assert low.uvs is not None and low.normals is not None
     W, H = o.width, o.height
-    texel, tri, bary, fine = sample_points(low.uvs, low.triangles, W, H, samples=o.samples)
-    if not len(texel):
+    segments, fine = sample_segments(low.uvs, low.triangles, W, H, samples=o.samples)
+    if not sum(len(seg[0]) for seg in segments):
         raise InputError(_named(name, f"the low mesh's UVs cover no texel of the {W} x {H} map "
                                       "(all UVs equal, zero-area UV triangles, or all outside "
                                       "0..1); give it a UV layout: `nmbake unwrap LOW --force "
@@ -274,7 +275,7 @@ def prepare_low(low: Mesh, *, options: BakeOptions = BakeOptions(),  # noqa: B00
         face_n = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])).astype(np.float32)
     ranges = part_ranges(low)
     return LowSamples(
-        texel=texel, tri=tri, bary=bary, n_fine=fine.n_covered,
+        segments=tuple(segments), n_fine=fine.n_covered,
         uv_overlap=int((fine.coverage > 1).sum()),
         table=np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32),
         triangles=np.ascontiguousarray(low.triangles, np.int64), face_n=face_n,
@@ -335,17 +336,18 @@ def bake_normals(
 
 def _groups(low: LowSamples, high: HighSurface, o: BakeOptions,
             names: tuple[str | None, str | None]) -> tuple[Any, dict[str, Any]]:
-    """Per sample, the scene its ray is cast against (None: scene 0 for all), sorted so each
-    scene's samples are consecutive; and what the pairing found."""
+    """Per segment, the scene each sample's ray is cast against (None: scene 0 for all); and
+    what the pairing found."""
     if o.match != "name":
         return None, {}
     scene_of, lonely_low, lonely_high = pair_parts(
         list(low.part_names), high, low_label=names[0] or "the low mesh",
         high_label=names[1] or "the high mesh")
-    g = np.asarray(scene_of, np.int64)[low.part_of_tri[low.tri]]
+    table = np.asarray(scene_of, np.int64)
+    groups = [table[low.part_of_tri[seg[1]]] for seg in low.segments]
     info = {"pairs": sum(s >= 0 for s in scene_of), "unmatched_low_parts": lonely_low,
             "unmatched_high_parts": lonely_high}
-    return g, info
+    return groups, info
 
 
 def bake_prepared(
@@ -361,23 +363,28 @@ def bake_prepared(
     o = options
     _check(o)
     groups, pairing = _groups(low, high, o, names)
-    texel, tri, bary = low.texel, low.tri, low.bary
+    segs = list(low.segments)
     if groups is not None:  # each scene's samples together, in texel order within it
-        order = np.argsort(groups, kind="stable")
-        texel, tri, bary, groups = texel[order], tri[order], bary[order], groups[order]
+        for i, (seg, g) in enumerate(zip(segs, groups, strict=True)):
+            order = np.argsort(g, kind="stable")
+            segs[i], groups[i] = (seg[0][order], seg[1][order], seg[2][order]), g[order]
     from nmbake import _bake_kernels as k
 
     W, H = o.width, o.height
     acc = np.zeros((W * H, 3), np.float32)
-    job, direct = _job(low, high, o, texel, tri, bary, acc)
-    n = len(texel)
-    out_vec = np.empty((3, 0 if direct else n), np.float32)
-    out_hit = np.zeros(n, np.bool_)
+    tasks: list[Task] = []
+    outs = []
+    for i, seg in enumerate(segs):
+        job, direct = _job(low, high, o, *seg, acc)
+        n_i = len(seg[0])
+        out = (np.empty((3, 0 if direct else n_i), np.float32), np.zeros(n_i, np.bool_))
+        outs.append(out)
+        tasks += [(job, *out, span) for span in
+                  spans_of(None if groups is None else groups[i], n_i, o.batch)]
     t0 = time.perf_counter()
-    stats = cast_all(job, high, spans_of(groups, n, o.batch), threads=o.threads,
-                     out_vec=out_vec, out_hit=out_hit, progress=progress)
+    stats = cast_all(high, tasks, threads=o.threads, progress=progress)
     t_cast = time.perf_counter() - t0
-    covered, missed, lonely = _masks(texel, out_hit, groups, W * H)
+    covered, missed, lonely = _masks(segs, [h for _, h in outs], groups, W * H)
     n_paired = int(covered.sum() - lonely.sum())
     n_missed = int(missed.sum())
     fraction = n_missed / max(n_paired, 1) if n_paired else 1.0
@@ -385,15 +392,9 @@ def bake_prepared(
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
                                        names))
     t1 = time.perf_counter()
-    if not direct:
-        k.splat(texel, out_hit, out_vec, acc)
-    del out_vec
-    if o.space == "object" and (missed.any() or lonely.any()):
-        # An object-space miss keeps the low surface's own normal (tangent space: flat).
-        miss = np.flatnonzero((missed | lonely)[texel])
-        nrm = _interp32(low.table[:, 3:6], low.triangles, tri[miss], bary[miss])
-        for c in range(3):
-            acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=W * H)
+    _fill(acc, segs, outs, None if direct else k.splat, low,
+          (missed | lonely) if o.space == "object" else None)
+    del outs, tasks
     k.normalise_or_flat(acc)  # gutter and misses: flat
     img = acc.reshape(H, W, 3)
     t2 = time.perf_counter()
@@ -403,9 +404,25 @@ def bake_prepared(
     phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
               "pad": t3 - t2}
     report = bake_report(o, low, high, stats, pairing, phases, covered=int(covered.sum()),
-                         n=n, n_missed=n_missed, n_lonely=int(lonely.sum()), fraction=fraction)
+                         n=sum(len(seg[0]) for seg in segs), n_missed=n_missed,
+                         n_lonely=int(lonely.sum()), fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
+
+
+def _fill(acc: npt.NDArray[np.float32], segs: list[Segment], outs: list[Any],
+          splat: Callable[..., Any] | None, low: LowSamples,
+          unhit: npt.NDArray[np.bool_] | None) -> None:
+    """Sum the per-sample vectors into ``acc`` (``splat``; None: the cast did), and give the
+    texels in ``unhit`` the low surface's own normal (object space; tangent space: flat)."""
+    for (texel, tri, bary), (out_vec, out_hit) in zip(segs, outs, strict=True):
+        if splat is not None:
+            splat(texel, out_hit, out_vec, acc)
+        if unhit is not None and unhit.any():
+            miss = np.flatnonzero(unhit[texel])
+            nrm = _interp32(low.table[:, 3:6], low.triangles, tri[miss], bary[miss])
+            for c in range(3):
+                acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=len(acc))
 
 
 def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[np.int64],
@@ -423,82 +440,21 @@ def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[
     return job, direct
 
 
-def _masks(texel: npt.NDArray[np.int64], hit: npt.NDArray[np.bool_],
-           groups: npt.NDArray[np.int64] | None, size: int
+def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],
+           groups: list[npt.NDArray[np.int64]] | None, size: int
            ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Per texel: covered; missed (covered, paired, no ray hit); lonely (covered only by parts
     without a partner, which cast nothing)."""
     covered = np.zeros(size, bool)
-    covered[texel] = True
     hit_tex = np.zeros(size, bool)
-    hit_tex[texel[hit]] = True
-    lonely = np.zeros(size, bool)
-    if groups is not None:
-        paired = np.zeros(size, bool)
-        paired[texel[groups >= 0]] = True
-        lonely = covered & ~paired
+    paired = np.zeros(size, bool) if groups is not None else None
+    for i, (seg, hit) in enumerate(zip(segs, hits, strict=True)):
+        covered[seg[0]] = True
+        hit_tex[seg[0][hit]] = True
+        if paired is not None and groups is not None:
+            paired[seg[0][groups[i] >= 0]] = True
+    lonely = covered & ~paired if paired is not None else np.zeros(size, bool)
     return covered, covered & ~hit_tex & ~lonely, lonely
-
-
-def averaged_normals(positions: npt.NDArray[np.float32],
-                     normals: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    """Per vertex, the mean of the normals of every vertex at exactly the same position.
-
-    Rays along these stay continuous across hard edges and UV seams (the cage is closed).
-    """
-    _, inv = np.unique(positions, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    acc = np.zeros((int(inv.max()) + 1, 3), np.float64)
-    np.add.at(acc, inv, normals.astype(np.float64))
-    out = acc[inv]
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.where(length > 0, out / np.maximum(length, 1e-300), normals).astype(np.float32)
-
-
-def _interp32(table: npt.NDArray[np.float32], triangles: npt.NDArray[np.int64],
-              tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32]
-              ) -> npt.NDArray[np.float32]:
-    """Per-vertex columns ``table`` (V, C) interpolated at (triangle, barycentrics) samples,
-    by the same compiled rule as the bake's own samples. Returns (C, N) float32."""
-    from nmbake import _bake_kernels as k
-
-    out = np.empty((np.shape(table)[1], len(tri)), np.float32)
-    k.interpolate(np.ascontiguousarray(table, np.float32),
-                  np.ascontiguousarray(triangles, np.int64), np.ascontiguousarray(tri, np.int64),
-                  np.ascontiguousarray(bary, np.float32), out)
-    return out
-
-
-def _unit(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    length = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(length, 1e-300)
-
-
-def to_tangent_space(n: npt.NDArray[np.float32], t: npt.NDArray[np.float32],
-                     w: npt.NDArray[np.float32], nn: npt.NDArray[np.float32]
-                     ) -> npt.NDArray[np.float32]:
-    """Normals in the frame a MikkTSpace shader builds from interpolated ``t``, ``w``, ``nn``.
-
-    All (3, N) (``w``: (N,)), float32. ``B = sign(w) cross(nn, t)`` and ``M = [t B nn]``
-    (interpolated, not renormalised); the result ``normalize(M^-1 n)`` is the exact inverse of
-    the shader's ``normalize(x t + y B + z nn)``. Columns whose frame is singular get
-    (0, 0, 1).
-
-    >>> e = np.eye(3, dtype=np.float32)
-    >>> r = to_tangent_space(np.array([[0.0], [0.6], [0.8]], np.float32), e[:, :1],
-    ...                      np.ones(1, np.float32), e[:, 2:])
-    >>> [round(float(x), 6) for x in r[:, 0]]
-    [0.0, 0.6, 0.8]
-    """
-    from nmbake import _bake_kernels as k
-
-    f32 = np.float32
-    out = np.empty((3, n.shape[1]), f32)
-    k.to_tangent(np.asarray(n, f32), np.asarray(t, f32), np.asarray(w, f32),
-                 np.asarray(nn, f32), out)
-    return out
-
-
 
 
 def _pad(img: npt.NDArray[np.float32], covered: npt.NDArray[np.bool_],
