@@ -2,20 +2,21 @@
 
 The file is a ``uint8`` array. :func:`parse` classifies each line by its keyword and reads
 its numbers and face corners in one walk; runs of lines of one kind (``v``, ``vt``, ``vn``,
-``f``), which are most of a file, are read in a loop of their own. :mod:`nmbake._obj_weld`
+``f``), which are most of a file, are read in a loop of their own that parses the numbers
+and corners inline (a function call per line cost half the time). :mod:`nmbake._obj_weld`
 then numbers the vertices.
 
 Lines end at ``\\n``, ``\\r\\n`` or a lone ``\\r``; spaces and tabs separate words; ``#``
 starts a comment (also after the values of a ``v``/``vt``/``vn``/``f`` line).
 
 Floats give the float32 of Python's ``float()`` of the token, that is the float64 nearest the
-decimal value, then rounded to float32. Up to 18 significant digits and a power of ten within
-±22 (all of ``%.6f``, ``%.9g`` and most exporters' output) is one exact float64 operation
-(Clinger's fast path). Otherwise the float64 estimate is within a few units in the last place,
-and the float32 rounding of the estimate is the right one unless the estimate lies within 64
-float64 units of a point halfway between two float32 values; those tokens, tokens outside
-float32's normal range, and ``nan``/``inf`` are handed back for Python's ``float()``
-(about one in four million random values).
+decimal value, then rounded to float32. A mantissa of at most 2^53 (15 digits, and most of 16)
+and a power of ten within ±22 (all of ``%.6f``, ``%.9g`` and most exporters' output) is one
+exact float64 operation (Clinger's fast path). Otherwise the float64 estimate is within a few
+units in the last place, and its float32 rounding is the right one unless it lies within 64
+float64 units of a point halfway between two float32 values; those tokens (one in four million
+random values), tokens outside float32's normal range, and ``nan``/``inf`` are handed back for
+Python's ``float()``.
 """
 
 from __future__ import annotations
