@@ -89,6 +89,10 @@ RULE_FORMATS = ("bc5", "rg8")
 the same direction once a shader renormalises."""
 RULE_MAX_ERROR = 0.2
 """The fit decides only when its standard error is below this (0 and 1 are 5 errors apart)."""
+RULE_MIN_GAP_DEG = 0.25
+"""...and when the two rules differ by at least this mean angle on some level. On a smooth
+2K map they differ by 0.003-0.02 degrees (rock, measured): the rule costs nothing visible
+there, and a bias of the encoder, not the rule, would decide the fit."""
 
 
 def channel_chain(reference: npt.NDArray[np.float32], levels: int
@@ -140,10 +144,13 @@ def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.
     means = [float(angles_deg(d, c, unit=True).mean()) for d, c in zip(levels, chain,
                                                                         strict=True)]
     worst = 1 + int(np.argmax(means[1:]))
-    fit, error = (None, float("inf"))
+    fit, error, gap = None, float("inf"), 0.0
     if rule_test:
-        fit, error = channel_average_fit(levels, chain, channel_chain(reference, len(levels)))
-    decided = fit is not None and error < RULE_MAX_ERROR
+        wrong = channel_chain(reference, len(levels))
+        fit, error = channel_average_fit(levels, chain, wrong)
+        gap = max(float(angles_deg(r, w, unit=True).mean())
+                  for r, w in zip(chain[1:], wrong[1:], strict=True))
+    decided = fit is not None and error < RULE_MAX_ERROR and gap >= RULE_MIN_GAP_DEG
     msg = (f"worst mip level's mean angle (degrees) to the renormalised average of {of} "
            f"(level {worst} of {len(levels) - 1})")
     c = grade("mips", means[worst], warn=o.max_mip_deg, fail=o.fail_mip_deg,
@@ -151,6 +158,7 @@ def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.
               mean_deg=[_r(m, 4) for m in means],
               channel_average_fit=None if fit is None else _r(fit, 3),
               fit_error=None if not np.isfinite(error) else _r(error, 3),
+              rule_gap_deg=_r(gap, 4),
               rule="channel average" if decided and fit > 0.5 else
                    "renormalised" if decided else "undetermined")
     if c.detail["rule"] == "channel average":
