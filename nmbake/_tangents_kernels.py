@@ -275,7 +275,7 @@ def _components(n: int, links: Any) -> tuple[Any, int]:
 
 @kernel
 def _corner_labels(pairs: Any, tri_orient: Any, nc: int) -> tuple[Any, bool]:
-    """Orientation groups before the group-with-any flood (see :func:`_groups`).
+    """Orientation groups before the group-with-any flood (:mod:`nmbake.mikktspace`).
 
     Corners are linked across pairs of edges whose triangles are both good (``tri_orient``
     (F,) int8 >= 0) with the same orientation. Returns labels (3F,) int64, numbered by first
