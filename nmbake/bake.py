@@ -48,7 +48,7 @@ from nmbake.errors import InputError, OptionError, StepError
 from nmbake.mesh import Mesh, to_world
 
 __all__ = ["BakeOptions", "BakeResult", "HighSurface", "LowSamples", "bake_normals",
-           "bake_prepared", "displacement_normals", "prepare_high", "prepare_low",
+           "bake_prepared", "displacement_normals", "map_buffer", "prepare_high", "prepare_low",
            "sample_points", "to_tangent_space"]
 
 PROJECTIONS = ("averaged", "hard")
@@ -357,11 +357,21 @@ def bake_prepared(
     options: BakeOptions = BakeOptions(),  # noqa: B008 - frozen, never mutated
     progress: Callable[[int], None] | None = None,
     names: tuple[str | None, str | None] = (None, None),
+    out: npt.NDArray[np.float32] | None = None,
 ) -> BakeResult:
     """Cast, shade, check and pad: the bake of :func:`prepare_low`'s samples against
-    :func:`~nmbake._bake_rays.prepare_high`'s surface (see :func:`bake_normals`)."""
+    :func:`~nmbake._bake_rays.prepare_high`'s surface (see :func:`bake_normals`).
+
+    ``out``, optional: zeros (H * W, 3) float32 that become the map (the result's
+    ``normals`` is a view of it). A caller with a core to spare makes it beforehand
+    (:func:`map_buffer`), so that the map's fresh pages are not faulted in while rays are
+    cast.
+    """
     o = options
     _check(o)
+    W, H = o.width, o.height
+    if out is not None and (out.shape != (W * H, 3) or out.dtype != np.float32):
+        raise OptionError(f"out must be ({W * H}, 3) float32")
     groups, pairing = _groups(low, high, o, names)
     segs = list(low.segments)
     if groups is not None:  # each scene's samples together, in texel order within it
@@ -370,8 +380,7 @@ def bake_prepared(
             segs[i], groups[i] = (seg[0][order], seg[1][order], seg[2][order]), g[order]
     from nmbake import _bake_kernels as k
 
-    W, H = o.width, o.height
-    acc = np.zeros((W * H, 3), np.float32)
+    acc = np.zeros((W * H, 3), np.float32) if out is None else out
     tasks: list[Task] = []
     outs = []
     for i, seg in enumerate(segs):
@@ -408,6 +417,14 @@ def bake_prepared(
                          n_lonely=int(lonely.sum()), fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
+
+
+def map_buffer(width: int, height: int) -> npt.NDArray[np.float32]:
+    """Zeros (H * W, 3) float32 for :func:`bake_prepared`'s ``out``, their pages touched
+    (a fresh page costs a fault at its first write: ~0.5 s for a 4096 x 4096 map here)."""
+    buf = np.empty((width * height, 3), np.float32)
+    buf.fill(0)
+    return buf
 
 
 def _fill(acc: npt.NDArray[np.float32], segs: list[Segment], outs: list[Any],

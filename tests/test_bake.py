@@ -567,3 +567,17 @@ def test_embree_called_directly_hits_what_embreex_hits(spheres, kw):
     b = bake_prepared(prep, prepare_high(shell, backend="embreex"), options=opts)
     assert a.report["rays"] == b.report["rays"] > a.report["texels_covered"]
     assert np.array_equal(a.normals, b.normals) and np.array_equal(a.missed, b.missed)
+
+
+def test_a_map_buffer_given_in_advance_becomes_the_map(spheres):
+    from nmbake.bake import bake_prepared, map_buffer, prepare_high, prepare_low
+
+    low, _, high = spheres
+    opts = BakeOptions(width=64, height=32, padding=3)
+    prep, surface = prepare_low(low, options=opts), prepare_high(high)
+    buf = map_buffer(64, 32)
+    a = bake_prepared(prep, surface, options=opts, out=buf)
+    b = bake_prepared(prep, surface, options=opts)
+    assert np.shares_memory(a.normals, buf) and np.array_equal(a.normals, b.normals)
+    with pytest.raises(OptionError):
+        bake_prepared(prep, surface, options=opts, out=map_buffer(32, 32))

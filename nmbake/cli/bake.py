@@ -137,11 +137,11 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
     """Both halves of the bake's input: the high mesh read and its BVH built in a thread
     while the low mesh is read, gets its tangents and is sampled (the readers and the
     compiled loops release the GIL). Returns the low mesh (its own space, with tangents),
-    its name, the tangents note and seconds, the cage, the low samples, the high surface,
-    its read report and how long the main thread waited for it."""
+    its name, the tangents note and seconds, the cage, the low samples and the map's buffer
+    (or None), the high surface, its read report and how long the main thread waited."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from nmbake.bake import prepare_low
+    from nmbake.bake import map_buffer, prepare_low
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
 
@@ -156,12 +156,14 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
         low, note, t_tangents = _low_with_tangents(low, options.space)
         cage = read_mesh(cage_path) if cage_path is not None else None
         prep = prepare_low(low, options=options, cage=cage, name=low_name)
+        # the map's memory, touched while the high thread still works (a core to spare)
+        buf = map_buffer(options.width, options.height) if not high_job.done() else None
         t_wait = time.perf_counter()
         surface, high_read = high_job.result()
         t_wait = time.perf_counter() - t_wait
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
-    return low, low_name, note, t_tangents, cage, prep, surface, high_read, t_wait
+    return low, low_name, note, t_tangents, cage, (prep, buf), surface, high_read, t_wait
 
 
 def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path, *,
@@ -180,7 +182,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
         _inputs(asset, high_path, low_path, cage_path, options)
     names = (low_name, str(high_path))
     with progress("bake", options.width * options.height * options.samples) as bar:
-        result = bake_prepared(prep, surface, options=options, progress=bar, names=names)
+        result = bake_prepared(prep[0], surface, options=options, progress=bar, names=names,
+                               out=prep[1])
     del surface, prep
     t_write = time.perf_counter()
     pixels = _write_maps(result, output, miss_mask, out_bits, convention,
