@@ -96,7 +96,8 @@ def main() -> None:
             size = path.stat().st_size
             mesh = read_mesh(path)
             print(f"{path.name}: {size / 1e6:.1f} MB, {mesh.n_triangles} triangles")
-            rows = [("nmbake parse", lambda p=path: _parse(p.read_bytes(), str(p))),
+            data = path.read_bytes()
+            rows = [("nmbake parse", lambda p=path, d=data: _parse(d, str(p))),
                     ("nmbake read_mesh", lambda p=path: read_mesh(p))]
             if trimesh is not None:
                 rows.append(("trimesh.load", lambda p=path: trimesh.load(p, process=False)))
@@ -106,6 +107,7 @@ def main() -> None:
                 wall, cpu = best(fn, args.repeat)
                 print(f"  {label:17s} wall {wall:6.2f} s {size / wall / 1e6:6.0f} MB/s   "
                       f"cpu {cpu:6.2f} s {size / cpu / 1e6:6.0f} MB/s")
+            del data
 
 
 if __name__ == "__main__":
