@@ -408,3 +408,34 @@ def pad_chessboard(img: Any, covered: Any, padding: Any) -> Any:
                     img[r, c, k] = img[sr, sc, k]
                 filled += 1
     return filled
+
+
+@kernel
+def mark_texels(texel: Any, hit: Any, group: Any, state: Any) -> Any:
+    """Or into ``state`` (T,) uint8 per sample's texel: 1 covered, 2 a ray hit, 4 paired
+    (``group`` >= 0; ``group`` empty: every sample is)."""
+    grouped = group.shape[0] > 0
+    for i in range(texel.shape[0]):
+        f = np.uint8(1)
+        if hit[i]:
+            f |= np.uint8(2)
+        if not grouped or group[i] >= 0:
+            f |= np.uint8(4)
+        state[texel[i]] |= f
+
+
+@kernel
+def texel_masks(state: Any, covered: Any, missed: Any, lonely: Any) -> Any:
+    """From :func:`mark_texels`' ``state``: covered, missed (covered, paired, no hit) and
+    lonely (covered, never paired) per texel, in place; returns their counts."""
+    nc = nm = nl = 0
+    for r in range(state.shape[0]):
+        s = state[r]
+        c = (s & 1) != 0
+        lo = c and (s & 4) == 0
+        mi = c and not lo and (s & 2) == 0
+        covered[r], missed[r], lonely[r] = c, mi, lo
+        nc += c
+        nm += mi
+        nl += lo
+    return nc, nm, nl

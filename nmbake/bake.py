@@ -461,17 +461,19 @@ def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],
            groups: list[npt.NDArray[np.int64]] | None, size: int
            ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Per texel: covered; missed (covered, paired, no ray hit); lonely (covered only by parts
-    without a partner, which cast nothing)."""
-    covered = np.zeros(size, bool)
-    hit_tex = np.zeros(size, bool)
-    paired = np.zeros(size, bool) if groups is not None else None
+    without a partner, which cast nothing). Two compiled passes (numpy's scatters and
+    boolean temporaries took 0.3 s at 4096 x 4096)."""
+    from nmbake import _bake_kernels as k
+
+    state = np.zeros(size, np.uint8)
     for i, (seg, hit) in enumerate(zip(segs, hits, strict=True)):
-        covered[seg[0]] = True
-        hit_tex[seg[0][hit]] = True
-        if paired is not None and groups is not None:
-            paired[seg[0][groups[i] >= 0]] = True
-    lonely = covered & ~paired if paired is not None else np.zeros(size, bool)
-    return covered, covered & ~hit_tex & ~lonely, lonely
+        k.mark_texels(seg[0], hit, _NONE if groups is None else groups[i], state)
+    covered, missed, lonely = (np.empty(size, np.bool_) for _ in range(3))
+    k.texel_masks(state, covered, missed, lonely)
+    return covered, missed, lonely
+
+
+_NONE = np.zeros(0, np.int64)
 
 
 def _pad(img: npt.NDArray[np.float32], covered: npt.NDArray[np.bool_],
