@@ -246,6 +246,15 @@ def test_forms_of_corner(tmp_path: Path) -> None:
     np.testing.assert_array_equal(uv.uvs[uv.triangles[0]], [[0, 0], [1, 0], [0, 1]])
 
 
+def test_extra_values_are_ignored_and_a_missing_v_is_zero(tmp_path: Path) -> None:
+    # vertex colours after x y z, a w after u v, a vt with u alone, statements nmbake skips
+    text = ("v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nvt 0.25\nvt 1 0 0.5\nvt 0 1 0\n"
+            "vp 0.5 0.5\ncstype bezier\nl 1 2\nf 1/1 2/2 3/3\n")
+    mesh = read_mesh(write(tmp_path, "x.obj", text))
+    np.testing.assert_array_equal(mesh.positions, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(mesh.uvs, [[0.25, 0], [1, 0], [0, 1]])
+
+
 # --------------------------------------------------------------------------------------------
 # floats: the float32 of Python's float()
 
