@@ -439,3 +439,19 @@ def texel_masks(state: Any, covered: Any, missed: Any, lonely: Any) -> Any:
         nm += mi
         nl += lo
     return nc, nm, nl
+
+
+@kernel
+def bounds(pos: Any) -> Any:
+    """Minimum and maximum corner of ``pos`` (V, 3), as (2, 3) float64, in one pass."""
+    out = np.empty((2, 3))
+    for c in range(3):
+        out[0, c], out[1, c] = np.inf, -np.inf
+    for i in range(pos.shape[0]):
+        for c in range(3):
+            x = pos[i, c]
+            if x < out[0, c]:
+                out[0, c] = x
+            if x > out[1, c]:
+                out[1, c] = x
+    return out

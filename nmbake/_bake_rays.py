@@ -137,7 +137,9 @@ def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> H
     names = tuple(part_labels(high))
     ranges = part_ranges(high)
     pos = high.positions
-    bbox = np.stack([pos.min(0), pos.max(0)]).astype(np.float64)
+    from nmbake import _bake_kernels as k
+
+    bbox = k.bounds(pos)  # one pass (numpy's two axis-0 reductions: 0.08 s at 2M vertices)
     # Only what the bake needs stays: the mesh (its int64 triangles, uvs, ...) goes before the
     # BVH is built, where the caller holds no other reference to it.
     del high
