@@ -150,7 +150,7 @@ def _where(mask: npt.NDArray[np.bool_]) -> str:
 
 
 def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, count: int | None,
-              ) -> npt.NDArray[np.float32] | None:
+              copy: bool = True) -> npt.NDArray[np.float32] | None:
     if value is None:
         return None
     arr = np.asarray(value)
@@ -170,7 +170,7 @@ def _as_float(name: str, what: str, value: npt.ArrayLike | None, width: int, cou
         raise InputError(f"{name}: {int(bad.sum())} {what} are NaN or infinite (vertices "
                          f"{_where(bad)}); fix them in the source file")
     if arr.dtype == np.float32:
-        return arr.copy()
+        return arr.copy() if copy else arr
     with np.errstate(over="ignore"):
         out = arr.astype(np.float32)
     if not np.isfinite(out).all():
@@ -189,6 +189,7 @@ def make_mesh(
     tangents: npt.ArrayLike | None = None,
     name: str = "mesh",
     compute_normals: bool = True,
+    copy: bool = True,
     **extra: Any,
 ) -> Mesh:
     """A checked :class:`Mesh` from arrays.
@@ -205,6 +206,11 @@ def make_mesh(
     name : str
         Names the input in error messages (the file name).
     compute_normals : bool
+    copy : bool
+        False where the caller hands over arrays it made for this mesh (a reader's fresh
+        float32 and int64 tables): they are kept, not copied (0.15-0.25 s of a 4M-triangle
+        read). True (the default) for anything the caller may still change or that views a
+        file's buffer.
     **extra
         Other :class:`Mesh` fields (``source``, ``parts``, ``source_vertex``).
 
@@ -226,7 +232,7 @@ def make_mesh(
     if pos.size == 0:
         raise InputError(f"{name}: the mesh has no vertices; export a mesh with faces")
     pos32 = _as_float(name, "positions", pos.reshape(len(pos), -1) if pos.ndim == 2 else pos,
-                      3, None)
+                      3, None, copy)
     assert pos32 is not None
     nv = len(pos32)
     tri = np.asarray(triangles)
@@ -235,15 +241,15 @@ def make_mesh(
                          "triangles or polygons, export the surface")
     if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
         raise InputError(f"{name}: triangles must be (F, 3) integers, got shape {tri.shape}")
-    tri = tri.astype(np.int64)
+    tri = tri.astype(np.int64, copy=copy)
     if tri.min() < 0 or tri.max() >= nv:
         out = (tri < 0) | (tri >= nv)
         rows = out.any(axis=1)
         raise InputError(f"{name}: {int(rows.sum())} faces use vertex indices outside 0..{nv - 1}"
                          f" (faces {_where(rows)}); the file is corrupt, re-export it")
-    nrm = _as_float(name, "normals", normals, 3, nv)
-    uv = _as_float(name, "uvs", uvs, 2, nv)
-    tan = _as_float(name, "tangents", tangents, 4, nv)
+    nrm = _as_float(name, "normals", normals, 3, nv, copy)
+    uv = _as_float(name, "uvs", uvs, 2, nv, copy)
+    tan = _as_float(name, "tangents", tangents, 4, nv, copy)
     generated = False
     repaired = 0
     if nrm is None and compute_normals:

@@ -69,7 +69,7 @@ def read_obj(p: Path) -> Mesh:
     uvs = tex[tt[:nvert]] if has_uv else None
     del pos, nrm, tex, tv, tt, tn
     return make_mesh(
-        positions, tri, name=name, normals=normals, uvs=uvs,
+        positions, tri, name=name, normals=normals, uvs=uvs, copy=False,  # fresh arrays
         parts=() if len(names) == 1 else tuple((int(a), int(b)) for a, b in counts),
         part_names=tuple(names),
         part_materials=tuple(mats) if any(m is not None for m in mats) else (),
