@@ -171,3 +171,14 @@ def test_check_chain_uses_what_the_start_asset_holds():
     check_chain([maker, step])
     with pytest.raises(ChainError):
         check_chain([step, maker])  # made too late
+
+
+def test_encode_makes_the_map_a_later_validate_checks(files: dict[str, Path]) -> None:
+    # encode declares that it makes a map: validate after it checks the texture it wrote
+    root = files["root"]
+    res = invoke("--json", "height2normal", files["h"], "-o", root / "n.png", "--strength", "4",
+                 "encode", "-o", root / "n.dds", "validate")
+    assert res.exit_code in (0, 1), res.output
+    steps = json.loads(res.output)["steps"]
+    assert [s["step"] for s in steps] == ["height2normal", "encode", "validate"]
+    assert Path(steps[2]["input"]).name == "n.dds" and steps[2]["texture"]["format"] == "bc5"

@@ -159,7 +159,8 @@ CHAIN_IO: dict[str, StepIO] = {
                       only_if=(("mesh", "chain_mesh"),),
                       reads=("normalmap", "albedo", "mesh_path"), writes=("output",),
                       hints=(("map", "nmbake preview MAP.png -o OUT.png"),)),
-    "encode": StepIO(needs=(("map", "map_path"),), reads=("map_path", "roughness_path"),
+    "encode": StepIO(needs=(("map", "map_path"),), makes=("map",),
+                     reads=("map_path", "roughness_path"),
                      writes=("output", "roughness_out"),
                      hints=(("map", "nmbake encode MAP -o OUT.dds"),)),
 }
