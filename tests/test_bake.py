@@ -550,7 +550,7 @@ def test_cli_a_gltf_node_transform_is_applied(tmp_path, spheres):
 
 
 @pytest.mark.parametrize("kw", [{}, {"backfaces": True, "samples": 4}, {"space": "object"},
-                                {"projection": "hard"}])
+                                {"projection": "hard"}, {"match": "name"}])
 def test_embree_called_directly_hits_what_embreex_hits(spheres, kw):
     from nmbake.bake import bake_prepared, prepare_high, prepare_low
 
@@ -561,10 +561,11 @@ def test_embree_called_directly_hits_what_embreex_hits(spheres, kw):
                       normals=np.concatenate([high.normals, -n]))
     opts = BakeOptions(width=64, height=32, padding=0, batch=333, **kw)
     prep = prepare_low(low, options=opts)
-    direct = prepare_high(shell)
+    match = opts.match
+    direct = prepare_high(shell, match=match)
     assert all(hasattr(s, "intersect") for s in direct.scenes)  # the library loads here
     a = bake_prepared(prep, direct, options=opts)
-    b = bake_prepared(prep, prepare_high(shell, backend="embreex"), options=opts)
+    b = bake_prepared(prep, prepare_high(shell, match=match, backend="embreex"), options=opts)
     assert a.report["rays"] == b.report["rays"] > a.report["texels_covered"]
     assert np.array_equal(a.normals, b.normals) and np.array_equal(a.missed, b.missed)
 
