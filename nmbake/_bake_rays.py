@@ -1,10 +1,12 @@
 """The bake's ray casting: the high surface as Embree scenes, parts paired by name, and the
 samples cast on threads that share those scenes.
 
-The high mesh is held once, as the bake needs it: float32 normals and int32 triangles for
-shading; its positions go to Embree (which keeps its own copy) and are dropped. embreex's
-``run`` releases the GIL, and the compiled per-sample loops are ``nogil``, so threads cast
-batches of one scene side by side: the BVH is built once and nothing is forked.
+The high mesh is held once, as the bake needs it: float32 positions (Embree's padded copy)
+and int32 triangles (shared with Embree) and float32 normals for shading; the mesh read from
+the file is dropped before the BVH is built. Each batch is cast and shaded in one compiled
+``nogil`` loop that calls Embree directly (:mod:`nmbake._embree`), so threads cast batches
+of one scene side by side: the BVH is built once and nothing is forked. Without that library,
+embreex casts (its ``run`` releases the GIL too) and the compiled loops shade around it.
 """
 
 from __future__ import annotations
