@@ -19,7 +19,7 @@ Reported: best and all wall times, each tool's phases (nmbake's from its ``--jso
 Blender's from its script), peak memory of each process, the load average, and the angle
 between the two maps on texels both cover (chart interiors, away from each chart's border
 texels). ``--formats obj,ply`` also times nmbake on the binary PLY of the same high mesh
-(Blender's job imports OBJ).
+(Blender's job imports OBJ); ``--one-thread`` also times nmbake with ``--threads 1``.
 
 ``spheres`` (issue 6's case): a 2048 x 2048 map of a ~330k-triangle bumpy sphere
 (:mod:`nmbake.analytic`) onto a ~1k-triangle UV sphere; ``nmbake bake`` end to end against
@@ -137,11 +137,11 @@ def sculpt(args: argparse.Namespace) -> dict[str, Any]:
     formats = [f for f in args.formats.split(",") if f in highs]
     ours, theirs = work / "nmbake.png", work / "blender.png"
 
-    def nmbake(high: Path) -> dict[str, Any]:
+    def nmbake(high: Path, *extra: str) -> dict[str, Any]:
         wall, peak, out, _ = peak_of([sys.executable, "-m", "nmbake", "--json", "bake",
                                       "--high", str(high), "--low", str(low), "-o", str(ours),
                                       "--size", str(args.size), "--bits", "8",
-                                      "--extrusion", str(extrusion)])
+                                      "--extrusion", str(extrusion), *extra])
         rep = json.loads(out)["steps"][0]
         return {"wall": wall, "peak_mb": peak, "phases": rep["phases"],
                 "inside": rep["seconds"], "read_mb_per_second": rep["read"]["high"][
@@ -160,11 +160,16 @@ def sculpt(args: argparse.Namespace) -> dict[str, Any]:
 
     nmbake(high_obj)  # the first run after an install compiles nmbake's kernels: not timed
     runs: dict[str, list[dict[str, Any]]] = {f"nmbake_{f}": [] for f in formats}
+    if args.one_thread:
+        runs[f"nmbake_{formats[0]}_1_thread"] = []
     runs["blender_obj"] = []
     load = [os.getloadavg()[0]]
     for _ in range(max(args.repeat, 1)):
         for f in formats:
             runs[f"nmbake_{f}"].append(nmbake(highs[f]))
+        if args.one_thread:
+            runs[f"nmbake_{formats[0]}_1_thread"].append(nmbake(highs[formats[0]], "--threads",
+                                                                "1"))
         runs["blender_obj"].append(blender())
         load.append(os.getloadavg()[0])
     nmbake(high_obj)  # the map compared is the OBJ bake's
@@ -289,6 +294,8 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=None, help="map size (1024 / 2048)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each tool (best)")
     ap.add_argument("--formats", default="obj", help="high-mesh formats for nmbake: obj,ply")
+    ap.add_argument("--one-thread", action="store_true",
+                    help="also time nmbake casting on one thread (the first format)")
     ap.add_argument("--out", type=Path, default=None, help="keep the files in this folder")
     ap.add_argument("--markdown", type=Path, default=None, help="append a section here")
     args = ap.parse_args()
