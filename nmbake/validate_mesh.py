@@ -15,13 +15,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.validate import (
+from nmbake.validate_options import MapData, ValidateOptions
+from nmbake.validate_report import (
     FAIL_FACING,
     FAIL_FRAME,
     FAIL_OVERLAP,
     Check,
-    MapData,
-    ValidateOptions,
     _r,
     _share,
     grade,

@@ -203,3 +203,30 @@ def heatmap(report: Report, pixels: npt.NDArray[Any] | None = None) -> npt.NDArr
     for bit, colour in HEAT_COLOURS:
         out[(f & bit) != 0] = colour
     return out
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    """The readable table of a validate report, one line per check."""
+    lines = []
+    tags = {"pass": "ok  ", "warn": "WARN", "fail": "FAIL", "info": "--  "}
+    for c in report["checks"]:
+        lines.append(f"  {tags[c['status']]} {c['name']:<17} {_fmt(c['value']):>12}  "
+                     f"(limit {_limit(c['limit'])})  {c['message']}")
+    return lines
+
+
+def _limit(limit: Any) -> str:
+    if isinstance(limit, dict):
+        parts = [f"{k} {_fmt(v)}" for k, v in limit.items() if v is not None]
+        return ", ".join(parts) if parts else "-"
+    return _fmt(limit)

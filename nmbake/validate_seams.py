@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.validate import FAIL_SEAM, Check, MapData, ValidateOptions, _r, grade, info
+from nmbake.validate_options import MapData, ValidateOptions
+from nmbake.validate_report import FAIL_SEAM, Check, _r, grade, info
 
 CREASE_DEG = 30.0
 """Seams whose two faces meet at more than this angle are skipped: a bake turns there by the

@@ -15,6 +15,7 @@ from nmbake.pipeline import Asset, Step
 
 # Light module (numpy only at import): imported for the defaults of the threshold options.
 from nmbake.validate import ValidateOptions  # noqa: E402  isort: skip
+from nmbake.validate_report import summary_lines  # noqa: E402  isort: skip
 
 DEFAULTS = ValidateOptions()
 # Limits offered as options, with their help; the defaults come from ValidateOptions. max_*
@@ -117,33 +118,6 @@ def validate_command(normalmap: Path | None, mesh_path: Path | None, convention:
                             strict=strict, against=against)
 
     return step
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    return str(value)
-
-
-def summary_lines(report: dict[str, Any]) -> list[str]:
-    """The readable table of a validate report, one line per check."""
-    lines = []
-    tags = {"pass": "ok  ", "warn": "WARN", "fail": "FAIL", "info": "--  "}
-    for c in report["checks"]:
-        lines.append(f"  {tags[c['status']]} {c['name']:<17} {_fmt(c['value']):>12}  "
-                     f"(limit {_limit(c['limit'])})  {c['message']}")
-    return lines
-
-
-def _limit(limit: Any) -> str:
-    if isinstance(limit, dict):
-        parts = [f"{k} {_fmt(v)}" for k, v in limit.items() if v is not None]
-        return ", ".join(parts) if parts else "-"
-    return _fmt(limit)
 
 
 def run_validate(

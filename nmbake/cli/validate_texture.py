@@ -113,7 +113,7 @@ def run_texture_validate(asset: Asset, path: Path, mesh_path: Path | None, *,
 
 def _say(report: dict[str, Any], result: Any, path: Path, texture: Any, options: Any,
          against: Path | None, mesh_source: Path | None, written: Path | None) -> None:
-    from nmbake.cli.validate import summary_lines
+    from nmbake.validate_report import summary_lines
 
     verdict = "pass" if result.passed else (f"FAIL ({', '.join(result.failed)}); most likely "
                                             f"{result.diagnosis}")
