@@ -119,7 +119,8 @@ def map_agreement(ours: Path, theirs: Path, low: Path, size: int) -> dict[str, f
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     b /= np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
     ang = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
-    return {"texels": int(inside.sum()), "median_deg": round(float(np.median(ang)), 4),
+    return {"texels": int(inside.sum()), "mean_deg": round(float(ang.mean()), 4),
+            "median_deg": round(float(np.median(ang)), 4),
             "p99_deg": round(float(np.percentile(ang, 99)), 4),
             "over_5_deg_percent": round(float((ang > 5).mean() * 100), 3)}
 
@@ -207,9 +208,9 @@ def markdown(res: dict[str, Any]) -> str:
         lines.append(f"- {k.replace('_', ' ')}: " + ", ".join(
             f"{p} {v:.3f}" for p, v in r["phases"].items()))
     ag = res["agreement"]
-    lines += ["", f"Maps (8-bit) on {ag['texels']:,} chart-interior texels: median "
-                  f"{ag['median_deg']}°, p99 {ag['p99_deg']}°, {ag['over_5_deg_percent']}% "
-                  "over 5°.", ""]
+    lines += ["", f"Maps (8-bit) on {ag['texels']:,} chart-interior texels: mean "
+                  f"{ag['mean_deg']}°, median {ag['median_deg']}°, p99 {ag['p99_deg']}°, "
+                  f"{ag['over_5_deg_percent']}% over 5°.", ""]
     return "\n".join(lines)
 
 
