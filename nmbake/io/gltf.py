@@ -383,96 +383,101 @@ def _new_document(mesh: Mesh, n_parts: int) -> dict[str, Any]:
     return doc
 
 
-def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
+_PrimRef = tuple[int, int, int]  # (mesh, primitive, vertices in the source file)
+
+
+def _start_document(mesh: Mesh, w: _BinWriter, n_parts: int
+                    ) -> tuple[dict[str, Any], int, int, list[_PrimRef], _Gltf | None]:
+    """The document to fill: a copy of the source glTF (its buffer data carried into ``w``)
+    or a new one; the first new buffer view and accessor index; where each part goes."""
     src = mesh.source if isinstance(mesh.source, _Gltf) else None
-    parts = mesh.parts or ((mesh.n_vertices, mesh.n_triangles),)
-    w = _BinWriter()
-    if src is not None and len(src.prims) == len(parts):
-        doc = copy.deepcopy(src.doc)
-        if _only_rewritten_accessors(doc, src.prims):
-            _keep_image_views(doc, src, w)
-        else:
-            # Keep every existing buffer view: append the old buffers into the new buffer.
-            offsets = [w.add_bytes(b) for b in src.buffers]
-            for view in doc.get("bufferViews", []):
-                view["byteOffset"] = int(view.get("byteOffset", 0)) + offsets[view["buffer"]]
-                view["buffer"] = 0
-        first_view = len(doc.get("bufferViews", []))
-        first_acc = len(doc.get("accessors", []))
-        prim_refs = src.prims
+    if src is None or len(src.prims) != n_parts:
+        return _new_document(mesh, n_parts), 0, 0, [(i, 0, 0) for i in range(n_parts)], None
+    doc = copy.deepcopy(src.doc)
+    if _only_rewritten_accessors(doc, src.prims):
+        _keep_image_views(doc, src, w)
     else:
-        doc = _new_document(mesh, len(parts))
-        first_view = first_acc = 0
-        prim_refs = [(i, 0, 0) for i in range(len(parts))]
-        src = None
-    v0 = t0 = 0
-    orig_off = 0
-    for (nv, nt), (mi, pi, n_orig) in zip(parts, prim_refs, strict=True):
-        sl = slice(v0, v0 + nv)
-        prim = doc["meshes"][mi]["primitives"][pi]
-        old_attrs = dict(prim.get("attributes", {}))
-        attrs: dict[str, Any] = {}
-        start_acc = len(w.accessors)
-        attrs["POSITION"] = w.add_accessor(np.asarray(mesh.positions[sl], dtype=np.float32),
-                                           "VEC3", target=34962, minmax=True)
-        if mesh.normals is not None:
-            attrs["NORMAL"] = w.add_accessor(_unit_rows(mesh.normals[sl]), "VEC3", target=34962)
-        if mesh.tangents is not None:
-            tan = np.array(mesh.tangents[sl], dtype=np.float32)
-            tan[:, :3] = _unit_rows(tan[:, :3])
-            tan[:, 3] = np.where(tan[:, 3] < 0, -1.0, 1.0)
-            attrs["TANGENT"] = w.add_accessor(tan, "VEC4", target=34962)
-        if mesh.uvs is not None:
-            uv = np.array(mesh.uvs[sl], dtype=np.float32)
-            uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
-            attrs["TEXCOORD_0"] = w.add_accessor(uv, "VEC2", target=34962)
-        if src is not None:
-            # Attributes nmbake does not model follow the vertices they belong to.
-            rows = (np.arange(nv) if mesh.source_vertex is None
-                    else mesh.source_vertex[sl] - orig_off)
-            for key, acc_i in old_attrs.items():
-                if key in ("POSITION", "NORMAL", "TANGENT", "TEXCOORD_0"):
-                    continue
-                old = src.doc["accessors"][acc_i]
-                vals = src.accessor(acc_i, normalize=False)[rows]
-                attrs[key] = w.add_accessor(vals.reshape(nv, -1), old["type"], target=34962,
-                                            normalized=bool(old.get("normalized")))
-            if "targets" in prim:
-                new_targets = []
-                for target in prim["targets"]:
-                    nt_: dict[str, Any] = {}
-                    for key, acc_i in target.items():
-                        old = src.doc["accessors"][acc_i]
-                        vals = src.accessor(acc_i, normalize=False)[rows]
-                        nt_[key] = w.add_accessor(vals.reshape(nv, -1), old["type"],
-                                                  target=34962, minmax=key == "POSITION",
-                                                  normalized=bool(old.get("normalized")))
-                    new_targets.append(nt_)
-                prim["targets"] = new_targets
-        tri = mesh.triangles[t0:t0 + nt]
-        if v0:
-            tri = tri - v0
-        itype = np.uint16 if nv < 65535 else np.uint32
-        ind = w.add_accessor(tri.reshape(-1).astype(itype), "SCALAR", target=34963)
-        prim["attributes"] = attrs
-        prim["indices"] = ind
-        prim.pop("mode", None)
-        for k, acc in enumerate(w.accessors[start_acc:], start=start_acc):
-            acc["bufferView"] = first_view + k
-        v0 += nv
-        t0 += nt
-        orig_off += n_orig
-    # Replace accessor dicts in primitives by their indices.
+        # Keep every existing buffer view: append the old buffers into the new buffer.
+        offsets = [w.add_bytes(b) for b in src.buffers]
+        for view in doc.get("bufferViews", []):
+            view["byteOffset"] = int(view.get("byteOffset", 0)) + offsets[view["buffer"]]
+            view["buffer"] = 0
+    return (doc, len(doc.get("bufferViews", [])), len(doc.get("accessors", [])), src.prims,
+            src)
+
+
+def _modelled_attributes(w: _BinWriter, mesh: Mesh, sl: slice) -> dict[str, Any]:
+    """POSITION, NORMAL (unit), TANGENT (unit xyz, w = +-1) and TEXCOORD_0 (v' = 1 - v)."""
+    attrs: dict[str, Any] = {}
+    attrs["POSITION"] = w.add_accessor(np.asarray(mesh.positions[sl], dtype=np.float32),
+                                       "VEC3", target=34962, minmax=True)
+    if mesh.normals is not None:
+        attrs["NORMAL"] = w.add_accessor(_unit_rows(mesh.normals[sl]), "VEC3", target=34962)
+    if mesh.tangents is not None:
+        tan = np.array(mesh.tangents[sl], dtype=np.float32)
+        tan[:, :3] = _unit_rows(tan[:, :3])
+        tan[:, 3] = np.where(tan[:, 3] < 0, -1.0, 1.0)
+        attrs["TANGENT"] = w.add_accessor(tan, "VEC4", target=34962)
+    if mesh.uvs is not None:
+        uv = np.array(mesh.uvs[sl], dtype=np.float32)
+        uv[:, 1] = 1.0 - uv[:, 1].astype(np.float64)  # glTF v' = 1 - v, rounded once
+        attrs["TEXCOORD_0"] = w.add_accessor(uv, "VEC2", target=34962)
+    return attrs
+
+
+def _carried(w: _BinWriter, src: _Gltf, refs: dict[str, int], rows: npt.NDArray[Any],
+             *, minmax: bool = False) -> dict[str, Any]:
+    """The source accessors ``refs`` (name -> index) taken at ``rows``, as new accessors."""
+    out: dict[str, Any] = {}
+    for key, acc_i in refs.items():
+        old = src.doc["accessors"][acc_i]
+        vals = src.accessor(acc_i, normalize=False)[rows]
+        out[key] = w.add_accessor(vals.reshape(len(rows), -1), old["type"], target=34962,
+                                  minmax=minmax and key == "POSITION",
+                                  normalized=bool(old.get("normalized")))
+    return out
+
+
+def _fill_primitive(w: _BinWriter, mesh: Mesh, prim: dict[str, Any], src: _Gltf | None,
+                    sl: slice, tri: npt.NDArray[np.int64], first_row: int) -> None:
+    """Point ``prim`` at new accessors (as dicts, numbered later) for the part ``sl``."""
+    nv = sl.stop - sl.start
+    old_attrs = dict(prim.get("attributes", {}))
+    attrs = _modelled_attributes(w, mesh, sl)
+    if src is not None:
+        # Attributes nmbake does not model follow the vertices they belong to.
+        rows = (np.arange(nv) if mesh.source_vertex is None
+                else mesh.source_vertex[sl] - first_row)
+        attrs.update(_carried(w, src, {k: i for k, i in old_attrs.items() if k not in
+                                       ("POSITION", "NORMAL", "TANGENT", "TEXCOORD_0")}, rows))
+        if "targets" in prim:
+            prim["targets"] = [_carried(w, src, t, rows, minmax=True) for t in prim["targets"]]
+    itype = np.uint16 if nv < 65535 else np.uint32
+    prim["attributes"] = attrs
+    prim["indices"] = w.add_accessor(tri.reshape(-1).astype(itype), "SCALAR", target=34963)
+    prim.pop("mode", None)
+
+
+def _number_accessors(doc: dict[str, Any], w: _BinWriter, refs: list[_PrimRef],
+                      first_view: int, first_acc: int, carried: bool) -> None:
+    """Give the new accessors their views, replace the dicts in the primitives by indices and
+    append both tables to ``doc``."""
+    for k, acc in enumerate(w.accessors):
+        acc["bufferView"] = first_view + k
     acc_index = {id(a): first_acc + i for i, a in enumerate(w.accessors)}
-    for mi, pi, _ in prim_refs:
+    for mi, pi, _ in refs:
         prim = doc["meshes"][mi]["primitives"][pi]
         prim["attributes"] = {k: acc_index[id(a)] for k, a in prim["attributes"].items()}
         prim["indices"] = acc_index[id(prim["indices"])]
-        if "targets" in prim and src is not None:
+        if "targets" in prim and carried:
             prim["targets"] = [{k: acc_index[id(a)] if isinstance(a, dict) else a
                                 for k, a in t.items()} for t in prim["targets"]]
     doc.setdefault("accessors", []).extend(w.accessors)
     doc.setdefault("bufferViews", []).extend(w.views)
+
+
+def _serialise(path: Path, doc: dict[str, Any], w: _BinWriter, *, binary: bool) -> None:
+    """Write ``doc`` with its buffer: a GLB's binary chunk, or a base64 data URI."""
     size = w.padded_size
     if binary:
         doc["buffers"] = [{"byteLength": size}]
@@ -491,6 +496,20 @@ def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
         fh.write(text)
         fh.write(struct.pack("<II", size, CHUNK_BIN))
         w.write_to(fh)
+
+
+def _write_gltf(path: Path, mesh: Mesh, *, binary: bool) -> None:
+    parts = mesh.parts or ((mesh.n_vertices, mesh.n_triangles),)
+    w = _BinWriter()
+    doc, first_view, first_acc, refs, src = _start_document(mesh, w, len(parts))
+    v0 = t0 = first_row = 0
+    for (nv, nt), (mi, pi, n_orig) in zip(parts, refs, strict=True):
+        tri = mesh.triangles[t0:t0 + nt]
+        _fill_primitive(w, mesh, doc["meshes"][mi]["primitives"][pi], src,
+                        slice(v0, v0 + nv), tri - v0 if v0 else tri, first_row)
+        v0, t0, first_row = v0 + nv, t0 + nt, first_row + n_orig
+    _number_accessors(doc, w, refs, first_view, first_acc, src is not None)
+    _serialise(path, doc, w, binary=binary)
 
 
 def write_gltf(path: Path, mesh: Mesh) -> None:
