@@ -414,3 +414,28 @@ def test_glb_chunk_and_length_checks(tmp_path: Path) -> None:
         src = tmp_path / f"bad{k}.glb"
         src.write_bytes(blob)
         refused(tmp_path, src, expect)
+
+
+def test_attributes_and_morph_targets_follow_their_vertices(tmp_path: Path) -> None:
+    # COLOR_0 and a morph target both read the POSITION accessor, so after writing, each must
+    # still equal the positions vertex for vertex (whatever the writer reorders or splits)
+    prim = {"attributes": {"POSITION": 0, "TEXCOORD_0": 1, "COLOR_0": 0}, "indices": 2,
+            "targets": [{"POSITION": 0}]}
+    src = gltf_file(tmp_path, nodes=[{"mesh": 0}],
+                    meshes=[{"name": "quad", "primitives": [prim]}])
+    mesh, _ = mesh_with_tangents(read_mesh(src))
+    out = write_mesh(tmp_path / "out.gltf", mesh)
+    doc = json.loads(out.read_text())
+    blob = __import__("base64").b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
+
+    def values(index: int) -> np.ndarray:
+        acc = doc["accessors"][index]
+        view = doc["bufferViews"][acc["bufferView"]]
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        return np.frombuffer(blob, np.float32, acc["count"] * 3, start).reshape(-1, 3)
+
+    p = doc["meshes"][0]["primitives"][0]
+    positions = values(p["attributes"]["POSITION"])
+    np.testing.assert_array_equal(values(p["attributes"]["COLOR_0"]), positions)
+    np.testing.assert_array_equal(values(p["targets"][0]["POSITION"]), positions)
+    assert doc["accessors"][p["targets"][0]["POSITION"]]["max"] == [1.0, 1.0, 0.0]
