@@ -2,9 +2,9 @@
 
 Usage::
 
-    python docs/bench_bake_blender.py sculpt --blender-python PY [--level 4] [--size 1024]
-        [--repeat 3] [--out DIR] [--markdown FILE] [--formats obj,ply]
-    python docs/bench_bake_blender.py spheres --blender-python PY [--size 2048] [--repeat 3]
+    python docs/bench_bake_blender.py [sculpt] --blender-python PY [--level 4] [--size 1024]
+        [--repeat 3] [--out DIR] [--markdown FILE] [--formats obj,ply] [--one-thread]
+    python docs/bench_bake_blender.py spheres [--blender-python PY] [--size 2048] [--repeat 3]
 
 ``sculpt`` (the whole job, issue 12): Blender makes the high mesh as sculpts are made
 (Suzanne subdivided LEVEL times and displaced: ``../shared/tools/blender_make_sculpt.py``;
@@ -23,7 +23,7 @@ texels). ``--formats obj,ply`` also times nmbake on the binary PLY of the same h
 
 ``spheres`` (issue 6's case): a 2048 x 2048 map of a ~330k-triangle bumpy sphere
 (:mod:`nmbake.analytic`) onto a ~1k-triangle UV sphere; ``nmbake bake`` end to end against
-Blender's ``bpy.ops.object.bake`` call alone, and each map against the analytic normals.
+Blender's ``bpy.ops.object.bake`` call alone (only nmbake without ``--blender-python``).
 
 PY is a Python with PyPI's ``bpy`` (``python -m venv v && v/bin/pip install bpy==5.0.1``).
 Blender is a peer for checking, never a dependency of nmbake.
@@ -235,15 +235,18 @@ def spheres(args: argparse.Namespace) -> dict[str, Any]:
     ours_t, blender_t = [], []
     for _ in range(max(args.repeat, 1)):
         ours_t.append(timed(cmd)[0])
-        _, out, _ = timed([args.blender_python, str(script), str(low_file), str(high_file),
-                              str(theirs), str(args.size), str(extrusion)])
-        line = next(x for x in out.splitlines() if x.startswith("NMBAKE_RESULT "))
-        blender_t.append(json.loads(line.split(" ", 1)[1])["seconds"])
-    return {"case": "spheres", "size": args.size, "high_triangles": high.n_triangles,
-            "nmbake_end_to_end_runs": [round(t, 3) for t in ours_t],
-            "blender_bake_call_runs": [round(t, 3) for t in blender_t],
-            "speedup_vs_bake_call": round(min(blender_t) / min(ours_t), 2),
-            "load_average_1min": round(os.getloadavg()[0], 2)}
+        if args.blender_python:  # without Blender only nmbake runs
+            _, out, _ = timed([args.blender_python, str(script), str(low_file), str(high_file),
+                               str(theirs), str(args.size), str(extrusion)])
+            line = next(x for x in out.splitlines() if x.startswith("NMBAKE_RESULT "))
+            blender_t.append(json.loads(line.split(" ", 1)[1])["seconds"])
+    res = {"case": "spheres", "size": args.size, "high_triangles": high.n_triangles,
+           "nmbake_end_to_end_runs": [round(t, 3) for t in ours_t],
+           "blender_bake_call_runs": [round(t, 3) for t in blender_t],
+           "load_average_1min": round(os.getloadavg()[0], 2)}
+    if blender_t:
+        res["speedup_vs_bake_call"] = round(min(blender_t) / min(ours_t), 2)
+    return res
 
 
 SPHERES_SCRIPT = r"""
@@ -289,8 +292,8 @@ print("NMBAKE_RESULT " + json.dumps({"seconds": seconds}))
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("case", choices=["sculpt", "spheres"])
-    ap.add_argument("--blender-python", required=True, help="a Python with the bpy module")
+    ap.add_argument("case", nargs="?", default="sculpt", choices=["sculpt", "spheres"])
+    ap.add_argument("--blender-python", default=None, help="a Python with the bpy module")
     ap.add_argument("--level", type=int, default=4, help="sculpt subdivisions (4: 252k tris)")
     ap.add_argument("--size", type=int, default=None, help="map size (1024 / 2048)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each tool (best)")
@@ -300,8 +303,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="keep the files in this folder")
     ap.add_argument("--markdown", type=Path, default=None, help="append a section here")
     args = ap.parse_args()
-    if args.case == "sculpt" and not TOOLS.is_dir():
-        sys.exit(f"{TOOLS} is absent: it holds the Blender scripts this case runs")
+    if args.case == "sculpt" and not (TOOLS.is_dir() and args.blender_python):
+        sys.exit(f"the sculpt case needs --blender-python and {TOOLS} (Blender's scripts)")
     args.size = args.size or (1024 if args.case == "sculpt" else 2048)
     res = sculpt(args) if args.case == "sculpt" else spheres(args)
     print(json.dumps(res, indent=2))
