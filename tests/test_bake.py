@@ -582,3 +582,18 @@ def test_a_map_buffer_given_in_advance_becomes_the_map(spheres):
     assert np.shares_memory(a.normals, buf) and np.array_equal(a.normals, b.normals)
     with pytest.raises(OptionError):
         bake_prepared(prep, surface, options=opts, out=map_buffer(32, 32))
+
+
+@pytest.mark.parametrize("bits", [8, 16, 32])
+def test_the_map_encoded_in_strips_on_threads_is_the_one_encoding(bits):
+    from nmbake.cli.bake import _encode
+
+    rng = np.random.default_rng(1)
+    n = rng.normal(size=(300, 70, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n[::7, ::5] = [0, 0, 1]
+    n[1::9] = [1e-9, -1e-9, 1]  # snapped to exact zeros, as the encoder does
+    for convention in ("opengl", "directx"):
+        want = encode_normals(n, bits=bits, convention=convention)
+        got = _encode(n, bits, convention, rows=32)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
