@@ -404,7 +404,7 @@ def bake_prepared(
     _fill(acc, segs, outs, None if direct else k.splat, low,
           (missed | lonely) if o.space == "object" else None)
     del outs, tasks
-    k.normalise_or_flat(acc)  # gutter and misses: flat
+    _normalise(acc)  # gutter and misses: flat
     img = acc.reshape(H, W, 3)
     t2 = time.perf_counter()
     if o.padding:
@@ -417,6 +417,20 @@ def bake_prepared(
                          n_lonely=int(lonely.sum()), fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
+
+
+def _normalise(acc: npt.NDArray[np.float32], rows: int = 1 << 19) -> None:
+    """:func:`~nmbake._bake_kernels.normalise_or_flat` on ``acc`` in strips on all cores
+    (each row alone: the same values)."""
+    import os
+
+    from nmbake import _bake_kernels as k
+
+    if len(acc) <= rows:
+        k.normalise_or_flat(acc)
+        return
+    with ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="nmbake-norm") as pool:
+        list(pool.map(lambda a: k.normalise_or_flat(acc[a:a + rows]), range(0, len(acc), rows)))
 
 
 def map_buffer(width: int, height: int) -> npt.NDArray[np.float32]:
