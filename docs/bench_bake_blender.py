@@ -5,6 +5,7 @@ Usage::
     python docs/bench_bake_blender.py [sculpt] --blender-python PY [--level 4] [--size 1024]
         [--repeat 3] [--out DIR] [--markdown FILE] [--formats obj,ply] [--one-thread]
     python docs/bench_bake_blender.py spheres [--blender-python PY] [--size 2048] [--repeat 3]
+        [--high-format ply|obj]
 
 ``sculpt`` (the whole job, issue 12): Blender makes the high mesh as sculpts are made
 (Suzanne subdivided LEVEL times and displaced: ``../shared/tools/blender_make_sculpt.py``;
@@ -224,7 +225,7 @@ def spheres(args: argparse.Namespace) -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
     low_file = write_mesh(work / "low.obj", make_mesh(low.positions, low.triangles,
                                                       normals=low.normals, uvs=low.uvs))
-    high_file = write_mesh(work / "high.ply", high)
+    high_file = write_mesh(work / f"high.{args.high_format}", high)
     extrusion = 0.02 * float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
     ours, theirs = work / "nmbake.png", work / "blender.exr"
     script = work / "blender_bake.py"
@@ -241,6 +242,7 @@ def spheres(args: argparse.Namespace) -> dict[str, Any]:
             line = next(x for x in out.splitlines() if x.startswith("NMBAKE_RESULT "))
             blender_t.append(json.loads(line.split(" ", 1)[1])["seconds"])
     res = {"case": "spheres", "size": args.size, "high_triangles": high.n_triangles,
+           "high_format": args.high_format,
            "nmbake_end_to_end_runs": [round(t, 3) for t in ours_t],
            "blender_bake_call_runs": [round(t, 3) for t in blender_t],
            "load_average_1min": round(os.getloadavg()[0], 2)}
@@ -257,7 +259,8 @@ size, extrusion = int(size), float(extrusion)
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.wm.obj_import(filepath=low, forward_axis="Y", up_axis="Z")
 low_obj = bpy.context.selected_objects[0]
-bpy.ops.wm.ply_import(filepath=high, forward_axis="Y", up_axis="Z")
+(bpy.ops.wm.obj_import if high.endswith(".obj") else bpy.ops.wm.ply_import)(
+    filepath=high, forward_axis="Y", up_axis="Z")
 high_obj = bpy.context.selected_objects[0]
 for ob in (low_obj, high_obj):
     for poly in ob.data.polygons:
@@ -298,6 +301,8 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=None, help="map size (1024 / 2048)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each tool (best)")
     ap.add_argument("--formats", default="obj", help="high-mesh formats for nmbake: obj,ply")
+    ap.add_argument("--high-format", default="ply", choices=["ply", "obj"],
+                    help="spheres: the high mesh's file format")
     ap.add_argument("--one-thread", action="store_true",
                     help="also time nmbake casting on one thread (the first format)")
     ap.add_argument("--out", type=Path, default=None, help="keep the files in this folder")
