@@ -421,9 +421,13 @@ def to_world(mesh: Mesh) -> Mesh:
 def join_parts(parts: list[Mesh], *, like: Mesh) -> Mesh:
     """Concatenate ``parts`` into one mesh with ``parts`` set; other fields from ``like``."""
     if len(parts) == 1:
+        # the scene's fields come from ``like`` (a part from split_parts has none of them)
         return parts[0].replace(parts=like.parts and ((parts[0].n_vertices,
                                                        parts[0].n_triangles),),
-                                source=like.source, normals_generated=like.normals_generated)
+                                source=like.source, normals_generated=like.normals_generated,
+                                part_names=like.part_names, part_materials=like.part_materials,
+                                material_colors=like.material_colors,
+                                instances=like.instances)
     offs = np.cumsum([0] + [p.n_vertices for p in parts])[:-1]
 
     def cat(attr: str) -> Any:

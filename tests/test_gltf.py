@@ -439,3 +439,14 @@ def test_attributes_and_morph_targets_follow_their_vertices(tmp_path: Path) -> N
     np.testing.assert_array_equal(values(p["attributes"]["COLOR_0"]), positions)
     np.testing.assert_array_equal(values(p["targets"][0]["POSITION"]), positions)
     assert doc["accessors"][p["targets"][0]["POSITION"]]["max"] == [1.0, 1.0, 0.0]
+
+
+def test_tangents_keep_the_scene_of_a_single_part_mesh(tmp_path: Path) -> None:
+    # a chain `tangents low.glb ... bake` must still place the mesh where its node puts it
+    src = gltf_file(tmp_path, nodes=[{"mesh": 0, "name": "crate_low",
+                                      "translation": [5, 0, 0]}])
+    mesh = read_mesh(src)
+    with_t, _ = mesh_with_tangents(mesh)
+    assert [n for _, _, n in with_t.instances] == ["crate_low"]
+    np.testing.assert_array_equal(to_world(with_t).positions, to_world(mesh).positions)
+    assert float(to_world(with_t).positions[:, 0].min()) == 5.0
