@@ -112,6 +112,15 @@ class BakeOptions:
     max_missed: float = 0.5
     match: str = "none"
 
+    def check(self) -> None:
+        """Raise :class:`~nmbake.errors.OptionError` for options that cannot bake."""
+        _check(self)
+
+
+DEFAULT_BITS = 16
+# The depth of a baked map when -o does not fix one: a bake's normals are float and smooth
+# across a chart, so 8 bits band visibly in grazing light; 16 bits do not (and PNG holds them).
+
 
 @dataclasses.dataclass(frozen=True)
 class BakeResult:

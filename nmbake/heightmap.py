@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from nmbake.compat import PROFILES, CompatProfile
 from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
-from nmbake.encoding import CONVENTIONS, dtype_for_bits
+from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, dtype_for_bits
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap_strips import StripPlan, run_strips
 from nmbake.heightmap_strips import written_tilt as written_tilt  # re-exported for callers
@@ -30,8 +30,6 @@ CHANNELS = ("auto", "r", "g", "b", "a", "luma")
 # Rec. 709 luma: heights are data, not colour, but an RGB height map is most often a grey image
 # saved as RGB, for which any weights summing to 1 agree; 709 is the common modern choice.
 LUMA_709 = (0.2126, 0.7152, 0.0722, 0.0)
-DEFAULT_CONVENTION = "opengl"
-"""Green up, DESIGN.md's default: glTF, Blender, Unity and Godot read it (Unreal: directx)."""
 
 
 @dataclasses.dataclass(frozen=True)

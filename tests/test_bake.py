@@ -597,3 +597,30 @@ def test_the_map_encoded_in_strips_on_threads_is_the_one_encoding(bits):
         want = encode_normals(n, bits=bits, convention=convention)
         got = _encode(n, bits, convention, rows=32)
         assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def test_cli_bake_writes_engine_textures_through_the_shared_output_path(tmp_path, spheres):
+    # -o NAME.dds gives what `encode` makes of the same bake written as float: BC5 with a
+    # full mip chain (two routes to one texture: the shared output path, and the command)
+    from nmbake.io.textures import read_texture
+
+    low, _, high = spheres
+    lo = write_mesh(tmp_path / "low.obj", make_mesh(low.positions, low.triangles,
+                                                    normals=low.normals, uvs=low.uvs))
+    hi = write_mesh(tmp_path / "high.ply", high)
+    exr, dds, ref = tmp_path / "n.exr", tmp_path / "n.dds", tmp_path / "ref.dds"
+    for out in (exr, dds):
+        res = run_nmbake("bake", "--high", hi, "--low", lo, "-o", out, "--size", "64",
+                         "--bits", "32")
+        assert res.returncode == 0, res.stderr
+    assert run_nmbake("encode", exr, "-o", ref).returncode == 0
+    levels, expected = read_texture(dds), read_texture(ref)
+    assert [lv.shape[:2] for lv in levels] == [(64 >> k, 64 >> k) for k in range(7)]
+    for got, want in zip(levels, expected, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    # engine flags apply to textures only; an object-space map cannot drop z (BC5)
+    bad = run_nmbake("bake", "--high", hi, "--low", lo, "-o", exr, "--format", "bc7")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    obj = run_nmbake("bake", "--high", hi, "--low", lo, "-o", tmp_path / "o.dds",
+                     "--space", "object", "--size", "32")
+    assert obj.returncode == 3 and not (tmp_path / "o.dds").exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -9,9 +10,13 @@ from typing import Any
 import click
 
 from nmbake.cli import cli, input_mesh, progress, say
+from nmbake.cli.output import ENGINE_FLAGS, engine_options
 from nmbake.pipeline import Asset, Step
 
-from nmbake.bake import MATCHES, PROJECTIONS, SPACES, BakeOptions  # noqa: E402  isort: skip
+from nmbake.bake import (  # noqa: E402  isort: skip
+    DEFAULT_BITS, MATCHES, PROJECTIONS, SPACES, BakeOptions,
+)
+from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION  # noqa: E402  isort: skip
 
 DEFAULTS = BakeOptions()
 
@@ -49,7 +54,8 @@ Examples:
 @click.option("--low", "low_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="The mesh with UVs (default: the chain's mesh).")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False),
-              required=True, help="Normal map to write (.png, .tif, .exr, .tga).")
+              required=True, help="Normal map to write (.png, .tif, .exr, .tga, or .dds/.ktx2 "
+                                  "for engines: BC5 with mips by default).")
 @click.option("--size", type=click.IntRange(1, 32768), default=None,
               help=f"Square map size (default {DEFAULTS.width}).")
 @click.option("--width", type=click.IntRange(1, 32768), default=None)
@@ -71,8 +77,8 @@ Examples:
 @click.option("--miss-mask", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write the texels whose rays hit nothing (white) as an 8-bit PNG.")
 @click.option("--bits", type=click.Choice(["8", "16", "32"]), default=None,
-              help="Output depth (default 16; 8 for .tga).")
-@click.option("--convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+              help=f"Output depth (default {DEFAULT_BITS}; 8 for .tga).")
+@click.option("--convention", type=click.Choice(CONVENTIONS), default=DEFAULT_CONVENTION,
               show_default=True)
 @click.option("--threads", "--processes", "threads", type=click.IntRange(1, 256), default=None,
               help="Threads casting rays (default: all cores; --processes is the old name).")
@@ -82,6 +88,7 @@ Examples:
 @click.option("--match", type=click.Choice(MATCHES), default=DEFAULTS.match, show_default=True,
               help="name: each low part takes rays only from the high part of its name "
                    "(crate_low / crate_high, or equal names).")
+@engine_options
 def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any) -> Step:
     """Bake a high-poly mesh's normals into the low mesh's MikkTSpace frames (or object space).
 
@@ -91,18 +98,17 @@ def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any
     size = kw.pop("size")
     width = kw.pop("width") or size or DEFAULTS.width
     height = kw.pop("height") or size or DEFAULTS.height
-    options = BakeOptions(
-        width=width, height=height, samples=kw["samples"], projection=kw["projection"],
-        extrusion=kw["extrusion"], max_front=front, max_rear=rear, backfaces=kw["backfaces"],
-        space=kw["space"], padding=kw["padding"], threads=kw["threads"],
-        max_missed=kw["max_missed"], match=kw["match"],
-    )
+    engine = {k: kw.pop(k) for k in ENGINE_FLAGS}
+    flags = ("samples", "projection", "extrusion", "backfaces", "space", "padding", "threads",
+             "max_missed", "match")
+    options = dataclasses.replace(DEFAULTS, width=width, height=height, max_front=front,
+                                  max_rear=rear, **{k: kw[k] for k in flags})
 
     def step(asset: Asset) -> Asset:
         return run_bake(asset, high_path, low_path, output, options=options,
                         cage_path=kw["cage_path"], miss_mask=kw["miss_mask"],
                         bits=None if kw["bits"] is None else int(kw["bits"]),
-                        convention=kw["convention"])
+                        convention=kw["convention"], engine=engine)
 
     return step
 
@@ -168,14 +174,15 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
 
 def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path, *,
              options: BakeOptions, cage_path: Path | None, miss_mask: Path | None,
-             bits: int | None, convention: str) -> Asset:
+             bits: int | None, convention: str, engine: dict[str, Any] | None = None) -> Asset:
     from nmbake.bake import bake_prepared
-    from nmbake.io.images import check_image_output, output_bits
+    from nmbake.cli.output import map_target
+    from nmbake.io.images import check_image_output
     from nmbake.io.meshes import read_report
 
     t0 = time.perf_counter()
-    out_bits = output_bits(output, bits, 16)
-    check_image_output(output, out_bits)
+    options.check()
+    target = map_target(output, bits=bits, source_bits=DEFAULT_BITS, engine=engine)
     if miss_mask is not None:
         check_image_output(miss_mask, 8)
     low, low_name, tangents_note, t_tangents, cage, prep, surface, high_read, t_wait = \
@@ -186,8 +193,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
                                out=prep[1])
     del surface, prep
     t_write = time.perf_counter()
-    pixels = _write_maps(result, output, miss_mask, out_bits, convention,
-                         [high_path, low_path, cage_path])
+    nm, written = _write_maps(result, target, miss_mask, convention, options.space,
+                              [high_path, low_path, cage_path])
     rep = result.report
     phases = {"read_low": low.read_seconds, "read_high": high_read["seconds"],
               "tangents": t_tangents, **rep["phases"], "write": time.perf_counter() - t_write,
@@ -195,8 +202,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
     read = {"high": high_read, "low": read_report(low)}
     if cage is not None:
         read["cage"] = read_report(cage)
-    report = {"step": "bake", "high": high_path, "low": low_name, "output": output,
-              "miss_mask": miss_mask, "bits": out_bits, "convention": convention, **rep,
+    report = {"step": "bake", "high": high_path, "low": low_name, **written,
+              "miss_mask": miss_mask, **rep,
               "tangents": tangents_note or "from the mesh", "read": read,
               "phases": {k: round(max(v, 0.0), 4) for k, v in phases.items()},
               "seconds": round(time.perf_counter() - t0, 4)}
@@ -206,27 +213,28 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
         f"{rep['projection']}, {rep['samples']} sample(s)/texel): {rep['texels_covered']} "
         f"texels, {rep['texels_missed']} missed, {rep['rays']} rays "
         f"({rep['rays_per_second_per_core'] / 1e6:.1f} M/s/core), {report['seconds']:.2f} s")
-    from nmbake.pipeline import NormalMap
-
-    nm = NormalMap(pixels=pixels, bits=out_bits, convention=convention, path=output,
-                   space=options.space)
     return asset.with_report(report, normal_map=nm, mesh=low,
                              mesh_path=low_path if low_path is not None else asset.mesh_path)
 
 
-def _write_maps(result: Any, output: Path, miss_mask: Path | None, out_bits: int,
-                convention: str, inputs: list[Path | None]) -> Any:
-    """Encode and write the map (and the miss mask); returns the stored pixels."""
+def _write_maps(result: Any, target: Any, miss_mask: Path | None, convention: str,
+                space: str, inputs: list[Path | None]) -> tuple[Any, dict[str, Any]]:
+    """Write the map through the shared output path (and the miss mask); returns the chain's
+    NormalMap and the report fields of the map written."""
     import numpy as np
 
-    from nmbake.io.images import as_stored, compute_bits, write_image
+    from nmbake.cli.output import write_map
+    from nmbake.io.images import write_image
 
-    pixels = as_stored(_encode(result.normals, compute_bits(output, out_bits), convention),
-                       output, out_bits)
-    write_image(output, pixels, inputs=inputs)
+    if target.texture is None:  # encoded here in strips: the same codes, on all cores
+        out = write_map(target, pixels=_encode(result.normals, target.compute_bits, convention),
+                        convention=convention, space=space, inputs=inputs)
+    else:
+        out = write_map(target, normals=result.normals, convention=convention, space=space,
+                        inputs=inputs)
     if miss_mask is not None:
         write_image(miss_mask, (result.missed * np.uint8(255))[..., None], inputs=inputs)
-    return pixels
+    return out
 
 
 def _encode(normals: Any, bits: int, convention: str, rows: int = 256) -> Any:

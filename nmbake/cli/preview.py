@@ -147,9 +147,8 @@ def _unit_normals(m: Any) -> tuple[Any, str, str]:
     """The decoded vectors of an :class:`~nmbake.cli.output.InputMap`, its convention and
     space (the defaults filled in); a map preview cannot light is refused."""
     from nmbake import preview as pv
-    from nmbake.encoding import decode_normals
+    from nmbake.encoding import DEFAULT_CONVENTION, decode_normals
     from nmbake.errors import InputError
-    from nmbake.heightmap import DEFAULT_CONVENTION
 
     pixels = m.pixels
     name = m.source if m.source is not None else "the chain's normal map"
