@@ -520,7 +520,8 @@ def markdown_bake(res: dict[str, Any]) -> str:
              f"(raster {sp['raster_seconds']:.2f}, setup and BVH {sp['setup_seconds']:.2f}, "
              f"trace {sp['trace_seconds']:.2f}, shade and pad {sp['shade_seconds']:.2f}); "
              f"{sp['rays']} rays, {sp['rays_per_second_per_core'] / 1e6:.2f} M rays/s per core "
-             "inside Embree during the bake; Embree alone on the same rays in one thread: "
+             "of casting thread time during the bake (cast, back-face steps and shading in one "
+             "compiled loop over Embree's query); Embree alone on the same rays in one thread: "
              f"{sp['embree_alone_rays_per_second'] / 1e6:.2f} M rays/s.", "",
              "Accuracy against the analytic bumpy sphere (16-bit map, per texel, the shader's "
              "normal against the closed-form normal where the texel's centre ray meets the "
