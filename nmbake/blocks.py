@@ -1,6 +1,6 @@
 """Texel formats engines load, behind one adapter to the block encoders and decoders.
 
-Normal maps are stored as 8-bit codes (DESIGN.md's encoding) and packed per format:
+Normal maps are stored as 8-bit codes (the conventions' encoding) and packed per format:
 
 ========  ================================  ===================================
 format    channels                          z
@@ -85,7 +85,7 @@ def pack_normals(unit_normals: npt.ArrayLike, *, fmt: str, convention: str = "op
                  ) -> npt.NDArray[np.uint8]:
     """8-bit texels of ``fmt``'s layout: (h, w, 4), or (h, w, 2) for rg8.
 
-    Codes are DESIGN.md's encoding (:func:`nmbake.encoding.encode_component`), computed only
+    Codes are the conventions' encoding (:func:`nmbake.encoding.encode_component`), computed only
     for the components the format stores. bc5 stores (x, y, 0, 255), bc3n (1, y, 1, x).
 
     >>> pack_normals(np.float32([[[0, 0, 1]]]), fmt="bc3n")[0, 0].tolist()
@@ -167,7 +167,7 @@ def decode_texels(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDAr
 
 
 _UNIT = (np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1))
-"""The 8-bit code -> component table of DESIGN.md's decoding (a lookup is faster)."""
+"""The 8-bit code -> component table of the conventions' decoding (a lookup is faster)."""
 
 
 def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str = "opengl"

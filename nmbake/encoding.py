@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 CONVENTIONS = ("opengl", "directx")
 DEFAULT_CONVENTION = "opengl"
-"""Green up, DESIGN.md's default: glTF, Blender, Unity and Godot read it (Unreal: directx)."""
+"""Green up, the conventions' default: glTF, Blender, Unity and Godot read it (Unreal: directx)."""
 ZERO_SNAP = 2.0**-20
 BITS = (8, 16, 32)
 

@@ -42,7 +42,7 @@ class NormalOptions:
         One of :data:`nmbake.derivatives.FILTERS`. ``auto`` (default) picks by input depth and
         edges, see :func:`choose_filter`.
     strength : float
-        ``S`` of DESIGN.md: slope per unit of normalised height per texel. 1 by default, the
+        ``S`` of the conventions: slope per unit of normalised height per texel. 1 by default, the
         neutral value: the map shows the height field's own slopes.
     height_range, texture_size : float or None
         Physical units: a height range ``H`` and texture width ``L`` in world units give

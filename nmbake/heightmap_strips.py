@@ -1,6 +1,6 @@
 """The fused strip encoder behind :func:`nmbake.heightmap.height_to_normal`.
 
-One pass per strip of rows (DESIGN.md's height2normal hot path): the heights of the strip are
+One pass per strip of rows (docs/design.md's height2normal hot path): the heights of the strip are
 converted to float32 once into a padded block (the border from the edge rule), the gradients are
 differences of shifted views, and the normalisation, the code scale and the 8/16-bit store are
 folded so that each output channel costs one multiply and one add that casts as it stores.
@@ -156,7 +156,7 @@ def _matrix_gradients(
 
 def _decoded(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
     """Stored texels as a reader decodes them, up to a positive scale: integer codes by
-    DESIGN.md's ``c / M * 2 - 1``, floats less ``offset`` (0.5 for the 0..1 encoding)."""
+    the conventions' ``c / M * 2 - 1``, floats less ``offset`` (0.5 for the 0..1 encoding)."""
     c = codes[..., :3].astype(np.float32)
     if np.issubdtype(codes.dtype, np.integer):
         c *= np.float32(2.0 / np.iinfo(codes.dtype).max)
@@ -336,7 +336,7 @@ class _Worker:
 
     def _stats(self, out: npt.NDArray[Any], steep: npt.NDArray[np.bool_] | None,
                top: float) -> dict[str, Any]:
-        """Tilt figures of the tile as written (decoded by DESIGN.md's rule)."""
+        """Tilt figures of the tile as written (decoded by the conventions' rule)."""
         # Mean tilt from every 4th row and column: a 1-in-16 sample gives the mean to well
         # under 0.1 degree on real maps.
         sample = _tilt(out[::4, ::4], self.plan.offset)

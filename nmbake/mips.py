@@ -1,6 +1,6 @@
 """Mip chains of normal maps in vector space, and the roughness they should carry (Toksvig).
 
-Each level is the renormalised mean of the unit vectors of the level above (DESIGN.md), never
+Each level is the renormalised mean of the unit vectors of the level above (the conventions), never
 the mean of encoded channels. Level sizes follow the GPU rule that DDS and KTX2 require,
 ``max(1, size // 2)``: a 2x2 box, and where a size is odd the last row or column is taken once
 more, into the last texel (its footprint is three texels wide there), so no texel is dropped.

@@ -6,7 +6,7 @@ from the upper left (an object-space map is lit the same way, the light then in 
 object axes). :func:`turntable` circles the light and :func:`contact_sheet` lays the
 frames out. :func:`render_mesh` draws the mesh itself, orthographic, with a z-buffer from
 :mod:`nmbake.raster`, shaded with the map through the mesh's interpolated tangent frames
-(DESIGN.md), so a map that disagrees with the frames shows its seams.
+(docs/conventions.md), so a map that disagrees with the frames shows its seams.
 
 Pictures are float32 RGB in 0..1, linear (what the shader computes).
 """
@@ -202,7 +202,7 @@ def render_mesh(
     azimuth_deg, elevation_deg, up : camera, see :func:`view_basis`
     ambient : float
     space : str
-        ``tangent``: each texel goes through the interpolated frame (DESIGN.md);
+        ``tangent``: each texel goes through the interpolated frame (docs/conventions.md);
         ``object``: the texel is the shaded normal itself.
 
     Returns

@@ -13,7 +13,7 @@ for figures reported without a verdict. ``strict`` turns every warning into a fa
 checking fresh exports. Every limit has its default in :class:`ValidateOptions`;
 ``docs/validate.md`` explains each check, its range and its limits.
 
-Texels are decoded by DESIGN.md's rule in the *expected* convention (``opengl`` unless told
+Texels are decoded by the conventions' rule in the *expected* convention (``opengl`` unless told
 otherwise), so a correct tangent-space map decodes to unit vectors with ``z > 0``.
 """
 

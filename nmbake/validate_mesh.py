@@ -127,7 +127,7 @@ def check_mirrored(m: MapData, g: MeshData, o: ValidateOptions) -> Check:
 
 
 def _shaded(m: MapData, g: MeshData) -> npt.NDArray[np.float32]:
-    """The shaded normals at the covered texels (DESIGN.md's frame), computed once."""
+    """The shaded normals at the covered texels (the conventions' frame), computed once."""
     if g.shaded is None:
         from nmbake.raster import shade
 

@@ -6,7 +6,7 @@ did, measured on the texture as a shader decodes it (z rebuilt where the format 
 
 - ``compression`` / ``compression_p99`` (with a source map): the mean and 99th percentile of
   the angle between level 0 and the source;
-- ``mips``: every further level's mean angle to the renormalised average (DESIGN.md's mip rule,
+- ``mips``: every further level's mean angle to the renormalised average (the conventions' mip rule,
   :func:`nmbake.mips.mip_chain`) of the source, or of level 0 without one.
 
 Level 0 goes to the map checks as what the file stores: the 8-bit codes of the formats that
@@ -30,7 +30,7 @@ from nmbake.validate import ValidateOptions, validate_map
 from nmbake.validate_report import Check, Report, _r, grade, info
 
 _UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
-"""DESIGN.md's 8-bit decode as a table (code -> component)."""
+"""The conventions' 8-bit decode as a table (code -> component)."""
 
 
 def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
@@ -136,7 +136,7 @@ def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.
 
     With ``rule_test`` (:data:`RULE_FORMATS`) it also asks which rule the chain follows:
     averaging the encoded x and y (then rebuilding z) makes mips flatter than the renormalised
-    averages; a chain that fits that rule fails (DESIGN.md's mip rule), whatever its angles.
+    averages; a chain that fits that rule fails (the conventions' mip rule), whatever its angles.
     """
     if len(levels) < 2:
         return info("mips", None, "one level: no mip chain to check")

@@ -164,7 +164,7 @@ def run_validate(
     elif asset.mesh is not None:
         mesh, mesh_source = asset.mesh, asset.mesh_path
     if mesh is not None:
-        mesh = to_world(mesh)  # DESIGN.md: validate works in world space
+        mesh = to_world(mesh)  # docs/conventions.md: validate works in world space
     options = dataclasses.replace(DEFAULTS, convention=m.convention, signed=m.signed,
                                   space=m.space or DEFAULTS.space, strict=strict, **thresholds)
     result = validate_map(pixels, bits=bits, is_float=is_float, options=options, mesh=mesh)

@@ -188,7 +188,7 @@ def image_extension(path: str | Path) -> str:
 def output_bits(path: str | Path, requested: int | None, input_bits: int) -> int:
     """The depth to write: ``requested``, else what the input holds and the format can store.
 
-    8-bit input gives 8 bit, 16-bit or float input 16 bit (DESIGN.md); an EXR holds half
+    8-bit input gives 8 bit, 16-bit or float input 16 bit (docs/conventions.md); an EXR holds half
     (16) for integer input and float (32) for float input.
     """
     ext = image_extension(path)
