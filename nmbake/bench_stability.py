@@ -34,46 +34,45 @@ def _h2n_cell(fn: Callable[[], tuple[np.ndarray, dict[str, Any]]],
     return judge(out, report)
 
 
-def h2n_stability(
-    filters: tuple[str, ...] = (*H2N_FILTERS, "scales 2"),
-) -> dict[str, dict[str, str]]:
-    """Every height2normal filter on the cases where derivative filters break.
+_FLAT_CODE = np.array([128, 128, 255], np.uint8)
 
-    Each case runs for real; a cell says ``ok`` with what was measured, ``fallback`` with the
-    rule that applied, or ``fails`` / ``refused`` with how.
-    """
+
+def _flat_judge(out: np.ndarray, _: dict[str, Any]) -> str:
+    return "ok: exactly (128, 128, 255)" if (out == _FLAT_CODE).all() else "fails: not flat"
+
+
+def _err_judge(truth: np.ndarray, limit: float, crop: int = 0) -> Callable[
+        [np.ndarray, dict[str, Any]], str]:
+    inner = (slice(None), slice(crop, truth.shape[1] - crop))
+
+    def judge(out: np.ndarray, _: dict[str, Any]) -> str:
+        e = angle_deg(out[inner], truth[inner])
+        rms = float(np.sqrt((e**2).mean()))
+        word = "ok" if rms <= limit else "poor"
+        return f"{word}: RMS {rms:.2f} deg, max {float(e.max()):.2f} deg"
+    return judge
+
+
+def _seam_judge(tiled: np.ndarray, single: np.ndarray) -> str:
+    diff = np.abs(tiled.astype(np.int64) - np.tile(single, (2, 2, 1)).astype(np.int64))
+    if diff.max() == 0:
+        return "ok: tiles exactly (16-bit codes)"
+    return f"ok: tiles within {diff.max()} code(s) at {(diff > 0).mean():.1e} of texels"
+
+
+def _valid_judge(out: np.ndarray, report: dict[str, Any]) -> str:
+    lengths = np.linalg.norm(out.astype(np.float64), axis=-1)
+    if np.abs(lengths - 1).max() > 1e-4 or (out[..., 2] < 0).any():
+        return "fails: non-unit or back-facing normals"
+    clipped = report.get("clipped_min_z", 0)
+    if clipped:
+        return f"fallback: --min-z clamped {clipped} texels"
+    return f"ok: unit, max tilt {report['max_tilt_deg']:.1f} deg"
+
+
+def _h2n_inputs() -> dict[str, Any]:
+    """The height fields of the failure cases."""
     rng = np.random.default_rng(0)
-    flat_code = np.array([128, 128, 255], np.uint8)
-
-    def flat_judge(out: np.ndarray, _: dict[str, Any]) -> str:
-        return "ok: exactly (128, 128, 255)" if (out == flat_code).all() else "fails: not flat"
-
-    def err_judge(truth: np.ndarray, limit: float, crop: int = 0) -> Callable[
-            [np.ndarray, dict[str, Any]], str]:
-        inner = (slice(None), slice(crop, truth.shape[1] - crop))
-
-        def judge(out: np.ndarray, _: dict[str, Any]) -> str:
-            e = angle_deg(out[inner], truth[inner])
-            rms = float(np.sqrt((e**2).mean()))
-            word = "ok" if rms <= limit else "poor"
-            return f"{word}: RMS {rms:.2f} deg, max {float(e.max()):.2f} deg"
-        return judge
-
-    def seam_judge(tiled: np.ndarray, single: np.ndarray) -> str:
-        diff = np.abs(tiled.astype(np.int64) - np.tile(single, (2, 2, 1)).astype(np.int64))
-        if diff.max() == 0:
-            return "ok: tiles exactly (16-bit codes)"
-        return f"ok: tiles within {diff.max()} code(s) at {(diff > 0).mean():.1e} of texels"
-
-    def valid_judge(out: np.ndarray, report: dict[str, Any]) -> str:
-        lengths = np.linalg.norm(out.astype(np.float64), axis=-1)
-        if np.abs(lengths - 1).max() > 1e-4 or (out[..., 2] < 0).any():
-            return "fails: non-unit or back-facing normals"
-        clipped = report.get("clipped_min_z", 0)
-        if clipped:
-            return f"fallback: --min-z clamped {clipped} texels"
-        return f"ok: unit, max tilt {report['max_tilt_deg']:.1f} deg"
-
     # a smooth ramp (0.3 of an 8-bit step per texel) stored at 8 bit: banding
     ramp = np.tile(np.arange(512) * (0.3 / 255), (64, 1))
     ramp_truth = normals_from_gradients(np.full(ramp.shape, 0.3 / 255 * 40),
@@ -84,48 +83,60 @@ def h2n_stability(
     noise = rng.random((33, 47)).astype(np.float32)
     nan = np.zeros((16, 16), np.float32)
     nan[5, 5] = np.nan
+    return {"ramp": ramp, "ramp_truth": ramp_truth, "waves": h, "wave_strength": s,
+            "bump": bump, "noise": noise, "nan": nan}
 
-    def opts(name: str, **kw: Any) -> NormalOptions:
-        edges = kw.pop("edges", "wrap" if name == "fft" else "clamp")
-        if name.startswith("scales "):
-            bands = tuple((float(b), 1.0) for b in name.split()[1].split(","))
-            return NormalOptions(scales=bands, edges=edges, **kw)
-        return NormalOptions(filter=name, edges=edges, **kw)
 
-    table: dict[str, dict[str, str]] = {}
-    for name in filters:
-        row: dict[str, str] = {}
-        row["flat (constant) height"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.full((32, 32), 77, np.uint8),
-                                            options=opts(n, bits=8)), flat_judge)
-        row["8-bit banding (smooth ramp)"] = _h2n_cell(
-            lambda n=name: height_to_normal(quantise(ramp, 8), options=opts(
-                n, strength=40.0, bits=32, signed=True)),
-            err_judge(ramp_truth, 1.0, crop=8))
-        row["extreme strength (S = 1e5)"] = _h2n_cell(
-            lambda n=name: height_to_normal(bump.astype(np.float32), options=opts(
-                n, strength=1e5, bits=32, signed=True)), valid_judge)
-        row["extreme strength with --min-z 0.2"] = _h2n_cell(
-            lambda n=name: height_to_normal(bump.astype(np.float32), options=opts(
-                n, strength=1e5, min_z=0.2, bits=32, signed=True)), valid_judge)
-        row["1 x 1 image"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.zeros((1, 1), np.uint8), options=opts(n)),
-            valid_judge)
-        row["odd, non-square (33 x 47)"] = _h2n_cell(
-            lambda n=name: height_to_normal(noise, options=opts(n, bits=32, signed=True)),
-            valid_judge)
-        row["thin (1 x 64)"] = _h2n_cell(
-            lambda n=name: height_to_normal(noise[:1], options=opts(n, bits=32, signed=True)),
-            valid_judge)
-        row["wrap seam (tiled 2 x 2 vs tiled output)"] = _h2n_cell(
-            lambda n=name: height_to_normal(np.tile(quantise(h, 16), (2, 2)), options=opts(
-                n, edges="wrap", strength=s, bits=16)),
-            lambda out, _r, n=name: seam_judge(out, height_to_normal(quantise(h, 16), options=opts(
-                n, edges="wrap", strength=s, bits=16))[0]))
-        row["NaN in float heights"] = _h2n_cell(
-            lambda n=name: height_to_normal(nan, options=opts(n)), valid_judge)
-        table[name] = row
-    return table
+def _h2n_options(name: str, **kw: Any) -> NormalOptions:
+    edges = kw.pop("edges", "wrap" if name == "fft" else "clamp")
+    if name.startswith("scales "):
+        bands = tuple((float(b), 1.0) for b in name.split()[1].split(","))
+        return NormalOptions(scales=bands, edges=edges, **kw)
+    return NormalOptions(filter=name, edges=edges, **kw)
+
+
+def _h2n_row(name: str, x: dict[str, Any]) -> dict[str, str]:
+    """One filter's row: every case run for real and judged."""
+    opts, h2n = _h2n_options, height_to_normal
+    h, s, bump, noise = x["waves"], x["wave_strength"], x["bump"], x["noise"]
+    row: dict[str, str] = {}
+    row["flat (constant) height"] = _h2n_cell(
+        lambda: h2n(np.full((32, 32), 77, np.uint8), options=opts(name, bits=8)), _flat_judge)
+    row["8-bit banding (smooth ramp)"] = _h2n_cell(
+        lambda: h2n(quantise(x["ramp"], 8), options=opts(
+            name, strength=40.0, bits=32, signed=True)),
+        _err_judge(x["ramp_truth"], 1.0, crop=8))
+    row["extreme strength (S = 1e5)"] = _h2n_cell(
+        lambda: h2n(bump.astype(np.float32), options=opts(
+            name, strength=1e5, bits=32, signed=True)), _valid_judge)
+    row["extreme strength with --min-z 0.2"] = _h2n_cell(
+        lambda: h2n(bump.astype(np.float32), options=opts(
+            name, strength=1e5, min_z=0.2, bits=32, signed=True)), _valid_judge)
+    row["1 x 1 image"] = _h2n_cell(
+        lambda: h2n(np.zeros((1, 1), np.uint8), options=opts(name)), _valid_judge)
+    row["odd, non-square (33 x 47)"] = _h2n_cell(
+        lambda: h2n(noise, options=opts(name, bits=32, signed=True)), _valid_judge)
+    row["thin (1 x 64)"] = _h2n_cell(
+        lambda: h2n(noise[:1], options=opts(name, bits=32, signed=True)), _valid_judge)
+    wrap = opts(name, edges="wrap", strength=s, bits=16)
+    row["wrap seam (tiled 2 x 2 vs tiled output)"] = _h2n_cell(
+        lambda: h2n(np.tile(quantise(h, 16), (2, 2)), options=wrap),
+        lambda out, _r: _seam_judge(out, h2n(quantise(h, 16), options=wrap)[0]))
+    row["NaN in float heights"] = _h2n_cell(
+        lambda: h2n(x["nan"], options=opts(name)), _valid_judge)
+    return row
+
+
+def h2n_stability(
+    filters: tuple[str, ...] = (*H2N_FILTERS, "scales 2"),
+) -> dict[str, dict[str, str]]:
+    """Every height2normal filter on the cases where derivative filters break.
+
+    Each case runs for real; a cell says ``ok`` with what was measured, ``fallback`` with the
+    rule that applied, or ``fails`` / ``refused`` with how.
+    """
+    inputs = _h2n_inputs()
+    return {name: _h2n_row(name, inputs) for name in filters}
 
 
 def markdown_stability(title: str, table: dict[str, dict[str, str]]) -> str:
