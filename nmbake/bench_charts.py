@@ -347,6 +347,38 @@ def figure_unwrap(res: dict[str, Any]) -> Any:
                   "mean area stretch - 1", series, notes)
 
 
+def figure_encode(res: dict[str, Any]) -> Any:
+    """Encode time (mips included) against level 0's mean angle: one point per format and
+    encoder setting, BC7 by preset along a line, and nvcompress's BC5 (the peer)."""
+    rows = res["rows"]
+    series = []
+    for i, fmt in enumerate(dict.fromkeys(r["format"] for r in rows)):
+        rs = [r for r in rows if r["format"] == fmt]
+        series.append(Series(fmt, [r["seconds"] for r in rs],
+                             [positive(r["mean_deg"], 1e-4) for r in rs],
+                             point_labels=[r["setting"].removesuffix(" (default)") + (
+                                 "*" if r["setting"].endswith("(default)") else "")
+                                 if fmt == "bc7" else fmt for r in rs],
+                             line=len(rs) > 1, color=f"C{i}"))
+    peer = res.get("peers", {}).get("nvcompress")
+    notes = _absent(peer)
+    if peer and peer.get("seconds"):
+        series.append(Series("nvcompress -bc5 -normal, whole command", [peer["seconds"]],
+                             [positive(peer["mean_deg"], 1e-4)], point_labels=["NVTT bc5"],
+                             peer=True))
+        notes.append("nvcompress is timed as a whole command (start-up, PNG read, DDS write); "
+                     "nmbake in process.")
+    notes.append(f"{res['map']}; full mip chains. bc7 runs through ispc-texcomp's presets "
+                 "(* the default).")
+    return figure("encode: speed against accuracy",
+                  f"seconds (mips and encoding, best of {res['repeats']})",
+                  "mean angle at level 0 (degrees, z rebuilt)", series, notes)
+
+
+def chart_encode(res: dict[str, Any], path: Path) -> Path:
+    return save(figure_encode(res), path)
+
+
 def chart_height2normal(res: dict[str, Any], path: Path) -> Path:
     return save(figure_height2normal(res), path)
 

@@ -10,14 +10,15 @@ import click
 from nmbake.cli import cli, progress, say
 from nmbake.pipeline import Asset, Step
 
-# task: (runner and markdown in nmbake.bench, chart in nmbake.bench_charts, stability table
-# in nmbake.bench_stability)
+# task: (runner and markdown in nmbake.bench, or nmbake.bench_encode for encode; chart in
+# nmbake.bench_charts; stability table in nmbake.bench_stability)
 TASK_TABLE = (
     ("height2normal", "run_height2normal", "markdown_height2normal", "chart_height2normal",
      "h2n_stability"),
     ("tangents", "run_tangents", "markdown_tangents", "chart_tangents", "tan_stability"),
     ("bake", "run_bake", "markdown_bake", "chart_bake", None),
     ("unwrap", "run_unwrap", "markdown_unwrap", "chart_unwrap", None),
+    ("encode", "run_encode", "markdown_encode", "chart_encode", None),
 )
 TASKS = (*(t[0] for t in TASK_TABLE), "all")
 
@@ -43,7 +44,7 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
     def step(asset: Asset) -> Asset:
         import json
 
-        from nmbake import bench, bench_charts, bench_stability
+        from nmbake import bench, bench_charts, bench_encode, bench_stability
         from nmbake.pipeline import jsonable
 
         bench_charts.pyplot()  # charts are what this is for: no matplotlib, no run
@@ -62,9 +63,10 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
             note = (lambda _m: None) if bar else say
             for name, run, markdown, chart, stable in chosen:
                 kw = {"size": size} if name == "height2normal" else {}
-                res = getattr(bench, run)(quick=quick, progress=note, **kw)
+                where = bench_encode if name == "encode" else bench
+                res = getattr(where, run)(quick=quick, progress=note, **kw)
                 results[name] = res
-                md.append(getattr(bench, markdown)(res))
+                md.append(getattr(where, markdown)(res))
                 made = getattr(bench_charts, chart)(res, outdir / f"speed_accuracy_{name}.png")
                 charts.append(made)
                 md.append(f"![{name}: speed against accuracy]({made.name})\n")
