@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -23,7 +24,7 @@ def quick_bench(tmp_path_factory):
 def test_bench_writes_tables_and_chart(quick_bench):
     out, results = quick_bench
     assert (out / "results.md").read_text().startswith("# nmbake bench")
-    for task in ("height2normal", "tangents", "bake", "unwrap"):
+    for task in ("height2normal", "tangents", "bake", "unwrap", "encode"):
         assert (out / f"speed_accuracy_{task}.png").stat().st_size > 1000
     assert results["machine"]["cpus"] >= 1 and results["quick"] is True
 
@@ -125,6 +126,32 @@ def test_unwrap_numbers_make_sense(quick_bench):
     assert rows[256]["clusters"] > rows[1024]["clusters"] == 1
 
 
+def test_encode_numbers_make_sense(quick_bench):
+    from nmbake.blocks import NORMAL_FORMATS
+
+    out, results = quick_bench
+    enc = results["encode"]
+    rows = enc["rows"]
+    assert {r["format"] for r in rows} == set(NORMAL_FORMATS)
+    levels = int(np.log2(enc["size"])) + 1  # a full chain of a square power-of-two map
+    for r in rows:
+        assert r["levels"] == levels and r["seconds"] > 0
+        assert 0 <= r["mean_deg"] <= r["p99_deg"]
+    by = {(r["format"], r["setting"].split()[0]): r for r in rows}
+    # 8-bit rgba8 stores the source's own codes: nothing a block format loses
+    for (fmt, _), r in by.items():
+        if fmt in ("bc5", "bc3n", "bc7"):
+            assert by[("rgba8", "uncompressed")]["mean_deg"] < r["mean_deg"], fmt
+    # BC7's slowest preset searches more modes than its fastest
+    assert by[("bc7", "basic")]["mean_deg"] <= by[("bc7", "ultrafast")]["mean_deg"]
+    peer = enc["peers"]["nvcompress"]
+    md = (out / "results.md").read_text()
+    if peer.get("absent"):
+        assert peer["absent"] in md
+    else:
+        assert peer["levels"] == levels and "as fast as nvcompress" in md
+
+
 def drawn_texts(fig):
     """Every text the renderer draws (tick labels, axis labels, titles, annotations, legend
     entries, notes) with its extent in pixels: recorded as each is drawn, so texts that are
@@ -146,7 +173,7 @@ def drawn_texts(fig):
     return seen
 
 
-@pytest.mark.parametrize("task", ["height2normal", "tangents", "bake", "unwrap"])
+@pytest.mark.parametrize("task", ["height2normal", "tangents", "bake", "unwrap", "encode"])
 def test_chart_text_stays_inside_and_never_overlaps(quick_bench, task):
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
