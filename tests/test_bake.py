@@ -318,7 +318,7 @@ def _displaced(low, amplitude, k):
 
 
 def test_displacement_normals_match_baking_the_displaced_surface():
-    from nmbake.bake import displacement_normals
+    from nmbake.displacement import displacement_normals
     from nmbake.heightmap import NormalOptions, height_gradients
 
     p, t, n, uv = uv_sphere(8, 16)

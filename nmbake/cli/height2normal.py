@@ -235,7 +235,7 @@ def run_displacement(
 ) -> Asset:
     """Heights displacing a mesh: the normals its displaced surface would bake to."""
 
-    from nmbake.bake import displacement_normals
+    from nmbake.displacement import displacement_normals
     from nmbake.errors import InputError, OptionError
     from nmbake.heightmap import height_gradients, image_heights, resolved_convention
     from nmbake.io.meshes import read_mesh
