@@ -13,7 +13,7 @@ from nmbake.analytic import (
     uv_sphere,
 )
 from nmbake.bake import BakeOptions, bake_normals, sample_points
-from nmbake.bench import BUMP_AMPLITUDE, BUMP_FREQUENCY, bake_error_vs_analytic
+from nmbake.bench.bake import BUMP_AMPLITUDE, BUMP_FREQUENCY, bake_error_vs_analytic
 from nmbake.encoding import encode_normals
 from nmbake.errors import InputError, OptionError, StepError
 from nmbake.io.images import read_image

@@ -61,7 +61,7 @@ def test_bench_speed_rows_are_ratios_to_an_in_run_baseline(quick_bench):
 
 
 def test_stability_table_is_made_by_running_each_case(quick_bench):
-    from nmbake.bench_stability import h2n_stability
+    from nmbake.bench.stability import h2n_stability
 
     out, _ = quick_bench
     text = (out / "stability.md").read_text()
@@ -106,7 +106,7 @@ def test_bake_numbers_make_sense(quick_bench):
 
 
 def test_tangent_stability_never_gives_an_invalid_frame():
-    from nmbake.bench_stability import tan_stability
+    from nmbake.bench.stability import tan_stability
 
     for method, row in tan_stability().items():
         for case, cell in row.items():
@@ -178,7 +178,7 @@ def test_chart_text_stays_inside_and_never_overlaps(quick_bench, task):
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
 
-    from nmbake import bench_charts
+    from nmbake.bench import charts as bench_charts
 
     _, results = quick_bench
     fig = getattr(bench_charts, f"figure_{task}")(results[task])
@@ -214,7 +214,7 @@ def test_peers_are_on_the_charts_or_named_as_absent(quick_bench):
 
 
 def test_speed_ratio_wording():
-    from nmbake.bench_peers import as_fast
+    from nmbake.bench.peers import as_fast
 
     assert as_fast(1.0, 2.2, "x") == "nmbake is 2.20x as fast as x"
     assert as_fast(2.2, 1.0, "x") == "nmbake is 0.45x as fast as x (it takes 2.20x as long)"
@@ -260,7 +260,7 @@ def test_bench_without_matplotlib_fails_at_once(tmp_path, monkeypatch):
 
 
 def test_a_peer_that_fails_is_named_not_fatal(monkeypatch):
-    from nmbake import bench_peers
+    from nmbake.bench import peers as bench_peers
 
     false = shutil.which("false")
     if false is None:

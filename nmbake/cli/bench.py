@@ -7,20 +7,13 @@ from typing import Any
 
 import click
 
+from nmbake.bench import TASK_TABLE
+from nmbake.bench import TASKS as BENCH_TASKS
 from nmbake.cli import cli, progress, say
 from nmbake.pipeline import Asset, Step
 
-# task: (runner and markdown in nmbake.bench, or nmbake.bench_encode for encode; chart in
-# nmbake.bench_charts; stability table in nmbake.bench_stability)
-TASK_TABLE = (
-    ("height2normal", "run_height2normal", "markdown_height2normal", "chart_height2normal",
-     "h2n_stability"),
-    ("tangents", "run_tangents", "markdown_tangents", "chart_tangents", "tan_stability"),
-    ("bake", "run_bake", "markdown_bake", "chart_bake", None),
-    ("unwrap", "run_unwrap", "markdown_unwrap", "chart_unwrap", None),
-    ("encode", "run_encode", "markdown_encode", "chart_encode", None),
-)
-TASKS = (*(t[0] for t in TASK_TABLE), "all")
+# the task table and the modules are in nmbake.bench (it imports nothing heavy)
+TASKS = (*BENCH_TASKS, "all")
 
 
 @cli.command(
@@ -42,9 +35,12 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
     """Measure speed against accuracy for every method; write tables and charts to a folder."""
 
     def step(asset: Asset) -> Asset:
+        import importlib
         import json
 
-        from nmbake import bench, bench_charts, bench_encode, bench_stability
+        from nmbake import bench
+        from nmbake.bench import charts as bench_charts
+        from nmbake.bench import stability as bench_stability
         from nmbake.pipeline import jsonable
 
         bench_charts.pyplot()  # charts are what this is for: no matplotlib, no run
@@ -61,10 +57,10 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
         # phase names go to stdout only when no bar is shown.
         with progress("bench", sum(2 if t[4] else 1 for t in chosen)) as bar:
             note = (lambda _m: None) if bar else say
-            for name, run, markdown, chart, stable in chosen:
+            for name, measure, markdown, chart, stable in chosen:
                 kw = {"size": size} if name == "height2normal" else {}
-                where = bench_encode if name == "encode" else bench
-                res = getattr(where, run)(quick=quick, progress=note, **kw)
+                where = importlib.import_module(f"nmbake.bench.{name}")
+                res = getattr(where, measure)(quick=quick, progress=note, **kw)
                 results[name] = res
                 md.append(getattr(where, markdown)(res))
                 made = getattr(bench_charts, chart)(res, outdir / f"speed_accuracy_{name}.png")

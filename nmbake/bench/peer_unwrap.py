@@ -1,10 +1,11 @@
 """Benchmark of ``nmbake unwrap``: wrapper overhead against xatlas called directly, and times
-per mesh size. Run from the repository root::
+per mesh size. Run::
 
-    python docs/bench_unwrap.py overhead            # 20k triangles, a few repeats
-    python docs/bench_unwrap.py sizes 20000 80000   # one run per size
-    python docs/bench_unwrap.py sizes 300000 1000000 --repeat 1
-    python docs/bench_unwrap.py sizes 8 --shape icosphere   # the 1.31M sphere xatlas crashes on
+    python -m nmbake.bench.peer_unwrap overhead            # 20k triangles, a few repeats
+    python -m nmbake.bench.peer_unwrap sizes 20000 80000   # one run per size
+    python -m nmbake.bench.peer_unwrap sizes 300000 1000000 --repeat 1
+    python -m nmbake.bench.peer_unwrap sizes 8 --shape icosphere
+        # (the 1.31M sphere xatlas crashes on)
 
 Meshes are "scans": a torus grid with bumps at three scales and per-vertex noise, so xatlas
 makes many charts as it does on real scans (a clean sphere charts in a few pieces and says
@@ -17,15 +18,11 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from nmbake.unwrap import UnwrapOptions, unwrap  # noqa: E402
+from nmbake.unwrap import UnwrapOptions, unwrap
 
 
 def scan_torus(triangles: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.bench_peers import as_fast
+from nmbake.bench.peers import as_fast
 
 BC7_PROFILES = ("ultrafast", "veryfast", "fast", "basic")
 """ispc-texcomp's BC7 presets measured ("slow" takes minutes at 2048² for little gain)."""
@@ -66,7 +66,7 @@ def source_map(size: int) -> tuple[npt.NDArray[np.float32], str]:
     from nmbake.heightmap import NormalOptions, height_to_normal
     from nmbake.mips import normalise
 
-    rock = Path(__file__).resolve().parents[1] / "samples" / "rock_height.png"
+    rock = Path(__file__).resolve().parents[2] / "samples" / "rock_height.png"
     if rock.is_file():
         import OpenImageIO as oiio
 
@@ -131,7 +131,7 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
             "p99_deg": float(np.percentile(a0, 99)), "worst_mip_deg": max(mips[1:], default=0.0)}
 
 
-def run_encode(*, quick: bool = False, size: int | None = None,
+def measure_encode(*, quick: bool = False, size: int | None = None,
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every format/setting and the peer on one map (2048²; 256² with ``quick``)."""
     say = progress or (lambda _msg: None)

@@ -231,7 +231,8 @@ def blender_note(what: str) -> str:
     which ``nmbake bench`` does not run itself: bpy is 370 MB and slow to start."""
     if importlib.util.find_spec("bpy") is None:
         return f"Blender's {what} (pip install bpy): not installed here"
-    return f"Blender's {what}: measured by docs/bench_bake_blender.py, not in this run"
+    return (f"Blender's {what}: measured by python -m nmbake.bench.peer_blender_bake, "
+            "not in this run")
 
 
 def as_fast(ours: float, theirs: float, peer: str) -> str:

@@ -10,9 +10,9 @@ date and time of writing (``DateTime``, ``capDate``), which differ from run to r
 of an image writer's compressor (same pixels and metadata, other bytes); ``--hash-only FOLDER``
 hashes a folder an earlier run wrote, without running anything.
 
-    python docs/check_outputs.py /tmp/before > /tmp/before.sha256
+    python -m nmbake.bench.check_outputs /tmp/before > /tmp/before.sha256
     # ... change the code ...
-    python docs/check_outputs.py /tmp/after > /tmp/after.sha256
+    python -m nmbake.bench.check_outputs /tmp/after > /tmp/after.sha256
     diff /tmp/before.sha256 /tmp/after.sha256
 
 The commands run in this process (click's test runner), so the run takes seconds, not minutes.
@@ -33,7 +33,7 @@ from nmbake.analytic import quantise, wave_field
 from nmbake.cli import cli
 from nmbake.io.images import write_image
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROCK = REPO / "samples" / "rock_height.png"
 CRATE = REPO / "samples" / "crate_low.obj"
 TIMINGS = {"mb_per_second"}  # report keys that measure time, besides seconds*

@@ -1,6 +1,6 @@
 """Benchmark ``nmbake height2normal`` end to end against ``nvcompress -tonormal`` (issue 14).
 
-Usage: ``python docs/bench_png.py [--size 2048] [--repeat 7] [--json out.json]``
+Usage: ``python -m nmbake.bench.peer_png [--size 2048] [--repeat 7] [--json out.json]``
 
 One run, one machine, the same 8-bit PNG height map (``nmbake.analytic.wave_field``, as
 ``nmbake bench``'s end-to-end row): interleaved ``--repeat`` times,
@@ -61,8 +61,7 @@ print({"interpreter": entry - launch, "imports": t_imports - entry, "read": t_re
 
 def make_height(folder: Path, size: int) -> Path:
     """The 8-bit PNG height map of ``nmbake bench``'s end-to-end row."""
-    from nmbake.analytic import wave_field
-    from nmbake.bench import quantise
+    from nmbake.analytic import quantise, wave_field
     from nmbake.io.images import write_image
 
     h, _, _, _ = wave_field(size, min_wavelength=16, waves=12, seed=3)

@@ -301,7 +301,7 @@ def figure_tangents(res: dict[str, Any]) -> Any:
     notes.append(f"Each line runs down the refinements of the torus: {', '.join(map(str, quads))}"
                  " quads around, from the top. Whole commands: a "
                  f"{(peer or {}).get('time_triangles', '?')}-triangle GLB in and out.")
-    from nmbake.bench_peers import blender_note
+    from nmbake.bench.peers import blender_note
 
     notes.append(blender_note("MikkTSpace tangents") + ".")
     return figure("tangents: speed against accuracy",
@@ -311,7 +311,7 @@ def figure_tangents(res: dict[str, Any]) -> Any:
 
 def figure_bake(res: dict[str, Any]) -> Any:
     """Bake time per megatexel against the mean angle to the analytic normal."""
-    from nmbake.bench_peers import blender_note
+    from nmbake.bench.peers import blender_note
 
     series = []
     for proj, marker in (("averaged", "o"), ("hard", "s")):

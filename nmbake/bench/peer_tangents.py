@@ -1,6 +1,6 @@
 """Benchmark ``nmbake tangents`` on a UV sphere GLB against ``gltf-transform tangents``.
 
-Usage: ``python docs/bench_tangents.py [--triangles 1000000] [--gltf-transform PATH]``
+Usage: ``python -m nmbake.bench.peer_tangents [--triangles 1000000] [--gltf-transform PATH]``
 
 Builds a UV sphere (seam column duplicated, pole fans, so no degenerate triangles) with about
 the requested number of triangles, writes it as GLB with nmbake's writer, then times, in one

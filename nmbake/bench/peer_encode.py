@@ -1,6 +1,6 @@
 """Benchmark ``nmbake encode`` (BC5, full mips) against ``nvcompress -bc5 -normal``.
 
-Usage: ``python docs/bench_encode.py [--size 2048] [--repeat 5] [--json out.json] [--png]``
+Usage: ``python -m nmbake.bench.peer_encode [--size 2048] [--repeat 5] [--json out.json] [--png]``
 
 Two 2048² maps, both ``nmbake height2normal`` output (8-bit PNG): ``rock`` is
 samples/rock_height.png upscaled 4x (OpenImageIO's default filter) at strength 60 (tilts up to
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def make_maps(folder: Path, size: int) -> dict[str, Path]:

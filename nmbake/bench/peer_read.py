@@ -1,6 +1,7 @@
 """Benchmark nmbake's OBJ reader against trimesh's OBJ loader, in one run.
 
-Usage: ``python docs/bench_read.py [MESH.obj ...] [--make 1000000 [--keep DIR]] [--repeat 3]``
+Usage: ``python -m nmbake.bench.peer_read [MESH.obj ...] [--make 1000000 [--keep DIR]]
+[--repeat 3]``
 
 Without files, ``--make N`` writes a displaced UV sphere of about N triangles as an exporter
 writes one (quads, ``v``/``vt``/``vn`` with their own indices, ``%.6f`` positions and uvs,
@@ -47,7 +48,7 @@ def write_sphere(path: Path, triangles: int) -> None:
                    i * (cols + 1) + j + 1], 1) + 1
     corner = np.stack([vq, tq, vq], -1).reshape(len(vq), -1)
     with open(path, "w") as fh:
-        fh.write("# displaced sphere written by docs/bench_read.py\no sphere\n")
+        fh.write("# displaced sphere written by nmbake.bench.peer_read\no sphere\n")
         for key, rows, fmt in (("v", pos, "{:.6f}"), ("vt", uv, "{:.6f}"), ("vn", nrm, "{:.4f}")):
             line = key + (" " + fmt) * rows.shape[1] + "\n"
             fh.write("".join(line.format(*q) for q in rows.tolist()))

@@ -13,7 +13,8 @@ Makes N height maps (default 200 of 1024 x 1024, 8 bit) once in a temporary fold
 
 Each batch is run with ``--force`` so every job runs. Usage::
 
-    python docs/bench_batch.py [--count 200] [--size 1024] [--repeat 1] [--json out.json]
+    python -m nmbake.bench.batch_throughput [--count 200] [--size 1024] [--repeat 1]
+        [--json out.json]
 """
 
 from __future__ import annotations

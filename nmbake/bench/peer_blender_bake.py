@@ -2,10 +2,10 @@
 
 Usage::
 
-    python docs/bench_bake_blender.py [sculpt] --blender-python PY [--level 4] [--size 1024]
+    python -m nmbake.bench.peer_blender_bake [sculpt] --blender-python PY [--level 4] [--size 1024]
         [--repeat 3] [--out DIR] [--markdown FILE] [--formats obj,ply] [--one-thread]
-    python docs/bench_bake_blender.py spheres [--blender-python PY] [--size 2048] [--repeat 3]
-        [--high-format ply|obj]
+    python -m nmbake.bench.peer_blender_bake spheres [--blender-python PY] [--size 2048]
+        [--repeat 3] [--high-format ply|obj]
 
 ``sculpt`` (the whole job, issue 12): Blender makes the high mesh as sculpts are made
 (Suzanne subdivided LEVEL times and displaced: ``../shared/tools/blender_make_sculpt.py``;
@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-TOOLS = Path(__file__).resolve().parents[2] / "shared" / "tools"
+TOOLS = Path(__file__).resolve().parents[3] / "shared" / "tools"
 
 LOW_SCRIPT = r"""
 import sys, bpy
@@ -216,7 +216,7 @@ def markdown(res: dict[str, Any]) -> str:
 
 
 def spheres(args: argparse.Namespace) -> dict[str, Any]:
-    from nmbake.bench import bake_spheres
+    from nmbake.bench.bake import bake_spheres
     from nmbake.io.meshes import write_mesh
     from nmbake.mesh import make_mesh
 
