@@ -153,10 +153,6 @@ def markdown_stability(title: str, table: dict[str, dict[str, str]]) -> str:
 
 def tan_stability() -> dict[str, dict[str, str]]:
     """Every tangent method on the inputs where tangent frames break."""
-    from nmbake.errors import NmbakeError
-    from nmbake.mesh import make_mesh
-    from nmbake.tangents import mesh_with_tangents
-
     quad_p = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
     quad_t = [[0, 1, 2], [0, 2, 3]]
     up = [[0, 0, 1]] * 4
@@ -186,34 +182,34 @@ def tan_stability() -> dict[str, dict[str, str]]:
                                  triangles=quad_t, normals=up,
                                  uvs=[[0, 0], [1, 0], [1, 1], [0, 1]]),
     }
-    table: dict[str, dict[str, str]] = {}
-    for method in TAN_METHODS:
-        row = {}
-        for case, kw in cases.items():
-            try:
-                mesh = make_mesh(**kw, name=case)
-                out, rep = mesh_with_tangents(mesh, method=method)
-            except NmbakeError as exc:
-                row[case] = f"refused (exit {exc.exit_code}): {str(exc).split(';')[0]}"
-                continue
-            except Exception as exc:  # what this table exists to show
-                row[case] = f"fails: {type(exc).__name__}: {exc}"
-                continue
-            t = out.tangents
-            n = out.normals / np.linalg.norm(out.normals, axis=1, keepdims=True)
-            valid = (np.isfinite(t).all() and np.allclose(np.linalg.norm(t[:, :3], axis=1), 1,
-                                                          atol=1e-5)
-                     and np.abs((t[:, :3] * n).sum(1)).max() < 1e-5
-                     and set(np.unique(t[:, 3]).tolist()) <= {-1.0, 1.0})
-            if not valid:
-                row[case] = "fails: invalid frame (zero, NaN, non-unit or w not +-1)"
-            elif rep["fallback_frames"]:
-                row[case] = (f"fallback: {rep['fallback_frames']} corner(s) "
-                             f"({rep.get('fallback_from_neighbours', 0)} from neighbours, "
-                             f"{rep.get('fallback_from_axes', 0)} from axes)")
-            else:
-                signs = sorted({int(x) for x in t[:, 3]})
-                row[case] = f"ok: w in {signs}, {rep['seams_split']} split"
-        table[method] = row
-    return table
+    return {method: {case: _tan_cell(method, case, kw) for case, kw in cases.items()}
+            for method in TAN_METHODS}
+
+
+def _tan_cell(method: str, case: str, kw: dict[str, Any]) -> str:
+    """One case of :func:`tan_stability`: refused, fails, fallback or ok, and how."""
+    from nmbake.errors import NmbakeError
+    from nmbake.mesh import make_mesh
+    from nmbake.tangents import mesh_with_tangents
+
+    try:
+        out, rep = mesh_with_tangents(make_mesh(**kw, name=case), method=method)
+    except NmbakeError as exc:
+        return f"refused (exit {exc.exit_code}): {str(exc).split(';')[0]}"
+    except Exception as exc:  # what this table exists to show
+        return f"fails: {type(exc).__name__}: {exc}"
+    t = out.tangents
+    n = out.normals / np.linalg.norm(out.normals, axis=1, keepdims=True)
+    valid = (np.isfinite(t).all() and np.allclose(np.linalg.norm(t[:, :3], axis=1), 1,
+                                                  atol=1e-5)
+             and np.abs((t[:, :3] * n).sum(1)).max() < 1e-5
+             and set(np.unique(t[:, 3]).tolist()) <= {-1.0, 1.0})
+    if not valid:
+        return "fails: invalid frame (zero, NaN, non-unit or w not +-1)"
+    if rep["fallback_frames"]:
+        return (f"fallback: {rep['fallback_frames']} corner(s) "
+                f"({rep.get('fallback_from_neighbours', 0)} from neighbours, "
+                f"{rep.get('fallback_from_axes', 0)} from axes)")
+    signs = sorted({int(x) for x in t[:, 3]})
+    return f"ok: w in {signs}, {rep['seams_split']} split"
 
