@@ -53,6 +53,15 @@ def _box(b: npt.NDArray[np.float64]) -> str:
     return "({:.4g}, {:.4g}, {:.4g})..({:.4g}, {:.4g}, {:.4g})".format(*b.reshape(-1))
 
 
+def _axes_swapped(a: Any, b: Any, tol: float = 0.1) -> bool:
+    """Whether boxes ``a`` and ``b`` have the same extents in some other order of the axes and
+    not in this one (a Y-up file against a Z-up one)."""
+    sa, sb = (np.asarray(x[1], np.float64) - np.asarray(x[0], np.float64) for x in (a, b))
+    scale = max(float(sa.max()), float(sb.max()), 1e-30)
+    same_sorted = float(np.abs(np.sort(sa) - np.sort(sb)).max()) <= tol * scale
+    return same_sorted and float(np.abs(sa - sb).max()) > tol * scale
+
+
 def missed_message(fraction: float, n_missed: int, n_covered: int, max_missed: float,
                    low: Any, high: Any, names: tuple[str | None, str | None]) -> str:
     """Why most rays missed, from the two world-space bounding boxes."""
@@ -67,6 +76,10 @@ def missed_message(fraction: float, n_missed: int, n_covered: int, max_missed: f
         cause = (f"their sizes differ by a factor of ~{ratio:.3g} (bounding-box diagonals "
                  f"{d_high:.4g} and {d_low:.4g}): the units differ (100: m and cm; 2.54: inches "
                  "and cm); scale one when exporting")
+    elif _axes_swapped(low.bbox, high.bbox):
+        cause = ("their extents match only with the axes exchanged: one was exported Y up and "
+                 "the other Z up (Blender's OBJ and glTF exporters turn Z up into Y up by "
+                 "default); export both with the same up axis")
     elif apart:
         cause = ("they do not overlap: a node transform or the export moved one of them "
                  "(nmbake bakes in world space, every glTF node applied), the axes differ "

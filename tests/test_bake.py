@@ -158,6 +158,19 @@ def test_a_bake_that_mostly_missed_is_an_error_naming_the_cause(spheres):
         bake_normals(low, cm, options=opts)
 
 
+def test_a_y_up_high_mesh_against_a_z_up_low_mesh_is_named(spheres):
+    # a real case: Blender's glTF exporter writes Y up, its OBJ from a Z-up script Z up; the
+    # boxes overlap, so only their exchanged extents tell the cause
+    low, _, high = spheres
+    squash = np.float32([1.0, 0.6, 0.3])
+    flat_low, _ = mesh_with_tangents(make_mesh(low.positions * squash, low.triangles,
+                                               uvs=low.uvs))
+    hp = high.positions * squash
+    y_up = make_mesh(np.stack([hp[:, 0], hp[:, 2], -hp[:, 1]], axis=1), high.triangles)
+    with pytest.raises(StepError, match="axes exchanged"):
+        bake_normals(flat_low, y_up, options=BakeOptions(width=32, height=16, padding=0))
+
+
 def test_a_few_misses_are_a_warning_and_the_limit_is_an_option(spheres):
     low, _, high = spheres
     # the high sphere without its polar caps (|z| > 0.9): the pole rows of the map miss
