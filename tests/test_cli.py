@@ -345,3 +345,18 @@ def test_unwrap_writes_stdout_in_the_named_format(tmp_path):
     assert piped.stdout == out.read_bytes()
     bad = run_bytes("unwrap", src, "-o", "foo:-")
     assert bad.returncode == 3 and bad.stdout == b"" and b"foo:-" in bad.stderr
+
+
+def test_height2normal_mesh_whose_uvs_cover_no_texel_fails_and_writes_nothing(tmp_path,
+                                                                               height_png):
+    from nmbake.io.meshes import write_mesh
+    from nmbake.mesh import make_mesh
+
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    far = np.array([[5.1, 5.1], [5.9, 5.1], [5.1, 5.9]], np.float32)  # all outside 0..1
+    mesh = write_mesh(tmp_path / "far.obj", make_mesh(pos, np.array([[0, 1, 2]]), uvs=far))
+    out = tmp_path / "n.png"
+    res = run_nmbake("height2normal", height_png, "--mesh", mesh, "--height-range", "0.1",
+                     "-o", out)
+    assert res.returncode == 3, res.stderr
+    assert "cover no texel" in res.stderr and not out.exists()

@@ -263,6 +263,11 @@ def run_displacement(
     except InputError as exc:
         raise InputError(f"{height_path}: {exc}") from None
     result = displacement_normals((gx, gy), h01, mesh, height_range=h_range)
+    if not result.covered.any():  # as bake refuses: a flat map of no texel is no output
+        size = f"{result.report['size'][0]} x {result.report['size'][1]}"
+        raise InputError(f"{mesh_path}: the mesh's UVs cover no texel of the {size} map (all "
+                         "UVs equal, zero-area UV triangles, or all outside 0..1); give it a "
+                         f"UV layout: `nmbake unwrap {mesh_path} --force -o NEW.obj`")
     convention = resolved_convention(options)
     nm, written = write_map(target, normals=result.normals, convention=convention,
                             inputs=[height_path, mesh_path], compression=compression)
