@@ -182,3 +182,22 @@ def test_encode_makes_the_map_a_later_validate_checks(files: dict[str, Path]) ->
     steps = json.loads(res.output)["steps"]
     assert [s["step"] for s in steps] == ["height2normal", "encode", "validate"]
     assert Path(steps[2]["input"]).name == "n.dds" and steps[2]["texture"]["format"] == "bc5"
+
+
+def test_chain_io_names_each_commands_own_parameters_and_every_file_it_takes():
+    """CHAIN_IO repeats parameter names the commands define: a renamed or added file parameter
+    would silently drop out of the chain's check, so the two are compared here."""
+    import click
+
+    from nmbake.cli import CHAIN_IO
+
+    ctx = click.Context(cli)
+    for name, io in CHAIN_IO.items():
+        cmd = cli.get_command(ctx, name)
+        assert cmd is not None, name
+        params = {p.name for p in cmd.params}
+        named = ({arg for _, arg in io.needs if arg} | {arg for _, arg in io.only_if}
+                 | set(io.reads) | set(io.writes))
+        assert named <= params, (name, named - params)
+        files = {p.name for p in cmd.params if isinstance(p.type, click.Path)}
+        assert files == set(io.reads) | set(io.writes), name
