@@ -167,16 +167,18 @@ def vmf_variance(r: npt.ArrayLike) -> Array:
     return np.where(short, variance, np.float32(0)).astype(np.float32)
 
 
-def roughness_mips(roughness: npt.ArrayLike, normals_levels: list[Array]) -> list[Array]:
+def roughness_mips(roughness: npt.ArrayLike, unit_normals: npt.ArrayLike, *,
+                   levels: int | None = None) -> list[Array]:
     """Roughness mips with the variance the normal map's averaging lost added back.
 
     Parameters
     ----------
     roughness : (H, W) float
-        Perceptual roughness, 0..1, the same size as level 0 of ``normals_levels``.
-    normals_levels : list of (h, w, 3) float32
-        The normal map's chain (:func:`mip_chain`); its level 0 gives the footprint means and
-        its length the number of levels.
+        Perceptual roughness, 0..1, the same size as ``unit_normals``.
+    unit_normals : (H, W, 3) float
+        The normal map (level 0): its footprint means give the variance.
+    levels : int, optional
+        How many levels (as :func:`mip_chain`); default: all, down to 1x1.
 
     Returns
     -------
@@ -184,12 +186,13 @@ def roughness_mips(roughness: npt.ArrayLike, normals_levels: list[Array]) -> lis
     raised to ``sqrt(r^2 + min(3 * variance, 0.4^2))``, clipped to 0..1.
     """
     r0 = np.clip(np.asarray(roughness, dtype=np.float32), 0.0, 1.0)
-    if r0.shape != normals_levels[0].shape[:2]:
+    shape = np.shape(unit_normals)
+    if r0.shape != shape[:2]:
         raise ValueError(
             f"roughness is {r0.shape[1]} x {r0.shape[0]} but the normal map is "
-            f"{normals_levels[0].shape[1]} x {normals_levels[0].shape[0]}"
+            f"{shape[1]} x {shape[0]}"
         )
-    lengths = mean_lengths(normals_levels[0], levels=len(normals_levels))
+    lengths = mean_lengths(unit_normals, levels=levels)
     out, plain = [r0], r0
     for length in lengths[1:]:
         plain = box_halve(plain)

@@ -123,15 +123,15 @@ def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
     return Encoded(Texture(options.fmt, w, h, tuple(data)), report, decoded)
 
 
-def encode_roughness(roughness: npt.ArrayLike, chain: list[npt.NDArray[np.float32]], *,
+def encode_roughness(roughness: npt.ArrayLike, unit_normals: npt.ArrayLike, *, levels: int,
                      compressed: bool) -> tuple[Texture, dict[str, Any]]:
-    """The roughness mips that go with a normal map's ``chain`` (Toksvig, as Godot's importer;
+    """The ``levels`` roughness mips that go with a normal map's (Toksvig, as Godot's importer;
     :func:`nmbake.mips.roughness_mips`), stored as BC4 (``compressed``) or R8."""
     from nmbake.blocks import encode_texels
     from nmbake.encoding import to_depth
 
     try:
-        levels = roughness_mips(roughness, chain)
+        levels = roughness_mips(roughness, unit_normals, levels=levels)
     except ValueError as exc:
         raise InputError(f"{exc}; give a roughness map of the normal map's size") from None
     fmt = "bc4" if compressed else "r8"

@@ -352,3 +352,11 @@ def test_cli_roughness_of_another_size_writes_nothing(tmp_path, normal_png):
                  "--roughness-out", tmp_path / "r_aa.dds")
     assert res.exit_code == 3 and "normal map's size" in res.output
     assert not (tmp_path / "n.dds").exists() and not (tmp_path / "r_aa.dds").exists()
+
+
+def test_cli_no_measure_still_hands_the_texture_to_validate(tmp_path, normal_png):
+    res = invoke("--json", "encode", normal_png, "-o", tmp_path / "n.dds", "--no-measure",
+                 "validate")
+    assert res.exit_code == 0, res.output
+    steps = json.loads(res.output)["steps"]
+    assert steps[1]["input"].endswith("n.dds")

@@ -91,7 +91,7 @@ def test_flat_normals_leave_roughness_as_its_box_mean():
     rng = np.random.default_rng(4)
     rough = rng.uniform(0.1, 0.9, size=(16, 8)).astype(np.float32)
     flat = np.tile(np.float32([0, 0, 1]), (16, 8, 1))
-    levels = roughness_mips(rough, mip_chain(flat))
+    levels = roughness_mips(rough, flat)
     np.testing.assert_array_equal(levels[0], rough)
     np.testing.assert_allclose(levels[1], box_halve(rough), atol=1e-6)
     np.testing.assert_allclose(levels[-1][0, 0], rough.mean(), atol=1e-5)
@@ -104,7 +104,7 @@ def test_spread_normals_add_the_vmf_variance_of_their_mean_length():
     s, c = math.sin(t), math.cos(t)
     n = np.float32([[[s, 0, c], [0, s, c]], [[-s, 0, c], [0, -s, c]]])
     rough = np.full((2, 2), 0.3, np.float32)
-    r1 = roughness_mips(rough, mip_chain(n))[1][0, 0]
+    r1 = roughness_mips(rough, n)[1][0, 0]
     kappa = (3 * c - c**3) / (1 - c**2)
     expected = math.sqrt(0.3**2 + min(3 * 0.25 / kappa, 0.16))
     assert r1 == pytest.approx(expected, abs=1e-5)
@@ -113,9 +113,9 @@ def test_spread_normals_add_the_vmf_variance_of_their_mean_length():
 
 def test_added_variance_is_capped_and_roughness_stays_in_range():
     n = np.float32([[[1, 0, 0], [-1, 0, 0]]])  # the mean has length 0
-    r = roughness_mips(np.float32([[0.0, 0.0]]), mip_chain(n))
+    r = roughness_mips(np.float32([[0.0, 0.0]]), n)
     assert r[1][0, 0] == pytest.approx(math.sqrt(float(VARIANCE_LIMIT)), abs=1e-6)
-    r = roughness_mips(np.float32([[1.0, 1.0]]), mip_chain(n))
+    r = roughness_mips(np.float32([[1.0, 1.0]]), n)
     assert r[1][0, 0] == pytest.approx(1.0)
 
 
@@ -127,4 +127,4 @@ def test_vmf_variance_falls_as_the_mean_lengthens():
 
 def test_roughness_of_another_size_is_refused():
     with pytest.raises(ValueError, match="normal map is 4 x 4"):
-        roughness_mips(np.zeros((2, 2), np.float32), mip_chain(random_unit(4, 4)))
+        roughness_mips(np.zeros((2, 2), np.float32), random_unit(4, 4))

@@ -120,13 +120,16 @@ def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
 
 
 def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> Asset:
-    """Read the map (or take the chain's), check it, encode it, write the output(s)."""
+    """Read the map (or take the chain's), check it, encode it, write the output(s).
+
+    The map goes out through :func:`nmbake.cli.output.write_map`, as every command's does."""
+    from nmbake.cli.output import map_target, write_map
     from nmbake.encoding import quantisation_bound
     from nmbake.errors import InputError, OptionError
     from nmbake.io.files import check_output_path
     from nmbake.io.textures import is_texture_path
-    from nmbake.mips import mip_chain, normalise
-    from nmbake.texture import TextureOptions, check_normals
+    from nmbake.mips import level_sizes, normalise
+    from nmbake.texture import check_normals
 
     t0 = time.perf_counter()
     kind, fmt, target = _settle(output, kw)
@@ -139,6 +142,11 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
             raise OptionError("--roughness-out needs mips; drop --mips none")
         if not is_texture_path(kw["roughness_out"]):
             raise OptionError(f"{kw['roughness_out']}: --roughness-out writes .dds or .ktx2")
+    engine = None
+    if kind == "texture":
+        engine = {"fmt": fmt, "mips": kw["mips"], "zstd": kw["zstd"],
+                  "measure": not kw["no_measure"]}
+    dest = map_target(output, bits=8, source_bits=8, engine=engine)
     n, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
     inputs = [src, kw["roughness_path"]]
     check_output_path(output, inputs=inputs)
@@ -151,18 +159,30 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         raise InputError(f"{src or 'the chain normal map'}: {exc}") from None
     n = normalise(n)
     if kind == "image":
-        return _write_image(asset, n, output, conv, src, target, t0)
-    options = TextureOptions(fmt=fmt or "bc5", mips=kw["mips"], convention=conv,
-                             measure=not kw["no_measure"])
-    chain = mip_chain(n, levels=None if options.mips == "full" else 1, unit=True)
+        nm, _ = write_map(dest, normals=n, convention=conv, inputs=inputs,
+                          attributes={"nmbake:convention": conv})
+        return _image_report(asset, nm, n, output, conv, src, target, t0)
     rough = None
     if kw["roughness_path"] is not None:
-        rough = _roughness(kw["roughness_path"], chain, options.fmt)
-    return _write_texture(asset, n, chain, output, options, kw["zstd"], rough, src, target,
-                          read_s, t0, kw["roughness_out"])
+        levels = len(level_sizes(*n.shape[:2])) if kw["mips"] == "full" else 1
+        rough = _roughness(kw["roughness_path"], n, levels, dest.texture.fmt)
+    nm, written = write_map(dest, normals=n, convention=conv, inputs=inputs)
+    report = {"step": "encode", "input": src, "output": output,
+              "target": target.name if target is not None else None, **written["texture"],
+              "seconds_read": round(read_s, 4)}
+    if rough is not None:
+        from nmbake.io.textures import write_texture_file
+
+        rough_out = kw["roughness_out"]
+        write_texture_file(rough_out, rough[0], inputs=[*inputs, output], zstd_level=dest.zstd
+                           if rough_out.suffix.lower() == ".ktx2" else None)
+        report["roughness"] = {"output": rough_out, **rough[1]}
+    report["seconds"] = round(time.perf_counter() - t0, 4)
+    say(_summary(report))
+    return asset.with_report(report, normal_map=nm)
 
 
-def _roughness(path: Path, chain: list[Any], fmt: str) -> tuple[Any, dict[str, Any]]:
+def _roughness(path: Path, n: Any, levels: int, fmt: str) -> tuple[Any, dict[str, Any]]:
     from nmbake.blocks import FORMATS as TEXEL_FORMATS
     from nmbake.encoding import to_depth
     from nmbake.errors import InputError
@@ -172,37 +192,10 @@ def _roughness(path: Path, chain: list[Any], fmt: str) -> tuple[Any, dict[str, A
     pixels, _ = read_image(path)
     unit = to_depth(pixels[..., 0], 32)
     try:
-        return encode_roughness(unit, chain, compressed=TEXEL_FORMATS[fmt].compressed)
+        return encode_roughness(unit, n, levels=levels,
+                                compressed=TEXEL_FORMATS[fmt].compressed)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
-
-
-def _write_texture(asset: Asset, n: Any, chain: list[Any], output: Path, options: Any,
-                   zstd: int | None, rough: Any, src: Path | None, target: Any, read_s: float,
-                   t0: float, rough_out: Path | None) -> Asset:
-    from nmbake.encoding import encode_normals
-    from nmbake.io.textures import write_texture_file
-    from nmbake.pipeline import NormalMap
-    from nmbake.texture import encode_texture
-
-    encoded = encode_texture(n, options=options, chain=chain)
-    report = {"step": "encode", "input": src, "output": output,
-              "target": target.name if target is not None else None, **encoded.report,
-              "container": output.suffix.lower()[1:], "zstd": zstd,
-              "seconds_read": round(read_s, 4)}
-    if rough is not None and rough_out is not None:
-        write_texture_file(rough_out, rough[0], inputs=[src], zstd_level=zstd
-                           if rough_out.suffix.lower() == ".ktx2" else None)
-        report["roughness"] = {"output": rough_out, **rough[1]}
-    write_texture_file(output, encoded.texture, inputs=[src], zstd_level=zstd)
-    report["seconds"] = round(time.perf_counter() - t0, 4)
-    say(_summary(report))
-    nm = asset.normal_map
-    if encoded.decoded is not None:
-        nm = NormalMap(pixels=encode_normals(encoded.decoded, bits=8,
-                                             convention=options.convention),
-                       bits=8, convention=options.convention, path=output)
-    return asset.with_report(report, normal_map=nm)
 
 
 def _summary(r: dict[str, Any]) -> str:
@@ -224,15 +217,10 @@ def _summary(r: dict[str, Any]) -> str:
     return f"encode: {src} -> {r['output']} ({', '.join(parts)}, {r['seconds']:.2f} s)"
 
 
-def _write_image(asset: Asset, n: Any, output: Path, conv: str, src: Path | None, target: Any,
-                 t0: float) -> Asset:
-    """A PNG (8 bit, RGB) for engines that take images and compress at import (glTF core)."""
-    from nmbake.encoding import encode_normals
-    from nmbake.io.images import write_image
-    from nmbake.pipeline import NormalMap
-
-    px = encode_normals(n, bits=8, convention=conv)
-    write_image(output, px, inputs=[src], attributes={"nmbake:convention": conv})
+def _image_report(asset: Asset, nm: Any, n: Any, output: Path, conv: str, src: Path | None,
+                  target: Any, t0: float) -> Asset:
+    """The report of a PNG (8 bit, RGB) for engines that take images and compress at import
+    (glTF core)."""
     report = {"step": "encode", "input": src, "output": output,
               "target": target.name if target is not None else None,
               "format": "png", "convention": conv, "size": [n.shape[1], n.shape[0]],
@@ -240,5 +228,4 @@ def _write_image(asset: Asset, n: Any, output: Path, conv: str, src: Path | None
     engine = f", for {target.name}" if target is not None else ""
     say(f"encode: {src or '(chain)'} -> {output} (PNG, 8 bit, {conv}{engine}; "
         f"{report['seconds']:.2f} s)")
-    return asset.with_report(report, normal_map=NormalMap(pixels=px, bits=8, convention=conv,
-                                                          path=output))
+    return asset.with_report(report, normal_map=nm)
