@@ -166,7 +166,7 @@ def decode_texels(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDAr
     return np.ascontiguousarray(rgba[..., 0] if fmt == "bc4" else rgba)
 
 
-_UNIT = (np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1))
+CODE_TO_UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
 """The 8-bit code -> component table of the conventions' decoding (a lookup is faster)."""
 
 
@@ -181,8 +181,8 @@ def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str =
     h, w = texels.shape[:2]
     n = np.empty((h, w, 3), dtype=np.float32)
     x_channel = 3 if fmt == "bc3n" else 0
-    n[..., 0] = _UNIT[texels[..., x_channel]]
-    n[..., 1] = _UNIT[texels[..., 1]]
+    n[..., 0] = CODE_TO_UNIT[texels[..., x_channel]]
+    n[..., 1] = CODE_TO_UNIT[texels[..., 1]]
     if convention == "directx":
         n[..., 1] *= -1
     if FORMATS[fmt].z_rebuilt:
@@ -193,7 +193,7 @@ def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str =
         if long.any():
             n[long, :2] /= np.sqrt(xy2[long])[:, None]
         return n
-    n[..., 2] = _UNIT[texels[..., 2]]
+    n[..., 2] = CODE_TO_UNIT[texels[..., 2]]
     return normalise(n)
 
 

@@ -23,14 +23,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.blocks import FORMATS, decode_texels
+from nmbake.blocks import CODE_TO_UNIT, FORMATS, decode_texels
 from nmbake.io.dds import Texture
 from nmbake.mips import angles_deg, box_halve, mip_chain, normalise
 from nmbake.validate import ValidateOptions, validate_map
 from nmbake.validate_report import Check, Report, _r, grade, info
-
-_UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
-"""The conventions' 8-bit decode as a table (code -> component)."""
 
 
 def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
@@ -46,8 +43,8 @@ def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
     if not FORMATS[texture.fmt].z_rebuilt:
         return np.ascontiguousarray(codes[..., :3]), 8, False
     v = np.empty((*codes.shape[:2], 3), dtype=np.float32)
-    v[..., 0] = _UNIT[codes[..., 3 if texture.fmt == "bc3n" else 0]]
-    v[..., 1] = _UNIT[codes[..., 1]]
+    v[..., 0] = CODE_TO_UNIT[codes[..., 3 if texture.fmt == "bc3n" else 0]]
+    v[..., 1] = CODE_TO_UNIT[codes[..., 1]]
     v[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - v[..., 0] ** 2 - v[..., 1] ** 2))
     return v, 32, True
 
