@@ -68,7 +68,7 @@ class Mesh:
     read_seconds : float
         How long reading the file took (0 for a mesh not read from a file).
     read_bytes : int
-        The size of the file it was read from.
+        The bytes its reader read from disk (a .gltf with its buffer files).
     source : object
         Opaque handle of the file it came from (the glTF document), used by the writer to keep
         nodes, materials and textures.

@@ -4,6 +4,7 @@ anything is read."""
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import os
@@ -18,7 +19,7 @@ from click.testing import CliRunner
 
 from nmbake.cli import cli
 from nmbake.errors import InputError
-from nmbake.io.meshes import read_mesh, write_mesh
+from nmbake.io.meshes import read_mesh, read_report, write_mesh
 from nmbake.mesh import make_mesh, to_world
 from nmbake.tangents import mesh_with_tangents
 
@@ -348,6 +349,16 @@ def test_a_fifo_buffer_is_refused_without_blocking(tmp_path: Path) -> None:
     os.mkfifo(tmp_path / "pipe.bin")
     src = gltf_file(tmp_path, nodes=[{"mesh": 0}], buffer={"byteLength": 92, "uri": "pipe.bin"})
     refused(tmp_path, src, "not a regular file")
+
+
+def test_the_read_report_counts_the_buffer_files(tmp_path: Path) -> None:
+    src = gltf_file(tmp_path, nodes=[{"mesh": 0}])
+    report = read_report(read_mesh(src))
+    assert report["bytes"] == src.stat().st_size + len(BLOB) and report["triangles"] == 2
+    data = gltf_file(tmp_path, nodes=[{"mesh": 0}], name="d.gltf", buffer={
+        "byteLength": len(BLOB),
+        "uri": "data:application/octet-stream;base64," + base64.b64encode(BLOB).decode()})
+    assert read_report(read_mesh(data))["bytes"] == data.stat().st_size  # inside the JSON
 
 
 def test_links_and_folders_inside_the_asset_are_read(tmp_path: Path) -> None:

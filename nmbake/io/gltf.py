@@ -43,6 +43,8 @@ class _Gltf:
         self.buffers = buffers
         self.path = path
         self.prims: list[tuple[int, int, int]] = []  # (mesh, primitive, vertex count)
+        # bytes read from disk: the .gltf/.glb and each buffer file beside it
+        self.nbytes = 0
 
     def accessor(self, index: int, *, normalize: bool = True, copy: bool = True
                  ) -> npt.NDArray[Any]:
@@ -109,7 +111,12 @@ def _load_gltf(p: Path) -> _Gltf:
         if b >= len(bufs) or off + length > int(doc["buffers"][b]["byteLength"]):
             raise InputError(f"{p}: bufferView {i} lies outside its buffer; the file is "
                              "corrupt")
-    return _Gltf(doc, bufs, p)
+    g = _Gltf(doc, bufs, p)
+    g.nbytes = len(data) + sum(len(b) for b, spec in zip(bufs, doc.get("buffers", []),
+                                                           strict=True)
+                               if isinstance(spec.get("uri"), str)
+                               and not spec["uri"].startswith("data:"))
+    return g
 
 
 def _floats(a: npt.NDArray[Any]) -> npt.NDArray[np.floating[Any]]:
@@ -235,6 +242,7 @@ def _read_gltf(p: Path) -> Mesh:
         uvs=None if any(u is None for u in uvs) else _cat(uvs),
         tangents=None if any(t is None for t in tangents) else _cat(tangents),
         name=name, parts=tuple((len(a[0]), len(a[1])) for _, _, a in found), source=g,
+        read_bytes=g.nbytes,
         part_names=tuple(labels) if any(g.doc["meshes"][mi].get("name") for mi, _ in prims)
         else (),  # the file names none
         part_materials=materials if any(m is not None for m in materials) else (),

@@ -129,11 +129,12 @@ def read_mesh(path: str | Path) -> Mesh:
         raise InputError(f"{p}: cannot read the {ext[1:].upper()} file ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else 'corrupt'}); "
                          "the file is corrupt or not a mesh, re-export it") from exc
-    return mesh.replace(read_seconds=time.perf_counter() - t0, read_bytes=p.stat().st_size)
+    return mesh.replace(read_seconds=time.perf_counter() - t0)
 
 
 def read_report(mesh: Mesh) -> dict[str, Any]:
-    """What reading ``mesh`` cost, for a command's report: seconds, bytes and MB/s."""
+    """What reading ``mesh`` cost, for a command's report: seconds, bytes and MB/s (the bytes
+    its reader read: a .gltf's buffer files count with it)."""
     sec = mesh.read_seconds
     return {"seconds": round(sec, 4), "bytes": mesh.read_bytes,
             "mb_per_second": round(mesh.read_bytes / sec / 1e6, 1) if sec > 0 else None,

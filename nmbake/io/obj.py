@@ -45,6 +45,7 @@ def read_obj(p: Path) -> Mesh:
 
     name = str(p)
     data = p.read_bytes()
+    nbytes = len(data)
     pos, tex, nrm, fsize, corners, events, smooth, info = _parse(data, name)
     nf = len(fsize)
     if nf == 0:
@@ -73,7 +74,7 @@ def read_obj(p: Path) -> Mesh:
         parts=() if len(names) == 1 else tuple((int(a), int(b)) for a, b in counts),
         part_names=tuple(names),
         part_materials=tuple(mats) if any(m is not None for m in mats) else (),
-        material_colors=colors)
+        material_colors=colors, read_bytes=nbytes)
 
 
 def _parse(data: bytes, name: str) -> tuple[Any, ...]:

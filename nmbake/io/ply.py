@@ -332,7 +332,10 @@ def _adjacent(*columns: npt.NDArray[Any]) -> npt.NDArray[Any] | None:
 def read_ply(p: Path) -> Mesh:
     """A PLY file's vertex and face elements as a mesh (one part)."""
     name = str(p)
-    tables = _tables(p.read_bytes(), name)
+    data = p.read_bytes()
+    nbytes = len(data)
+    tables = _tables(data, name)
+    del data  # binary columns view it and keep it; ASCII ones do not need it any more
     vert = tables.get("vertex")
     if vert is None:
         raise InputError(f"{name}: the PLY file has no vertex element; re-export it")
@@ -380,7 +383,8 @@ def read_ply(p: Path) -> Mesh:
         sizes = np.asarray(sizes, dtype=np.int64)
         tri = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
         fan_triangles(sizes, np.ascontiguousarray(items, dtype=np.int64), tri)
-    return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name)
+    return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name,
+                     read_bytes=nbytes)
 
 
 def write_ply(path: Path, mesh: Mesh) -> None:
