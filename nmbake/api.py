@@ -229,8 +229,9 @@ def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int = 16,
 def validate_map(pixels: npt.NDArray[Any], *, bits: int | None = None, mesh: Mesh | None = None,
                  options: Any = None, **fields: Any) -> Report:
     """Check an encoded normal map (H, W, C), C >= 3, and with ``mesh`` its fit to the mesh's
-    UVs and frames. ``bits`` defaults from the dtype (uint8 8, uint16 16, float 32; float16
-    is half). ``fields`` are :class:`~nmbake.validate.ValidateOptions` names. The
+    UVs and frames (the mesh placed as its scene shows it, as ``nmbake validate`` does).
+    ``bits`` defaults from the dtype (uint8 8, uint16 16, float 32; float16 is half).
+    ``fields`` are :class:`~nmbake.validate.ValidateOptions` names. The
     :class:`~nmbake.validate.Report` has ``passed``, ``failed`` (names), ``checks`` and
     ``to_dict()``.
 
@@ -243,6 +244,7 @@ def validate_map(pixels: npt.NDArray[Any], *, bits: int | None = None, mesh: Mes
     >>> nmbake.validate_map(flat[..., ::-1]).passed  # channels swapped: blue holds x
     False
     """
+    from nmbake.mesh import to_world
     from nmbake.validate import ValidateOptions
     from nmbake.validate import validate_map as check
 
@@ -250,5 +252,5 @@ def validate_map(pixels: npt.NDArray[Any], *, bits: int | None = None, mesh: Mes
     is_float = np.issubdtype(px.dtype, np.floating)
     if bits is None:
         bits = {1: 8, 2: 16}.get(px.dtype.itemsize, 32)
-    return check(px, bits=bits, is_float=is_float, mesh=mesh,
+    return check(px, bits=bits, is_float=is_float, mesh=None if mesh is None else to_world(mesh),
                  options=_options(ValidateOptions, options, fields))

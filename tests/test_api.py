@@ -68,6 +68,16 @@ def test_height_to_normal_of_a_slope_is_the_analytic_normal():
     assert np.allclose(px[2:-2, 2:-2], want, atol=1e-6)
 
 
+def test_validate_map_places_the_mesh_as_the_command_does():
+    # A quad turned over by its glTF node: world normal -z, as the object-space map says.
+    quad = nmbake.make_mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]],
+                            uvs=[[0, 0], [1, 0], [1, 1], [0, 1]])
+    turned = quad.replace(instances=((0, np.diag([1.0, -1.0, -1.0, 1.0]), "quad"),))
+    world = np.full((16, 16, 3), (128, 128, 0), np.uint8)
+    rep = nmbake.validate_map(world, mesh=turned, space="object")
+    assert rep.passed and rep.check("mesh_normals").detail["median_deg"] < 1, rep.failed
+
+
 @pytest.fixture
 def samples_dir(tmp_path, monkeypatch):
     shutil.copytree(ROOT / "samples", tmp_path / "samples")
