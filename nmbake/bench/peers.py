@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from nmbake.analytic import angle_deg, normals_from_gradients, quantise, wave_field
+from nmbake.bench import best_time
 
 # nvcompress's fixed strength: n = normalize(Gx, Gy, 1/16) with a kernel of gain 187/104
 # (docs/compat-nvtt.md); it has no strength option.
@@ -45,15 +46,6 @@ def _peer(tool: str) -> Callable[[Peer], Peer]:
                 return {"rows": [], "absent": f"{tool} (failed here: {exc})"}
         return run
     return wrap
-
-
-def _best(fn: Callable[[], Any], repeats: int) -> float:
-    best = float("inf")
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def _run(cmd: list[str]) -> None:
@@ -152,8 +144,8 @@ def gltf_transform_tangents(*, refinements: tuple[int, ...], time_quads: int, re
         d = Path(tmp)
         big = d / "big.glb"
         tris = _torus_glb(big, time_quads)
-        theirs = _best(lambda: _run([exe, "tangents", str(big), str(d / "g.glb")]), repeats)
-        ours = _best(lambda: _run([*nmbake_exe, "tangents", str(big), "-o", str(d / "n.glb")]),
+        theirs = best_time(lambda: _run([exe, "tangents", str(big), str(d / "g.glb")]), repeats)
+        ours = best_time(lambda: _run([*nmbake_exe, "tangents", str(big), "-o", str(d / "n.glb")]),
                      repeats)
         for n in refinements:
             src, out = d / f"t{n}.glb", d / f"t{n}_out.glb"
@@ -214,7 +206,7 @@ def gltf_transform_unwrap(*, quads: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         src, out = Path(tmp) / "in.glb", Path(tmp) / "out.glb"
         write_mesh(src, make_mesh(p, tri, normals=n))
-        secs = _best(lambda: _run([exe, "unwrap", str(src), str(out)]), 1)
+        secs = best_time(lambda: _run([exe, "unwrap", str(src), str(out)]), 1)
         m = read_mesh(out)
     if m.uvs is None:
         raise RuntimeError("gltf-transform unwrap wrote no TEXCOORD_0")
