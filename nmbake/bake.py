@@ -402,10 +402,10 @@ def bake_prepared(
     t0 = time.perf_counter()
     stats = cast_all(high, tasks, threads=o.threads, progress=progress)
     t_cast = time.perf_counter() - t0
-    covered, missed, lonely = _masks(segs, [h for _, h in outs], groups, W * H)
-    n_paired = int(covered.sum() - lonely.sum())
-    n_missed = int(missed.sum())
-    fraction = n_missed / max(n_paired, 1) if n_paired else 1.0
+    (covered, missed, lonely), (n_covered, n_missed, n_lonely) = _masks(
+        segs, [h for _, h in outs], groups, W * H)
+    n_paired = n_covered - n_lonely
+    fraction = n_missed / n_paired if n_paired else 1.0
     if fraction > o.max_missed:
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
                                        names))
@@ -421,9 +421,9 @@ def bake_prepared(
     t3 = time.perf_counter()
     phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
               "pad": t3 - t2}
-    report = bake_report(o, low, high, stats, pairing, phases, covered=int(covered.sum()),
+    report = bake_report(o, low, high, stats, pairing, phases, covered=n_covered,
                          n=sum(len(seg[0]) for seg in segs), n_missed=n_missed,
-                         n_lonely=int(lonely.sum()), fraction=fraction)
+                         n_lonely=n_lonely, fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
 
@@ -482,18 +482,19 @@ def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[
 
 def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],
            groups: list[npt.NDArray[np.int64]] | None, size: int
-           ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+           ) -> tuple[tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]],
+                      tuple[int, int, int]]:
     """Per texel: covered; missed (covered, paired, no ray hit); lonely (covered only by parts
-    without a partner, which cast nothing). Two compiled passes (numpy's scatters and
-    boolean temporaries took 0.3 s at 4096 x 4096)."""
+    without a partner, which cast nothing); and their counts. Two compiled passes (numpy's
+    scatters and boolean temporaries took 0.3 s at 4096 x 4096)."""
     from nmbake import _bake_kernels as k
 
     state = np.zeros(size, np.uint8)
     for i, (seg, hit) in enumerate(zip(segs, hits, strict=True)):
         k.mark_texels(seg[0], hit, _NONE if groups is None else groups[i], state)
     covered, missed, lonely = (np.empty(size, np.bool_) for _ in range(3))
-    k.texel_masks(state, covered, missed, lonely)
-    return covered, missed, lonely
+    nc, nm, nl = k.texel_masks(state, covered, missed, lonely)
+    return (covered, missed, lonely), (int(nc), int(nm), int(nl))
 
 
 _NONE = np.zeros(0, np.int64)
