@@ -84,10 +84,11 @@ def _settle(output: Path, kw: dict[str, Any]) -> tuple[str, str | None, Any]:
                       f"{ext or '(no extension)'}; change -o")
 
 
-def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
-                    ) -> tuple[Any, str, Path | None, float]:
-    """Unit normals (opengl axes, not renormalised) of the input, its convention, its path and
-    the seconds reading took."""
+def read_normals(path: Path, *, convention: str, not_rgb: str) -> Any:
+    """Vectors (opengl axes, not renormalised) of a normal map file, read in ``convention``:
+    level 0 of a .dds/.ktx2 as a shader decodes it, else the image at its depth (a float image
+    signed when it holds negatives). ``not_rgb`` (``{channels}`` filled in) is the error for
+    an image of fewer than three channels."""
     import numpy as np
 
     from nmbake.encoding import decode_normals
@@ -95,28 +96,41 @@ def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
     from nmbake.io.images import read_image
     from nmbake.io.textures import is_texture_path, read_texture
 
+    if is_texture_path(path):
+        return read_texture(path, convention=convention)[0]
+    pixels, info = read_image(path)
+    if pixels.shape[2] < 3:
+        raise InputError(f"{path}: " + not_rgb.format(channels=pixels.shape[2]))
+    signed = bool(info.is_float and np.nanmin(pixels[..., :3]) < 0)
+    return decode_normals(pixels, bits=32 if info.is_float else info.bits, convention=convention,
+                          signed=signed)
+
+
+NOT_RGB = ("not a normal map ({channels} channel(s), a normal map has x, y, z in red, green, "
+           "blue); give an RGB normal map")
+
+
+def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
+                    ) -> tuple[Any, str, Path | None, float]:
+    """Unit normals (opengl axes, not renormalised) of the input, its convention, its path and
+    the seconds reading took."""
+    from nmbake.encoding import decode_normals
+    from nmbake.errors import InputError
+
     t0 = time.perf_counter()
-    if map_path is not None and is_texture_path(map_path):
-        conv = convention or "opengl"
-        level0 = read_texture(map_path, convention=conv)[0]
-        return level0, conv, map_path, time.perf_counter() - t0
     if map_path is not None:
-        pixels, info = read_image(map_path)
-        bits = 32 if info.is_float else info.bits
-        signed = bool(info.is_float and np.nanmin(pixels[..., :3]) < 0)
-        conv, path = convention or "opengl", map_path
-    elif asset.normal_map is not None:
-        nm = asset.normal_map
-        pixels, bits, signed, path = nm.pixels, nm.bits, nm.signed, nm.path
-        conv = convention or nm.convention
-    else:
+        conv = convention or "opengl"
+        n = read_normals(map_path, convention=conv, not_rgb=NOT_RGB)
+        return n, conv, map_path, time.perf_counter() - t0
+    nm = asset.normal_map
+    if nm is None:
         raise InputError("encode: no normal map; give one (nmbake encode MAP -o OUT.dds) or put "
                          "a command that makes one before it")
-    if pixels.shape[2] < 3:
-        raise InputError(f"{path}: not a normal map ({pixels.shape[2]} channel(s), a normal map "
-                         "has x, y, z in red, green, blue); give an RGB normal map")
-    n = decode_normals(pixels, bits=bits, convention=conv, signed=signed)
-    return n, conv, path, time.perf_counter() - t0
+    if nm.pixels.shape[2] < 3:
+        raise InputError(f"{nm.path}: " + NOT_RGB.format(channels=nm.pixels.shape[2]))
+    conv = convention or nm.convention
+    n = decode_normals(nm.pixels, bits=nm.bits, convention=conv, signed=nm.signed)
+    return n, conv, nm.path, time.perf_counter() - t0
 
 
 def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> Asset:

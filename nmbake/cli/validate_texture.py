@@ -31,23 +31,12 @@ def texture_input(asset: Asset, map_path: Path | None) -> Path | None:
 def read_against(path: Path, *, convention: str, size: tuple[int, int]) -> Any:
     """The source map's vectors (opengl axes, read in ``convention``), checked to be
     ``size`` (width, height), the texture's level 0."""
-    import numpy as np
-
-    from nmbake.encoding import decode_normals
+    from nmbake.cli.encode import read_normals
     from nmbake.errors import InputError
-    from nmbake.io.images import read_image
-    from nmbake.io.textures import is_texture_path, read_texture
 
-    if is_texture_path(path):
-        n = read_texture(path, convention=convention)[0]
-    else:
-        pixels, info = read_image(path)
-        if info.channels < 3:
-            raise InputError(f"{path}: --against needs a normal map (RGB), not "
-                             f"{info.channels} channel(s); give the map the texture was made from")
-        signed = bool(info.is_float and np.nanmin(pixels[..., :3]) < 0)
-        n = decode_normals(pixels, bits=32 if info.is_float else info.bits,
-                           convention=convention, signed=signed)
+    n = read_normals(path, convention=convention,
+                     not_rgb="--against needs a normal map (RGB), not {channels} channel(s); "
+                             "give the map the texture was made from")
     if (n.shape[1], n.shape[0]) != size:
         raise InputError(f"{path}: is {n.shape[1]} x {n.shape[0]}, the texture {size[0]} x "
                          f"{size[1]}; --against takes the map the texture was made from")
