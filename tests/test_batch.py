@@ -227,6 +227,15 @@ def test_plan_rules(tmp_path: Path) -> None:
     assert batch.load_manifest(bad)[0]["cwd"] == str(tmp_path)
 
 
+def test_every_file_a_command_writes_is_an_output_not_an_input(tmp_path: Path) -> None:
+    # --roughness-out was taken for an input: the plan refused the chain ("does not exist")
+    cwd = str(tmp_path)
+    inputs, outputs = CHAIN.paths(["encode", "n.png", "-o", "n.dds", "--roughness", "r.png",
+                                   "--roughness-out", "r.dds"], cwd)
+    assert inputs == [str(tmp_path / "n.png"), str(tmp_path / "r.png")]
+    assert outputs == [str(tmp_path / "n.dds"), str(tmp_path / "r.dds")]
+
+
 def test_exit_codes() -> None:
     job = batch.Job(0, "j", ("validate",), "/")
     s = batch.Summary([batch.Outcome(job, "done"), batch.Outcome(job, "skipped")], 1.0)

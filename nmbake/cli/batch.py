@@ -23,8 +23,13 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 TEMPLATE_KEY = "nmbake.batch.words"
 
-OUTPUT_PARAMS = frozenset({"output", "outdir", "heatmap", "miss_mask"})
-"""Names of the commands' path parameters that are outputs; every other path is an input."""
+def output_params(command: click.Command) -> frozenset[str]:
+    """The names of ``command``'s path parameters that are outputs (the ``writes`` of its
+    :data:`~nmbake.cli.CHAIN_IO` entry; ``bench``'s ``outdir``); every other path is an input."""
+    from nmbake.cli import CHAIN_IO
+
+    io = CHAIN_IO.get(command.name or "")
+    return frozenset(io.writes) if io is not None else frozenset({"outdir"})
 
 THREAD_PARAMS = ("threads", "processes")
 """Parameters a batch sets to each job's share of the cores when a job does not give them."""
@@ -40,8 +45,9 @@ class ClickChain:
     def paths(self, words: Sequence[str], cwd: str) -> tuple[list[str], list[str]]:
         """(outside inputs, outputs) of a chain, as absolute paths.
 
-        Path arguments are inputs, ``-o``/``--heatmap``/``--miss-mask`` are outputs, and a path
-        an earlier step of the same chain writes is not an outside input.
+        Path arguments are inputs, the paths a command writes (:func:`output_params`: ``-o``,
+        ``--heatmap``, ``--miss-mask``, ``--roughness-out``) are outputs, and a path an earlier
+        step of the same chain writes is not an outside input.
         """
         try:
             _, *subs = chain_contexts(words)
@@ -50,12 +56,13 @@ class ClickChain:
         inputs: list[str] = []
         outputs: list[str] = []
         for sub in subs:
+            writes = output_params(sub.command)
             for p in sub.command.params:
                 value = sub.params.get(p.name) if p.name else None
                 if value is None or not isinstance(p.type, click.Path):
                     continue
                 path = os.path.normpath(os.path.join(cwd, os.fspath(value)))
-                if p.name in OUTPUT_PARAMS:
+                if p.name in writes:
                     if path not in outputs:
                         outputs.append(path)
                 elif path not in outputs and path not in inputs:
