@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.encoding import CONVENTIONS, decode_normals
+from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, decode_normals
 from nmbake.validate_options import (  # noqa: F401 - re-exported: the module's public names
     SPACES,
     MapCheck,
@@ -284,9 +284,8 @@ def check_format(px: npt.NDArray[Any], is_float: bool) -> tuple[Check, npt.NDArr
 
 
 def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
-              is_float: bool, o: ValidateOptions, mesh: Any) -> MapData:
+              is_float: bool, convention: str, o: ValidateOptions, mesh: Any) -> MapData:
     H, W, C = px.shape
-    convention = o.convention or "opengl"
     rgb = np.where(finite[..., None], px[..., :3], 0) if not finite.all() else px[..., :3]
     if is_float:
         n = decode_normals(rgb, bits=32, convention=convention, signed=o.signed)
@@ -346,7 +345,8 @@ def validate_map(
     o = options
     if o.space not in SPACES:
         raise ValueError(f"space must be one of {SPACES}, not {o.space!r}")
-    if (o.convention or "opengl") not in CONVENTIONS:
+    convention = o.convention or DEFAULT_CONVENTION
+    if convention not in CONVENTIONS:
         raise ValueError(f"convention must be one of {CONVENTIONS}, not {o.convention!r}")
     px = np.asarray(pixels)
     if px.ndim == 2:
@@ -356,11 +356,12 @@ def validate_map(
     H, W, _ = px.shape
     info_: dict[str, Any] = {"size": [W, H], "bits": bits, "float": is_float,
                              "space": o.space, "strict": o.strict,
-                             "convention_expected": o.convention or "opengl"}
+                             "convention_expected": convention}
     fmt, finite = check_format(px, is_float)
     if fmt.value < 3:
         return Report([fmt], np.zeros((H, W), np.uint8), None, info_)
-    m = _map_data(px, finite, bits=bits, is_float=is_float, o=o, mesh=mesh)
+    m = _map_data(px, finite, bits=bits, is_float=is_float, convention=convention, o=o,
+                  mesh=mesh)
     covered = None if m.raster is None else m.raster.mask
     checks = [fmt]
     if m.count == 0:
