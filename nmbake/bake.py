@@ -395,9 +395,9 @@ def bake_prepared(
     for i, seg in enumerate(segs):
         job, direct = _job(low, high, o, *seg, acc)
         n_i = len(seg[0])
-        out = (np.empty((3, 0 if direct else n_i), np.float32), np.zeros(n_i, np.bool_))
-        outs.append(out)
-        tasks += [(job, *out, span) for span in
+        vec_hit = (np.empty((3, 0 if direct else n_i), np.float32), np.zeros(n_i, np.bool_))
+        outs.append(vec_hit)
+        tasks += [(job, *vec_hit, span) for span in
                   spans_of(None if groups is None else groups[i], n_i, o.batch)]
     t0 = time.perf_counter()
     stats = cast_all(high, tasks, threads=o.threads, progress=progress)
@@ -412,7 +412,8 @@ def bake_prepared(
     t1 = time.perf_counter()
     _fill(acc, segs, outs, None if direct else k.splat, low,
           (missed | lonely) if o.space == "object" else None)
-    del outs, tasks
+    n_samples = sum(len(seg[0]) for seg in segs)
+    del outs, tasks, segs, groups  # the per-sample arrays (match: sorted copies) go before pad
     _normalise(acc)  # gutter and misses: flat
     img = acc.reshape(H, W, 3)
     t2 = time.perf_counter()
@@ -422,7 +423,7 @@ def bake_prepared(
     phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
               "pad": t3 - t2}
     report = bake_report(o, low, high, stats, pairing, phases, covered=n_covered,
-                         n=sum(len(seg[0]) for seg in segs), n_missed=n_missed,
+                         n=n_samples, n_missed=n_missed,
                          n_lonely=n_lonely, fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
