@@ -408,7 +408,9 @@ def to_world(mesh: Mesh) -> Mesh:
                                                                           instances=())]
     if all(np.array_equal(m, np.eye(4)) for _, m, _ in mesh.instances) and \
             [i for i, _, _ in mesh.instances] == list(range(len(pieces))):
-        return mesh.replace(instances=())
+        # named by the instance as below: an identity node must not change what
+        # ``--match name`` pairs on (node ``crate_low`` showing mesh ``Cube.001``)
+        return mesh.replace(instances=(), part_names=tuple(n for _, _, n in mesh.instances))
     placed = [_transform(pieces[i], m) for i, m, _ in mesh.instances]
     joined = join_parts(placed, like=mesh.replace(parts=((0, 0),)))
     return joined.replace(

@@ -351,6 +351,16 @@ def test_a_fifo_buffer_is_refused_without_blocking(tmp_path: Path) -> None:
     refused(tmp_path, src, "not a regular file")
 
 
+def test_parts_in_world_space_are_named_by_their_node_at_any_transform(tmp_path: Path
+                                                                      ) -> None:
+    meshes = [{"name": "Cube.001", "primitives": [PRIM]}]
+    for k, node in enumerate(({}, {"translation": [1, 0, 0]})):
+        mesh = read_mesh(gltf_file(tmp_path, nodes=[dict(node, mesh=0, name="crate_low")],
+                                   meshes=meshes, name=f"n{k}.gltf"))
+        assert mesh.part_names == ("Cube.001",)
+        assert to_world(mesh).part_names == ("crate_low",)
+
+
 def test_the_read_report_counts_the_buffer_files(tmp_path: Path) -> None:
     src = gltf_file(tmp_path, nodes=[{"mesh": 0}])
     report = read_report(read_mesh(src))
