@@ -264,8 +264,9 @@ def prepare_low(low: Mesh, *, options: BakeOptions = BakeOptions(),  # noqa: B00
                                       "(all UVs equal, zero-area UV triangles, or all outside "
                                       "0..1); give it a UV layout: `nmbake unwrap LOW --force "
                                       "tangents bake ...`"))
-    lo, hi = low.positions.min(0).astype(np.float64), low.positions.max(0).astype(np.float64)
-    diag = float(np.linalg.norm(low.positions.max(0) - low.positions.min(0)))
+    mn, mx = low.positions.min(0), low.positions.max(0)
+    lo, hi = mn.astype(np.float64), mx.astype(np.float64)
+    diag = float(np.linalg.norm(mx - mn))  # in the positions' own precision, as before
     extrusion = o.extrusion if o.extrusion is not None else 0.02 * diag
     from nmbake import _bake_kernels as k
 
