@@ -107,7 +107,8 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
     from nmbake.encoding import encode_normals
     from nmbake.io.images import write_image
     from nmbake.io.textures import read_texture
-    from nmbake.mips import angles_deg, mip_chain
+    from nmbake.mips import mip_chain
+    from nmbake.texture import compression_report
 
     nv = shutil.which("nvcompress")
     if nv is None:
@@ -122,13 +123,11 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
             levels = read_texture(dds)
         except (subprocess.CalledProcessError, OSError) as exc:
             return {"absent": f"nvcompress (failed here: {exc})"}
-    chain = mip_chain(source, levels=len(levels), unit=True)
-    a0 = angles_deg(levels[0], source, unit=True)
-    mips = [float(angles_deg(lv, c, unit=True).mean()) for lv, c in zip(levels, chain,
-                                                                         strict=True)]
+    rep = compression_report(source, mip_chain(source, levels=len(levels), unit=True), levels)
     return {"format": "bc5", "setting": "nvcompress -bc5 -normal", "seconds": secs,
-            "levels": len(levels), "mean_deg": float(a0.mean()),
-            "p99_deg": float(np.percentile(a0, 99)), "worst_mip_deg": max(mips[1:], default=0.0)}
+            "levels": len(levels), "mean_deg": rep["error_deg"]["mean"],
+            "p99_deg": rep["error_deg"]["p99"],
+            "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)}
 
 
 def measure_encode(*, quick: bool = False, size: int | None = None,
