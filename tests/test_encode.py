@@ -360,3 +360,11 @@ def test_cli_no_measure_still_hands_the_texture_to_validate(tmp_path, normal_png
     assert res.exit_code == 0, res.output
     steps = json.loads(res.output)["steps"]
     assert steps[1]["input"].endswith("n.dds")
+
+
+def test_cli_says_when_blocks_are_padded(tmp_path):
+    src = write_image(tmp_path / "odd.png", encode_normals(unit_map(6, width=10), bits=8))
+    res = invoke("encode", src, "-o", tmp_path / "odd.dds")
+    assert res.exit_code == 0, res.output
+    assert "blocks padded to 12 x 8" in res.output
+    assert [lv.shape[:2] for lv in read_texture(tmp_path / "odd.dds")] == level_sizes(6, 10)
