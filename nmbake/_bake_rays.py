@@ -111,7 +111,8 @@ def build_scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[Any])
 
 def _scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int32],
            backend: str) -> Any:
-    """Embree called directly over these arrays (:mod:`nmbake._embree`), else embreex."""
+    """Embree called directly over these arrays (:mod:`nmbake._embree`), else embreex (also
+    where the direct scene fails for another reason than memory)."""
     from nmbake import _embree
 
     if backend != "embreex" and _embree.library() is not None:
@@ -120,6 +121,8 @@ def _scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int32],
         except MemoryError as exc:
             raise InputError(f"the high mesh ({len(triangles)} triangles) does not fit in "
                              f"memory ({exc}); decimate it or bake it in parts") from None
+        except RuntimeError:
+            pass
     return build_scene(positions, triangles)
 
 

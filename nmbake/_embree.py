@@ -25,6 +25,7 @@ _ROBUST = 1 << 2  # RTC_SCENE_FLAG_ROBUST: embreex's flag (watertight edges)
 _TRIANGLE = 0  # RTC_GEOMETRY_TYPE_TRIANGLE
 _INDEX, _VERTEX = 0, 1  # RTC_BUFFER_TYPE_INDEX / _VERTEX
 _UINT3, _FLOAT3 = 0x5003, 0x9003  # RTC_FORMAT_UINT3 / _FLOAT3
+_OUT_OF_MEMORY = 4  # RTC_ERROR_OUT_OF_MEMORY
 _LOCK = threading.Lock()
 _LIB: dict[str, Any] = {}
 
@@ -109,9 +110,12 @@ class Scene:
         self._lib.rtcCommitScene(self.handle)  # the BVH build (Embree's threads, no GIL)
         err = self._lib.rtcGetDeviceError(device)
         if err:
-            self._lib.rtcReleaseScene(self.handle)
+            if self.handle:
+                self._lib.rtcReleaseScene(self.handle)
             self.handle = None
-            raise MemoryError(f"Embree could not build the scene (error {err})")
+            if err == _OUT_OF_MEMORY:
+                raise MemoryError(f"Embree could not build the scene (error {err})")
+            raise RuntimeError(f"Embree could not build the scene (error {err})")
 
     def __del__(self) -> None:
         if getattr(self, "handle", None):

@@ -583,6 +583,21 @@ def test_embree_called_directly_hits_what_embreex_hits(spheres, kw):
     assert np.array_equal(a.normals, b.normals) and np.array_equal(a.missed, b.missed)
 
 
+@pytest.mark.parametrize("err", [2, 4])  # RTC_ERROR_INVALID_ARGUMENT, _OUT_OF_MEMORY
+def test_a_direct_scene_that_fails_falls_back_or_says_memory(spheres, monkeypatch, err):
+    from nmbake import _embree
+    from nmbake.bake import prepare_high
+
+    _, _, high = spheres
+    lib = _embree.library()["lib"]
+    monkeypatch.setattr(lib, "rtcGetDeviceError", lambda device: err)
+    if err == 4:
+        with pytest.raises(InputError, match="does not fit in memory"):
+            prepare_high(high)
+    else:  # another error: embreex builds the scene
+        assert not any(hasattr(s, "intersect") for s in prepare_high(high).scenes)
+
+
 def test_a_map_buffer_given_in_advance_becomes_the_map(spheres):
     from nmbake.bake import bake_prepared, map_buffer, prepare_high, prepare_low
 
