@@ -439,7 +439,7 @@ def _carried(w: _BinWriter, src: _Gltf, refs: dict[str, int], rows: npt.NDArray[
     out: dict[str, Any] = {}
     for key, acc_i in refs.items():
         old = src.doc["accessors"][acc_i]
-        vals = src.accessor(acc_i, normalize=False)[rows]
+        vals = src.accessor(acc_i, normalize=False, copy=False)[rows]  # the take copies
         out[key] = w.add_accessor(vals.reshape(len(rows), -1), old["type"], target=34962,
                                   minmax=minmax and key == "POSITION",
                                   normalized=bool(old.get("normalized")))
