@@ -196,8 +196,12 @@ def _mesh_data(m: MapData, mesh: Any, *, tangent: bool) -> MeshData:
         from nmbake.raster import rasterize
         from nmbake.tangents import mesh_with_tangents
 
+        before = mesh.uvs[mesh.triangles]
         mesh, _ = mesh_with_tangents(mesh)
         computed = True
-        H, W = m.failures.shape
-        raster = rasterize(mesh.uvs, mesh.triangles, W, H)
+        # The raster depends only on each corner's UV, in triangle order: the split vertices
+        # usually keep both, and then the map's raster is this mesh's too.
+        if not np.array_equal(mesh.uvs[mesh.triangles], before):
+            H, W = m.failures.shape
+            raster = rasterize(mesh.uvs, mesh.triangles, W, H)
     return MeshData(mesh, raster, computed, m.valid.reshape(-1)[raster.index])
