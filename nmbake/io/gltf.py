@@ -242,6 +242,7 @@ def _read_gltf(p: Path) -> Mesh:
         uvs=None if any(u is None for u in uvs) else _cat(uvs),
         tangents=None if any(t is None for t in tangents) else _cat(tangents),
         name=name, parts=tuple((len(a[0]), len(a[1])) for _, _, a in found), source=g,
+        copy=len(found) == 1,  # one part's arrays view the file; several are concatenated
         read_bytes=g.nbytes,
         part_names=tuple(labels) if any(g.doc["meshes"][mi].get("name") for mi, _ in prims)
         else (),  # the file names none
