@@ -186,16 +186,17 @@ def compression_report(source: npt.ArrayLike, chain: list[npt.NDArray[np.float32
     """Angles (degrees) between what a texture decodes to and what it should hold.
 
     ``error_deg``: level 0 against ``source`` (mean, p99, max); ``mip_mean_deg``: per level,
-    the mean angle to the renormalised average ``chain`` (level 0 included, against the source).
-    All are unit vectors.
+    the mean angle to the renormalised average ``chain`` (level 0 included, against the source:
+    the angles of ``error_deg``, not measured twice). All are unit vectors.
     """
     a0 = angles_deg(decoded[0], source, unit=True)
+    mean0 = round(float(a0.mean()), 4)
     return {
-        "error_deg": {"mean": round(float(a0.mean()), 4),
+        "error_deg": {"mean": mean0,
                       "p99": round(float(np.percentile(a0, 99)), 4),
                       "max": round(float(a0.max()), 4)},
-        "mip_mean_deg": [round(float(angles_deg(d, c, unit=True).mean()), 4)
-                         for d, c in zip(decoded, chain, strict=True)],
+        "mip_mean_deg": [mean0] + [round(float(angles_deg(d, c, unit=True).mean()), 4)
+                                   for d, c in zip(decoded[1:], chain[1:], strict=True)],
     }
 
 
