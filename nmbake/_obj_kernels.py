@@ -33,9 +33,10 @@ L_BLANK, L_V, L_VT, L_VN, L_F, L_O, L_G, L_S, L_USEMTL, L_MTLLIB, L_LP, L_OTHER 
 # Error codes in ``info[ERR:]`` = (code, line, token start, token end, extra).
 E_STATEMENT, E_CONTINUATION, E_NUMBER, E_FEW_VALUES, E_FEW_CORNERS, E_CORNER, E_ZERO, \
     E_RANGE, E_SMOOTH = range(1, 10)
-# Indices into parse's info: counts of v, vt, vn, faces, corners, events, s lines, l/p lines.
-NV, NVT, NVN, NF, NC, NEV, NS, NLP = range(8)
-ERR = 8
+# Indices into parse's info: the count of l/p lines, the first error (5 values), the count of
+# tokens for Python (the other counts are the lengths of the arrays parse returns).
+NLP = 0
+ERR = 1
 INFO = ERR + 5
 
 POW10 = np.array([float(10**k) for k in range(309)], dtype=np.float64)
@@ -486,7 +487,7 @@ def parse(b: Any, p10: Any) -> Any:
     """Every record of the file ``b``: (info, positions, uvs, normals, face sizes, corners,
     events, smoothing changes, tokens for Python).
 
-    ``info``: counts (``info[:ERR]``), the first error (``info[ERR:INFO]``). Corners are (v,
+    ``info``: l/p lines (``info[NLP]``), the first error (``info[ERR:INFO]``). Corners are (v,
     vt, vn), 0-based, -1 where absent; 1-based indices are not checked against the counts
     here (a face may name a vertex given later). Events: (kind, text start, text end, faces
     before, line) of o/g/usemtl/mtllib; smoothing: (faces before, group, 0 for off); tokens for
@@ -569,13 +570,6 @@ def parse(b: Any, p10: Any) -> Any:
             info[NLP] += 1
         i = _next_line(b, e, n)
         line += 1
-    info[NV] = counts[0]
-    info[NVT] = counts[1]
-    info[NVN] = counts[2]
-    info[NF] = counts[6]
-    info[NC] = counts[7]
-    info[NEV] = nev
-    info[NS] = ns
     return (info, pos[:counts[0]], tex[:counts[1]], nrm[:counts[2]], fsize[:counts[6], 0],
             corners[:counts[7]], events[:nev], smooth[:ns], slow[:info[INFO]])
 
