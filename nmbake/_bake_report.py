@@ -17,8 +17,8 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
     warnings = []
     if n_missed:
         warnings.append(f"{100 * fraction:.2g}% of the covered texels ({n_missed}) missed the "
-                        "high mesh and are flat in the map; see them with --miss-mask, and "
-                        "raise --extrusion or --max-distance, or give a --cage")
+                        f"high mesh and are flat in the map; see them with --miss-mask, and "
+                        f"{_remedy(low)}")
     if pairing.get("unmatched_low_parts") or pairing.get("unmatched_high_parts"):
         warnings.append("--match name: parts without a partner: low "
                         f"{', '.join(pairing['unmatched_low_parts']) or '(none)'}; high "
@@ -27,7 +27,7 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
     busy = stats["cast_thread_seconds"]
     return {
         "size": [o.width, o.height], "samples": o.samples,
-        "projection": "cage" if low.mode == 2 else o.projection, "space": o.space,
+        "projection": "cage" if _is_cage(low) else o.projection, "space": o.space,
         "extrusion": low.extrusion, "max_front": low.front, "max_rear": low.rear,
         "padding": o.padding, "match": o.match, **pairing,
         "texels_covered": covered, "texels_conservative": int(n - low.n_fine),
@@ -47,6 +47,20 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
         "rays_per_second_per_core": stats["rays"] / max(busy, 1e-9),
         "warnings": warnings,
     }
+
+
+def _is_cage(low: Any) -> bool:
+    from nmbake._bake_kernels import CAGE  # not at import: the module brings numba in
+
+    return bool(low.mode == CAGE)
+
+
+def _remedy(low: Any) -> str:
+    """What reaches the high surface: a cage's rays start at the cage (no --extrusion) and
+    search --max-distance's REAR past the low surface."""
+    if _is_cage(low):
+        return "push the --cage out past the high surface, or raise --max-distance's REAR"
+    return "raise --extrusion or --max-distance, or give a --cage"
 
 
 def _box(b: npt.NDArray[np.float64]) -> str:
@@ -84,10 +98,12 @@ def missed_message(fraction: float, n_missed: int, n_covered: int, max_missed: f
         cause = ("they do not overlap: a node transform or the export moved one of them "
                  "(nmbake bakes in world space, every glTF node applied), the axes differ "
                  "(Y up against Z up), or it is the wrong file")
+    elif _is_cage(low):
+        cause = (f"the high surface lies outside the cage or further than {low.rear:.4g} "
+                 f"inside the low surface: {_remedy(low)}")
     else:
         cause = (f"the surfaces lie further apart than the search distance ({low.front:.4g} "
-                 f"out, {low.rear:.4g} in): raise --extrusion or --max-distance, or give a "
-                 "--cage")
+                 f"out, {low.rear:.4g} in): {_remedy(low)}")
     return (f"{100 * fraction:.0f}% of the {n_covered} covered texels missed {hname} (more "
             f"than --max-missed {max_missed:g}); {lname} spans {_box(low.bbox)}, {hname} "
             f"{_box(high.bbox)}: {cause}; no map written")

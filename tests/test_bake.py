@@ -158,6 +158,19 @@ def test_a_bake_that_mostly_missed_is_an_error_naming_the_cause(spheres):
         bake_normals(low, cm, options=opts)
 
 
+def test_a_cage_that_misses_says_what_moves_a_cage(spheres):
+    low, _, high = spheres
+    inside = low.replace(positions=low.positions * np.float32(0.5))  # rays end at the low
+    with pytest.raises(StepError, match="push the --cage out") as exc:  # surface: none hit
+        bake_normals(low, high, cage=inside, options=BakeOptions(width=32, height=16))
+    assert "--extrusion" not in str(exc.value)
+    cage = low.replace(positions=low.positions * np.float32(1.02))
+    res = bake_normals(low, high, cage=cage, options=BakeOptions(width=32, height=16,
+                                                                 max_rear=0.0))
+    assert res.report["projection"] == "cage" and res.report["texels_missed"] > 0
+    assert any("push the --cage out" in w for w in res.report["warnings"])
+
+
 def test_a_y_up_high_mesh_against_a_z_up_low_mesh_is_named(spheres):
     # a real case: Blender's glTF exporter writes Y up, its OBJ from a Z-up script Z up; the
     # boxes overlap, so only their exchanged extents tell the cause
