@@ -152,8 +152,11 @@ def check_chain(steps: list[Step], asset: Asset | None = None) -> None:
 
     A step needs a kind that no step before it makes (and ``asset`` does not hold), reads a
     file that neither exists nor is written by a step before it, names a folder where a file
-    belongs, or writes into a folder that does not exist.
+    belongs, writes into a folder that does not exist, or writes a file that it or a step
+    before it reads (:func:`~nmbake.io.files.check_output_path`: inputs are never replaced).
     """
+    from nmbake.io.files import check_output_path
+
     start = asset or Asset()
     have = {k for k, v in (("mesh", start.mesh), ("map", start.normal_map)) if v is not None}
     for flag, stream in (("stdin", "standard input"), ("stdout", "standard output")):
@@ -163,22 +166,21 @@ def check_chain(steps: list[Step], asset: Asset | None = None) -> None:
                 f"{step_name(steps[users[1]])}: only one step can use {stream} (-); "
                 "give the others files"))
     made: set[str] = set()  # the files earlier steps write
+    read: list[Path] = []  # the files this step and those before it read
     for i, step in enumerate(steps):
         name = step_name(step)
         for path in getattr(step, "reads", ()):
+            read.append(Path(path))
             if Path(path).is_dir():
                 raise _refusal(step, i, InputError(
                     f"{path}: is a folder, not a file; give the file {name} should read"))
             if not Path(path).exists() and os.path.abspath(path) not in made:
                 raise _refusal(step, i, InputError(f"{path}: no such file; check the path"))
         for path in getattr(step, "writes", ()):
-            out = Path(path)
-            if out.is_dir():
-                raise _refusal(step, i, OutputError(
-                    f"{out}: is a folder; give a file name for {name}'s output"))
-            if not out.parent.is_dir():
-                raise _refusal(step, i, OutputError(
-                    f"{out}: folder {out.parent} does not exist; create it first"))
+            try:
+                check_output_path(Path(path), inputs=read, what=f"{name}'s output")
+            except OutputError as exc:
+                raise _refusal(step, i, exc) from None
         made |= {os.path.abspath(p) for p in getattr(step, "writes", ())}
         hints = dict(getattr(step, "hints", ()))
         for kind in sorted(getattr(step, "needs", ())):

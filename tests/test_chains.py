@@ -201,3 +201,16 @@ def test_chain_io_names_each_commands_own_parameters_and_every_file_it_takes():
         assert named <= params, (name, named - params)
         files = {p.name for p in cmd.params if isinstance(p.type, click.Path)}
         assert files == set(io.reads) | set(io.writes), name
+
+
+def test_a_chain_never_writes_over_a_file_one_of_its_steps_reads(files):
+    h, root = files["h"], files["root"]
+    before = h.read_bytes()
+    # validate's heat map over height2normal's input: refused before any step runs
+    res = run_nmbake("height2normal", h, "-o", root / "n.png", "validate", "--heatmap", h)
+    assert res.returncode == 3, res.stderr
+    assert "is also an input" in res.stderr and h.read_bytes() == before
+    assert not (root / "n.png").exists()
+    # a file an earlier step writes may be written again by a later one that does not read it
+    step = ChainStep(run=lambda a: a, name="x", writes=(root / "n.png",))
+    check_chain([ChainStep(run=lambda a: a, name="w", writes=(root / "n.png",)), step])

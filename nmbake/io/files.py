@@ -24,15 +24,17 @@ from nmbake.errors import InputError, OutputError
 T = TypeVar("T")
 
 
-def check_output_path(path: Path, *, inputs: Iterable[Path | None] = ()) -> None:
-    """Raise :class:`OutputError` if writing ``path`` would replace one of ``inputs``.
+def check_output_path(path: Path, *, inputs: Iterable[Path | None] = (),
+                      what: str = "the output") -> None:
+    """Raise :class:`OutputError` if ``path`` is a folder, its folder does not exist, or
+    writing it would replace one of ``inputs`` (``what`` names it in a message).
 
     An existing file that is not an input is replaced: the user named it as the output.
     """
     target = Path(path)
     if target.is_dir():
-        raise OutputError(f"{target}: is a folder; give a file name for the output")
-    if not target.parent.exists():
+        raise OutputError(f"{target}: is a folder; give a file name for {what}")
+    if not target.parent.is_dir():
         raise OutputError(f"{target}: folder {target.parent} does not exist; create it first")
     for item in inputs:
         if item is None:
