@@ -404,8 +404,7 @@ def to_world(mesh: Mesh) -> Mesh:
     """
     if not mesh.instances:
         return mesh
-    pieces = split_parts(mesh) if len(mesh.parts) > 1 else [mesh.replace(parts=(),
-                                                                          instances=())]
+    pieces = split_parts(mesh)
     if all(np.array_equal(m, np.eye(4)) for _, m, _ in mesh.instances) and \
             [i for i, _, _ in mesh.instances] == list(range(len(pieces))):
         # named by the instance as below: an identity node must not change what
