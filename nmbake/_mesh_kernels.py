@@ -162,8 +162,8 @@ def read_int_lists(data: Any, offsets: Any, lengths: Any, size: int, signed: boo
 
 @kernel
 def fan_triangles(sizes: Any, corners: Any, out: Any) -> None:
-    """:func:`nmbake.mesh.fan_triangulate` as one loop (the same triangles, in the same order)
-    into ``out`` (sum(sizes - 2), 3): corners ``c0..c(k-1)`` give ``(c0, ci, ci+1)``."""
+    """The loop of :func:`nmbake.mesh.fan_triangulate` (which checks the sizes), into ``out``
+    (sum(sizes - 2), 3): corners ``c0..c(k-1)`` give ``(c0, ci, ci+1)``."""
     start = 0
     t = 0
     for p in range(sizes.shape[0]):

@@ -321,15 +321,16 @@ def fan_triangulate(sizes: npt.ArrayLike, corners: npt.ArrayLike) -> npt.NDArray
     >>> fan_triangulate([4, 3], [0, 1, 2, 3, 4, 5, 6]).tolist()
     [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
     """
-    k = np.asarray(sizes, dtype=np.int64)
-    c = np.asarray(corners, dtype=np.int64)
-    start = np.concatenate([[0], np.cumsum(k)[:-1]])
-    ntri = k - 2
-    owner = np.repeat(np.arange(len(k)), ntri)
-    first = np.concatenate([[0], np.cumsum(ntri)[:-1]])
-    i = np.arange(int(ntri.sum())) - first[owner] + 1
-    base = start[owner]
-    return np.stack([c[base], c[base + i], c[base + i + 1]], axis=1)
+    from nmbake._mesh_kernels import fan_triangles
+
+    k = np.ascontiguousarray(np.asarray(sizes).reshape(-1), dtype=np.int64)
+    c = np.ascontiguousarray(np.asarray(corners).reshape(-1), dtype=np.int64)
+    if (k < 3).any() or int(k.sum()) > len(c):
+        raise ValueError("fan_triangulate: polygons need at least 3 corners each, and the "
+                         "corners must hold sum(sizes) values")
+    out = np.empty((int((k - 2).sum()), 3), dtype=np.int64)
+    fan_triangles(k, c, out)  # one compiled pass (numpy needed five index arrays)
+    return out
 
 
 def split_parts(mesh: Mesh) -> list[Mesh]:

@@ -375,14 +375,8 @@ def read_ply(p: Path) -> Mesh:
         items = items.astype(np.int64)
     if items.ndim == 2 and items.shape[1] == 3:  # all triangles: the fan rule is the identity
         tri = items
-    elif items.ndim == 2:
+    else:
         tri = fan_triangulate(sizes, items.reshape(-1))
-    else:  # mixed polygons: the same fans as fan_triangulate, in one compiled pass
-        from nmbake._mesh_kernels import fan_triangles
-
-        sizes = np.asarray(sizes, dtype=np.int64)
-        tri = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
-        fan_triangles(sizes, np.ascontiguousarray(items, dtype=np.int64), tri)
     return make_mesh(pos, tri, normals=cols("nx", "ny", "nz"), uvs=uv, name=name,
                      read_bytes=nbytes)
 
