@@ -540,6 +540,11 @@ def test_cli_match_by_name(tmp_path, crates):
 
     n = decode_normals(read_image(out)[0], bits=16)
     assert np.abs(n[32, 10] - plus).max() < 1e-3 and np.abs(n[32, 50] - minus).max() < 1e-3
+    lid = _obj_with_parts(tmp_path / "lid.obj", _parts(
+        [_quad(-0.5, 1.5, 0.01, plus, (0, 0), (1, 1))], ["crateA_high"]))
+    res = run_nmbake("bake", *args[:1], lid, *args[2:], "--match", "name")
+    assert res.returncode == 0, res.stderr  # crateB has no partner: said on the summary line
+    assert "unmatched (flat)" in res.stdout and "crateB.low" in res.stderr
     odd = _obj_with_parts(tmp_path / "odd.obj", high.replace(part_names=("x1", "x2")))
     out2 = tmp_path / "m.png"
     res = run_nmbake("bake", "--high", odd, "--low", lo, "-o", out2, "--match", "name")

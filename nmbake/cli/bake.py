@@ -209,9 +209,11 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
               "seconds": round(time.perf_counter() - t0, 4)}
     for line in rep["warnings"]:
         click.echo(f"nmbake: warning: {low_name}: {line}", err=True)
+    unmatched = (f", {rep['texels_unmatched']} unmatched (flat)" if rep["texels_unmatched"]
+                 else "")
     say(f"bake: {high_path} -> {output} ({rep['size'][0]} x {rep['size'][1]}, {rep['space']}, "
         f"{rep['projection']}, {rep['samples']} sample(s)/texel): {rep['texels_covered']} "
-        f"texels, {rep['texels_missed']} missed, {rep['rays']} rays "
+        f"texels, {rep['texels_missed']} missed{unmatched}, {rep['rays']} rays "
         f"({rep['rays_per_second_per_core'] / 1e6:.1f} M/s/core), {report['seconds']:.2f} s")
     return asset.with_report(report, normal_map=nm, mesh=low,
                              mesh_path=low_path if low_path is not None else asset.mesh_path)
