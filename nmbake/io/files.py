@@ -164,9 +164,6 @@ def atomic_output(path: Path, *, inputs: Iterable[Path | None] = ()) -> Iterator
 # Standard input and output: ``-`` (or ``FORMAT:-`` to name the format of an output)
 # --------------------------------------------------------------------------------------------
 
-STDIO_NAME = "standard input/output"
-
-
 def is_stdio(path: object) -> bool:
     """True for ``-`` and ``FORMAT:-`` (``png:-``, ``glb:-``): standard input or output."""
     text = str(path)
