@@ -1,7 +1,8 @@
 """Ctrl-C and SIGTERM: exit 130 / 143 at once, even inside a long PNG write, nothing left.
 
-libpng at zlib level 9 takes seconds on a 4096 x 4096 16-bit noise map; Python runs signal
-handlers only in the main thread, so the write runs in a worker thread
+The PNG writer (nmbake.io.png: adaptive filters and zlib at level 9) takes seconds on a
+4096 x 4096 16-bit noise map; Python runs signal handlers only in the main thread, so the write
+runs in a worker thread
 (:func:`nmbake.io.files.interruptible`) and the main thread stops as soon as the signal comes.
 """
 

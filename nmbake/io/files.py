@@ -95,11 +95,12 @@ def sync_file(path: Path) -> None:
 def interruptible(work: Callable[[], T]) -> T:
     """Run ``work`` in a worker thread while the main thread waits for it.
 
-    A C library that writes a large file (libpng at zlib level 9: tens of seconds) holds the
-    main thread, and Python runs signal handlers only in the main thread between bytecodes, so
-    Ctrl-C would wait for the write. OpenImageIO releases the GIL while it writes, so here the
-    main thread takes the signal at once; the handler's exception unwinds :func:`atomic_output`
-    (which removes the temporary file) while the daemon worker is abandoned.
+    A long C call in a write (zlib at level 9 in :mod:`nmbake.io.png`, OpenImageIO's TIFF and
+    EXR writers: seconds on a large map) holds the main thread, and Python runs signal handlers
+    only in the main thread between bytecodes, so Ctrl-C would wait for the write. zlib, ISA-L
+    and OpenImageIO release the GIL while they work, so here the main thread takes the signal
+    at once; the handler's exception unwinds :func:`atomic_output` (which removes the temporary
+    file) while the daemon worker is abandoned.
     """
     if threading.current_thread() is not threading.main_thread():
         return work()
