@@ -361,6 +361,18 @@ def test_parts_in_world_space_are_named_by_their_node_at_any_transform(tmp_path:
         assert to_world(mesh).part_names == ("crate_low",)
 
 
+def test_required_mesh_compression_is_refused(tmp_path: Path) -> None:
+    # a Draco primitive's accessors have no bufferView: read as zeros they would give a point
+    draco = {"extensionsUsed": ["KHR_draco_mesh_compression"],
+             "extensionsRequired": ["KHR_draco_mesh_compression"]}
+    with pytest.raises(InputError, match="requires KHR_draco_mesh_compression"):
+        read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}], **draco))
+    # used but not required: the file carries the plain geometry too, which is read
+    used = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}], name="u.gltf",
+                               extensionsUsed=["KHR_draco_mesh_compression"]))
+    np.testing.assert_array_equal(used.positions, QUAD_P)
+
+
 def test_the_read_report_counts_the_buffer_files(tmp_path: Path) -> None:
     src = gltf_file(tmp_path, nodes=[{"mesh": 0}])
     report = read_report(read_mesh(src))

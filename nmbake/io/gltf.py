@@ -33,6 +33,10 @@ _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 51
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _MAX_ZERO_ACCESSOR = 1 << 24
 # An accessor without data is zeros: a count this large is a memory bomb, not a mesh.
+_COMPRESSED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression",
+               "KHR_meshopt_compression")
+# Required, they hold the geometry in the extension: the accessors left have no data and would
+# read as zeros (a mesh of one point).
 
 
 class _Gltf:
@@ -99,6 +103,12 @@ def _load_gltf(p: Path) -> _Gltf:
         doc = json.loads(data.decode("utf-8"))
     if not isinstance(doc, dict) or "asset" not in doc:
         raise InputError(f"{p}: not a glTF document (no 'asset'); check the file")
+    required = doc.get("extensionsRequired", [])
+    compressed = [e for e in required if e in _COMPRESSED] if isinstance(required, list) else []
+    if compressed:
+        raise InputError(f"{p}: the file requires {compressed[0]} (compressed geometry), which "
+                         "nmbake does not decode; re-export without mesh compression (or "
+                         "decompress it, e.g. `gltf-transform copy`)")
     for i, img in enumerate(doc.get("images", [])):
         uri = img.get("uri")
         if uri is not None and not (isinstance(uri, str) and uri.startswith("data:")):
