@@ -187,12 +187,13 @@ def unwrap(mesh: Mesh, *, options: Any = None, **fields: Any) -> tuple[Mesh, dic
     return unwrap_mesh(mesh, _options(UnwrapOptions, options, fields))
 
 
-def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int = 16,
-         convention: str = "opengl", cage: Mesh | None = None, options: Any = None,
+def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int | None = None,
+         convention: str | None = None, cage: Mesh | None = None, options: Any = None,
          **fields: Any) -> tuple[npt.NDArray[Any], dict[str, Any]]:
     """Bake ``high``'s normals into ``low``'s UV layout: an encoded normal map (H, W, 3),
-    uint16 by default (``bits`` 8, 16 or 32), and the bake's report (``texels_covered``,
-    ``texels_missed``, ...). ``low`` needs UVs; MikkTSpace tangents are computed when it has
+    uint16 by default (``bits`` 8, 16 or 32; None: :data:`nmbake.bake.DEFAULT_BITS`; green in
+    ``convention``, None: :data:`nmbake.encoding.DEFAULT_CONVENTION`), and the bake's report
+    (``texels_covered``, ``texels_missed``, ...). ``low`` needs UVs; MikkTSpace tangents are computed when it has
     none. Both meshes are placed as their scenes show them (glTF node transforms applied).
     ``size`` sets width and height; other ``fields`` are :class:`~nmbake.bake.BakeOptions`
     names (``samples``, ``space``, ``extrusion``, ``padding``, ...). For the covered and
@@ -211,10 +212,12 @@ def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int = 16,
     >>> px.shape, px[4, 4].tolist(), report["texels_missed"]
     ((8, 8, 3), [115, 128, 254], 0)
     """
-    from nmbake.bake import BakeOptions, bake_normals
-    from nmbake.encoding import encode_normals
+    from nmbake.bake import DEFAULT_BITS, BakeOptions, bake_normals
+    from nmbake.encoding import DEFAULT_CONVENTION, encode_normals
     from nmbake.mesh import to_world
 
+    bits = DEFAULT_BITS if bits is None else bits
+    convention = DEFAULT_CONVENTION if convention is None else convention
     if size is not None:
         fields = {"width": size, "height": size, **fields}
     opts = _options(BakeOptions, options, fields)

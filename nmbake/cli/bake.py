@@ -132,8 +132,6 @@ def _low_with_tangents(low: Any, space: str) -> tuple[Any, str | None, float]:
         return low, None, 0.0
     t0 = time.perf_counter()
     out, trep = mesh_with_tangents(low)
-    if low.instances and not out.instances:  # keep where the scene places the parts
-        out = out.replace(instances=low.instances)
     note = f"tangents computed (mikktspace, {trep['fallback_frames']} fallback)"
     return out, note, time.perf_counter() - t0
 
@@ -188,7 +186,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
     low, low_name, tangents_note, t_tangents, cage, prep, surface, high_read, t_wait = \
         _inputs(asset, high_path, low_path, cage_path, options)
     names = (low_name, str(high_path))
-    with progress("bake", options.width * options.height * options.samples) as bar:
+    # the bar counts samples cast (covered sub-samples and conservative ones), not W * H * S
+    with progress("bake", sum(len(seg[0]) for seg in prep[0].segments)) as bar:
         result = bake_prepared(prep[0], surface, options=options, progress=bar, names=names,
                                out=prep[1])
     del surface, prep
