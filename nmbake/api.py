@@ -190,14 +190,14 @@ def unwrap(mesh: Mesh, *, options: Any = None, **fields: Any) -> tuple[Mesh, dic
 def bake(low: Mesh, high: Mesh, *, size: int | None = None, bits: int | None = None,
          convention: str | None = None, cage: Mesh | None = None, options: Any = None,
          **fields: Any) -> tuple[npt.NDArray[Any], dict[str, Any]]:
-    """Bake ``high``'s normals into ``low``'s UV layout: an encoded normal map (H, W, 3),
-    uint16 by default (``bits`` 8, 16 or 32; None: :data:`nmbake.bake.DEFAULT_BITS`; green in
+    """Bake ``high``'s normals into ``low``'s UV layout: an encoded normal map (H, W, 3), uint16 by
+    default (``bits`` 8, 16 or 32; None: :data:`nmbake.bake.DEFAULT_BITS`; green in
     ``convention``, None: :data:`nmbake.encoding.DEFAULT_CONVENTION`), and the bake's report
-    (``texels_covered``, ``texels_missed``, ...). ``low`` needs UVs; MikkTSpace tangents are computed when it has
-    none. Both meshes are placed as their scenes show them (glTF node transforms applied).
-    ``size`` sets width and height; other ``fields`` are :class:`~nmbake.bake.BakeOptions`
-    names (``samples``, ``space``, ``extrusion``, ``padding``, ...). For the covered and
-    missed masks, call :func:`nmbake.bake.bake_normals`.
+    (``texels_covered``, ``texels_missed``, ...). ``low`` needs UVs; MikkTSpace tangents are
+    computed when it has none. Both meshes are placed as their scenes show them (glTF node
+    transforms applied). ``size`` sets width and height; other ``fields`` are
+    :class:`~nmbake.bake.BakeOptions` names (``samples``, ``space``, ``extrusion``, ``padding``,
+    ...). For the covered and missed masks, call :func:`nmbake.bake.bake_normals`.
 
     Examples
     --------
