@@ -93,13 +93,15 @@ def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
                    chain: list[npt.NDArray[np.float32]] | None = None) -> Encoded:
     """Mip chain, packing and encoding of a normal map (opengl axes), and its report.
 
-    ``chain`` is the map's :func:`~nmbake.mips.mip_chain` when the caller already has it.
+    ``unit_normals`` are unit length already (:func:`nmbake.mips.normalise`): level 0 is
+    stored as given. ``chain`` is the map's :func:`~nmbake.mips.mip_chain` when the caller
+    already has it.
     """
     t0 = time.perf_counter()
     n = np.asarray(unit_normals, dtype=np.float32)
     h, w = n.shape[:2]
     if chain is None:
-        chain = mip_chain(n, levels=None if options.mips == "full" else 1)
+        chain = mip_chain(n, levels=None if options.mips == "full" else 1, unit=True)
     t1 = time.perf_counter()
     data = encode_normal_levels(chain, fmt=options.fmt, convention=options.convention)
     t2 = time.perf_counter()

@@ -171,16 +171,16 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         check_normals(n, fmt=fmt or "rgba8", bound=quantisation_bound(8))
     except InputError as exc:
         raise InputError(f"{src or 'the chain normal map'}: {exc}") from None
-    n = normalise(n)
+    unit = normalise(n)
     if kind == "image":
-        nm, _ = write_map(dest, normals=n, convention=conv, inputs=inputs,
+        nm, _ = write_map(dest, normals=unit, convention=conv, inputs=inputs,
                           attributes={"nmbake:convention": conv})
-        return _image_report(asset, nm, n, output, conv, src, target, t0)
+        return _image_report(asset, nm, unit, output, conv, src, target, t0)
     rough = None
     if kw["roughness_path"] is not None:
         levels = len(level_sizes(*n.shape[:2])) if kw["mips"] == "full" else 1
-        rough = _roughness(kw["roughness_path"], n, levels, dest.texture.fmt)
-    nm, written = write_map(dest, normals=n, convention=conv, inputs=inputs)
+        rough = _roughness(kw["roughness_path"], unit, levels, dest.texture.fmt)
+    nm, written = write_map(dest, normals=n, convention=conv, inputs=inputs)  # renormalises
     report = {"step": "encode", "input": src, "output": output,
               "target": target.name if target is not None else None, **written["texture"],
               "seconds_read": round(read_s, 4)}
