@@ -113,3 +113,20 @@ def test_docs_api_worked_script_runs(samples_dir):
     assert mesh.tangents is not None and mesh.tangents.shape == (mesh.n_vertices, 4)
     normals, info = nmbake.read_image(samples_dir / "crate_normal.png")
     assert normals.shape[:2] == (256, 256) and info.bits == 16
+
+
+def test_api_names_stay_functions_after_their_submodules_are_imported() -> None:
+    # nmbake.bake and nmbake.unwrap name both an API function and a submodule: importing the
+    # submodule (as the CLI and the API itself do) must not replace the function on the package
+    import importlib
+
+    import nmbake
+
+    for name in ("bake", "unwrap"):
+        module = importlib.import_module(f"nmbake.{name}")
+        assert callable(getattr(nmbake, name)) and not isinstance(getattr(nmbake, name),
+                                                                  type(module))
+    from nmbake.bake import BakeOptions  # the submodules stay importable by name
+    from nmbake.unwrap import UnwrapOptions
+
+    assert BakeOptions().width > 0 and UnwrapOptions().padding >= 0
