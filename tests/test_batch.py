@@ -236,6 +236,16 @@ def test_every_file_a_command_writes_is_an_output_not_an_input(tmp_path: Path) -
     assert outputs == [str(tmp_path / "n.dds"), str(tmp_path / "r.dds")]
 
 
+def test_remove_temporaries_leaves_another_outputs_temporary(tmp_path: Path) -> None:
+    from nmbake.batch.state import remove_temporaries
+    from nmbake.io.files import atomic_output
+
+    with atomic_output(tmp_path / "n.png") as mine, atomic_output(tmp_path / "n.v2.png") as other:
+        assert remove_temporaries([str(tmp_path / "n.png")]) == 1
+        assert not mine.exists() and other.exists()  # n.v2.png's job is still writing
+        mine.touch()  # for atomic_output's rename
+
+
 def test_exit_codes() -> None:
     job = batch.Job(0, "j", ("validate",), "/")
     s = batch.Summary([batch.Outcome(job, "done"), batch.Outcome(job, "skipped")], 1.0)

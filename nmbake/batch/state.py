@@ -101,14 +101,16 @@ def remove_temporaries(outputs: Iterable[str]) -> int:
     """Delete the temporary files a killed job may have left beside its outputs.
 
     They are named as :func:`nmbake.io.files.atomic_output` names them:
-    ``.STEM.XXXXXXXX.tmpSUFFIX`` in the output's folder.
+    ``.STEM.XXXXXXXX.tmpSUFFIX`` in the output's folder (eight characters from
+    :func:`tempfile.mkstemp`: ``*`` would also match a running job's ``.STEM.x.XXXXXXXX...``,
+    the temporary of an output named ``STEM.x`` + SUFFIX).
     """
     removed = 0
     for output in outputs:
         p = Path(output)
         if not p.parent.is_dir():
             continue
-        pattern = f".{globmod.escape(p.stem)}.*.tmp{globmod.escape(p.suffix)}"
+        pattern = f".{globmod.escape(p.stem)}.{'?' * 8}.tmp{globmod.escape(p.suffix)}"
         for tmp in p.parent.glob(pattern):
             with contextlib.suppress(OSError):
                 tmp.unlink()
