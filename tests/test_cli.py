@@ -360,3 +360,22 @@ def test_height2normal_mesh_whose_uvs_cover_no_texel_fails_and_writes_nothing(tm
                      "-o", out)
     assert res.returncode == 3, res.stderr
     assert "cover no texel" in res.stderr and not out.exists()
+
+
+@pytest.mark.parametrize("args, closed, stream", [
+    (["height2normal", "-", "-o", "n.png"], "<&-", "standard input"),
+    (["height2normal", "h.png", "-o", "-"], ">&-", "standard output"),
+])
+def test_a_closed_standard_stream_is_one_line_exit_3(tmp_path, height_png, args, closed,
+                                                      stream):
+    import shlex
+    import subprocess
+    import sys
+
+    line = shlex.join([sys.executable, "-m", "nmbake", *args]) + f" {closed}"
+    res = subprocess.run(["sh", "-c", line], cwd=height_png.parent, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 3, res.stderr
+    assert res.stderr.strip().splitlines() == [res.stderr.strip()]
+    assert f"{stream} is closed" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "n.png").exists()

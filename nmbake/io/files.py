@@ -198,6 +198,8 @@ def stdin_file(formats: Iterable[str], what: str) -> Iterator[Path]:
     """Standard input spooled into a temporary file named by its format (one of ``formats``,
     told from its bytes), removed after the block; readers then read it as any file.
     ``what`` names the kind for a message (``"an image"``)."""
+    if sys.stdin is None:  # started with it closed (<&-)
+        raise InputError(f"-: standard input is closed; pipe {what} into it")
     folder = Path(tempfile.mkdtemp(prefix="nmbake-stdin-"))
     try:
         spool = folder / "stdin"
@@ -222,6 +224,8 @@ def stdin_file(formats: Iterable[str], what: str) -> Iterator[Path]:
 def stdout_output(ext: str) -> Iterator[Path]:
     """Yield a temporary ``.ext`` path; when the block succeeds, copy the file to standard
     output (the whole file or nothing: a failed writer leaves standard output untouched)."""
+    if sys.stdout is None:  # started with it closed (>&-)
+        raise OutputError("-: standard output is closed; write the output to a file")
     folder = Path(tempfile.mkdtemp(prefix="nmbake-stdout-"))
     try:
         tmp = folder / f"out{ext}"
