@@ -360,6 +360,21 @@ def _groups(low: LowSamples, high: HighSurface, o: BakeOptions,
     return groups, info
 
 
+def _check_unpaired(n_lonely: int, n_covered: int, max_missed: float, pairing: dict[str, Any],
+                    names: tuple[str | None, str | None]) -> None:
+    """Under ``match="name"``, the texels of low parts without a partner stay flat: more than
+    ``max_missed`` of the covered texels flat that way is a useless map, as misses are."""
+    share = n_lonely / n_covered if n_covered else 0.0
+    if share <= max_missed:
+        return
+    lname = names[0] or "the low mesh"
+    raise StepError(
+        f"{lname}: {100 * share:.0f}% of the {n_covered} covered texels belong to parts without "
+        f"a partner of their name ({', '.join(pairing.get('unmatched_low_parts', []))}) and "
+        f"would be flat (more than --max-missed {max_missed:g}); name the high parts after the "
+        "low ones (crate_low with crate_high) or bake without --match name; no map written")
+
+
 def bake_prepared(
     low: LowSamples,
     high: HighSurface,
@@ -406,6 +421,7 @@ def bake_prepared(
     (covered, missed, lonely), (n_covered, n_missed, n_lonely) = _masks(
         segs, [h for _, h in outs], groups, W * H)
     n_paired = n_covered - n_lonely
+    _check_unpaired(n_lonely, n_covered, o.max_missed, pairing, names)
     fraction = n_missed / n_paired if n_paired else 1.0
     if fraction > o.max_missed:
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import run_nmbake
@@ -493,6 +495,12 @@ def test_match_by_name_lists_parts_without_partner(crates):
     assert any("without a partner" in w for w in res.report["warnings"])
     right = res.covered & (np.arange(64) >= 32)[None, :]
     assert (res.normals[right] == [0, 0, 1]).all()  # not baked: flat
+    # flat for want of a partner counts as missing: over --max-missed the map is useless
+    share = res.report["texels_unmatched"] / res.report["texels_covered"]
+    strict = dataclasses.replace(opts, max_missed=share / 2)
+    with pytest.raises(StepError, match="without a partner") as flat:
+        bake_normals(low, lid, options=strict)
+    assert "crateB.low" in str(flat.value)
     other = _parts([_quad(-0.5, 3.5, 0.01, plus, (0, 0), (1, 1))], ["barrel_high"])
     with pytest.raises(InputError, match="no part") as exc:
         bake_normals(low, other, options=opts)
