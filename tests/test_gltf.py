@@ -371,6 +371,16 @@ def test_required_mesh_compression_is_refused(tmp_path: Path) -> None:
     used = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}], name="u.gltf",
                                extensionsUsed=["KHR_draco_mesh_compression"]))
     np.testing.assert_array_equal(used.positions, QUAD_P)
+    # any other required extension that changes what the scene shows is refused too
+    inst = {"extensionsUsed": ["EXT_mesh_gpu_instancing"],
+            "extensionsRequired": ["EXT_mesh_gpu_instancing"]}
+    with pytest.raises(InputError, match="requires the extension EXT_mesh_gpu_instancing"):
+        read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}], name="i.gltf", **inst))
+    # required material extensions leave the geometry as core glTF reads it
+    mat = read_mesh(gltf_file(tmp_path, nodes=[{"mesh": 0}], name="m.gltf",
+                              extensionsUsed=["KHR_materials_emissive_strength"],
+                              extensionsRequired=["KHR_materials_emissive_strength"]))
+    np.testing.assert_array_equal(mat.positions, QUAD_P)
 
 
 def test_the_read_report_counts_the_buffer_files(tmp_path: Path) -> None:

@@ -37,6 +37,12 @@ _COMPRESSED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression",
                "KHR_meshopt_compression")
 # Required, they hold the geometry in the extension: the accessors left have no data and would
 # read as zeros (a mesh of one point).
+_HARMLESS = ("KHR_materials_", "KHR_texture_", "EXT_texture_", "KHR_lights_", "MSFT_texture_",
+             "KHR_mesh_quantization")
+# Required extensions that leave the geometry as core glTF reads it (materials, textures,
+# lights; quantized accessors are read as the accessor types say). The spec bids a loader
+# refuse any other required extension: EXT_mesh_gpu_instancing, for one, places copies that
+# the node's transform alone does not show.
 
 
 class _Gltf:
@@ -104,11 +110,18 @@ def _load_gltf(p: Path) -> _Gltf:
     if not isinstance(doc, dict) or "asset" not in doc:
         raise InputError(f"{p}: not a glTF document (no 'asset'); check the file")
     required = doc.get("extensionsRequired", [])
-    compressed = [e for e in required if e in _COMPRESSED] if isinstance(required, list) else []
+    required = [e for e in required if isinstance(e, str)] if isinstance(required, list) else []
+    compressed = [e for e in required if e in _COMPRESSED]
     if compressed:
         raise InputError(f"{p}: the file requires {compressed[0]} (compressed geometry), which "
                          "nmbake does not decode; re-export without mesh compression (or "
                          "decompress it, e.g. `gltf-transform copy`)")
+    unknown = [e for e in required if not e.startswith(_HARMLESS)]
+    if unknown:
+        raise InputError(f"{p}: the file requires the extension {unknown[0]}, which nmbake does "
+                         "not read (the glTF spec bids a loader refuse it); re-export without "
+                         "it (for EXT_mesh_gpu_instancing: realise the instances, e.g. "
+                         "`gltf-transform uninstance`)")
     for i, img in enumerate(doc.get("images", [])):
         uri = img.get("uri")
         if uri is not None and not (isinstance(uri, str) and uri.startswith("data:")):
