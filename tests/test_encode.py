@@ -316,6 +316,27 @@ def test_cli_roughness_mips_rise_where_normals_spread(tmp_path, normal_png):
         read_texture(tmp_path / "r_aa.dds")
 
 
+def test_cli_a_failed_roughness_write_leaves_no_normal_map(tmp_path, normal_png, monkeypatch):
+    # the two textures are one result: when the second cannot be written, the first goes too
+    import nmbake.io.textures as textures
+    from nmbake.errors import OutputError
+
+    real = textures.write_texture_file
+
+    def full_disk(path, *args, **kwargs):  # the normal map is written, its roughness is not
+        if Path(path).name == "r_aa.dds":
+            raise OutputError(f"{path}: could not be written (disk full)")
+        return real(path, *args, **kwargs)
+
+    rough = write_image(tmp_path / "r.png", np.full((64, 64, 1), 51, np.uint8))
+    monkeypatch.setattr(textures, "write_texture_file", full_disk)
+    res = CliRunner().invoke(cli, ["encode", str(normal_png), "-o", str(tmp_path / "n.dds"),
+                                   "--roughness", str(rough), "--roughness-out",
+                                   str(tmp_path / "r_aa.dds")])
+    assert res.exit_code == 3 and "disk full" in res.output
+    assert not (tmp_path / "n.dds").exists() and not (tmp_path / "r_aa.dds").exists()
+
+
 @pytest.mark.parametrize("args, code, message", [
     (["--target", "cryengine"], 2, "--target 'cryengine'"),
     (["--target", "gltf"], 2, "gltf does not load .dds"),

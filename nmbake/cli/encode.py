@@ -188,8 +188,12 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         from nmbake.io.textures import write_texture_file
 
         rough_out = kw["roughness_out"]
-        write_texture_file(rough_out, rough[0], inputs=[*inputs, output], zstd_level=dest.zstd
-                           if rough_out.suffix.lower() == ".ktx2" else None)
+        try:
+            write_texture_file(rough_out, rough[0], inputs=[*inputs, output], zstd_level=dest.zstd
+                               if rough_out.suffix.lower() == ".ktx2" else None)
+        except BaseException:  # one command, one result: no normal map without its roughness
+            output.unlink(missing_ok=True)
+            raise
         report["roughness"] = {"output": rough_out, **rough[1]}
     report["seconds"] = round(time.perf_counter() - t0, 4)
     say(_summary(report))
