@@ -1,8 +1,9 @@
-"""GPU texture files (.dds, .ktx2) of normal maps: the one entry point for writing and reading.
+"""GPU texture files (.dds, .ktx2) of normal maps: writing and reading by extension.
 
-``write_texture(path, unit_normals, options=...)`` is what a command that writes a normal map
-calls when its ``-o`` ends in ``.dds`` or ``.ktx2`` (:func:`is_texture_path`);
-``read_texture(path)`` gives back the unit normals of every level, as a shader decodes them.
+Commands write through :func:`nmbake.cli.output.write_map`, which encodes
+(:func:`nmbake.texture.encode_texture`) and stores with :func:`write_texture_file`;
+:func:`write_texture` is the same two steps for a script. ``read_texture(path)`` gives back the
+unit normals of every level, as a shader decodes them.
 """
 
 from __future__ import annotations
