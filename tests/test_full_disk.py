@@ -73,6 +73,14 @@ def test_image_writers_under_a_size_limit(tmp_path, noise_height, ext, bits):
     assert_failed_cleanly(res, out, set())
 
 
+@pytest.mark.parametrize("ext", [".dds", ".ktx2"])
+def test_texture_writers_under_a_size_limit(tmp_path, noise_height, ext):
+    out = tmp_path / f"n{ext}"  # rgba8 with mips: 1.4 MB, well over LIMIT
+    res = run_limited("height2normal", noise_height, "-o", out, "--format", "rgba8",
+                      "--strength", "50")
+    assert_failed_cleanly(res, out, set())
+
+
 @pytest.mark.parametrize("ext, bits", FORMATS)
 def test_image_writers_within_the_limit_still_write(tmp_path, noise_height, ext, bits):
     # the same command with room to spare succeeds: the limit is what fails the others, not

@@ -55,12 +55,8 @@ def write_texture_file(path: str | Path, texture: Texture, *, inputs: Iterable[P
         data = dds_bytes(texture)
     else:
         data = ktx2_bytes(texture, zstd_level=zstd_level)
-    with atomic_output(p, inputs=inputs) as tmp:
-        try:
-            tmp.write_bytes(data)
-        except OSError as exc:
-            raise OutputError(f"{p}: write failed ({exc.strerror}); check free space and "
-                              "permissions") from None
+    with atomic_output(p, inputs=inputs) as tmp:  # its write errors name the free space
+        tmp.write_bytes(data)
     return p
 
 
