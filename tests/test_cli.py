@@ -194,8 +194,8 @@ def test_unknown_option_is_exit_2():
 
 
 def test_exit_after_compiled_kernels_keeps_output_and_status(tmp_path):
-    # Once numba is loaded the CLI exits without the interpreter's teardown: the report on a
-    # pipe, the written file and the exit status must be those of an ordinary exit.
+    # The CLI exits without the interpreter's teardown: the report on a pipe, the written file
+    # and the exit status must be those of an ordinary exit (with numba loaded and without).
     from nmbake.analytic import uv_sphere
     from nmbake.io.meshes import write_mesh
     from nmbake.mesh import make_mesh
@@ -211,6 +211,11 @@ def test_exit_after_compiled_kernels_keeps_output_and_status(tmp_path):
                         tmp_path / "n.png", "--size", "32")
     assert failed.returncode == 3 and not (tmp_path / "n.png").exists()
     assert len(failed.stderr.strip().splitlines()) == 1 and "missing.ply" in failed.stderr
+    h = tmp_path / "h.png"
+    write_image(h, np.full((8, 8, 1), 128, np.uint8))
+    done = run_nmbake("--json", "height2normal", h, "-o", tmp_path / "n.png")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["steps"][0]["size"] == [8, 8]
 
 
 # --- standard input and output -------------------------------------------------------------

@@ -367,16 +367,16 @@ def main() -> None:
         # A writer thread may still be busy with a file already removed: leave at once.
         _exit_without_teardown(128 + stop.signum)
     except SystemExit as exc:
-        if "numba" in sys.modules:
-            _exit_without_teardown(exc.code)
-        raise
+        _exit_without_teardown(exc.code)
 
 
 def _exit_without_teardown(code: int | str | None) -> None:
     """Exit at once, skipping the interpreter's teardown of every object.
 
     With numba's compiler loaded that teardown takes 0.13-0.15 s of a ``bake`` or ``tangents``
-    run (measured: 0.015 s this way), to free memory the OS reclaims anyway. What an ordinary
+    run (measured: 0.015 s this way); with numpy and OpenImageIO alone about 0.025 s of a
+    0.3 s ``height2normal`` (measured interleaved with nvcompress). It frees memory the OS
+    reclaims anyway. What an ordinary
     exit guarantees is kept: the exit handlers run (multiprocessing, logging, ``weakref``
     finalizers such as temporary directories) and the standard streams are flushed; every
     output is closed and renamed into place before the command returns.
