@@ -1,0 +1,40 @@
+"""height2normal's start-up: what loading the command costs a process (issue 14)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+THREADS = ("import os, sys; {imp}; "
+           "print(len(os.listdir('/proc/self/task')), 'OPENBLAS_NUM_THREADS' in os.environ)")
+
+
+def threads_after(imp: str) -> tuple[int, bool]:
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", THREADS.format(imp=imp)], cwd=REPO, env=env,
+                         capture_output=True, text=True, check=True, timeout=120)
+    count, seen = out.stdout.split()
+    return int(count), seen == "True"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_loading_the_command_starts_no_blas_threads_and_leaves_the_environment():
+    plain, _ = threads_after("import numpy")
+    if plain < 2:
+        pytest.skip("this numpy starts no BLAS worker threads here (one core, or no OpenBLAS)")
+    count, seen = threads_after("import nmbake.cli.height2normal")
+    assert count == 1  # the main thread only: no spinning BLAS workers
+    assert not seen  # OPENBLAS_NUM_THREADS was restored (children see the environment given)
+
+
+def test_a_users_blas_setting_is_kept():
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
+    code = "import os, nmbake.cli.height2normal; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
+                         text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "2"
