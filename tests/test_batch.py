@@ -243,7 +243,8 @@ def test_remove_temporaries_leaves_another_outputs_temporary(tmp_path: Path) -> 
     with atomic_output(tmp_path / "n.png") as mine, atomic_output(tmp_path / "n.v2.png") as other:
         assert remove_temporaries([str(tmp_path / "n.png")]) == 1
         assert not mine.exists() and other.exists()  # n.v2.png's job is still writing
-        mine.touch()  # for atomic_output's rename
+        mine.parent.mkdir()  # for atomic_output's rename
+        mine.touch()
 
 
 def test_exit_codes() -> None:

@@ -101,10 +101,13 @@ def remove_temporaries(outputs: Iterable[str]) -> int:
     """Delete the temporary files a killed job may have left beside its outputs.
 
     They are named as :func:`nmbake.io.files.atomic_output` names them:
-    ``.STEM.XXXXXXXX.tmpSUFFIX`` in the output's folder (eight characters from
-    :func:`tempfile.mkstemp`: ``*`` would also match a running job's ``.STEM.x.XXXXXXXX...``,
-    the temporary of an output named ``STEM.x`` + SUFFIX).
+    ``.STEM.XXXXXXXX.tmpSUFFIX`` in the output's folder, a folder holding the file (eight
+    characters from :func:`tempfile.mkdtemp`: ``*`` would also match a running job's
+    ``.STEM.x.XXXXXXXX...``, the temporary of an output named ``STEM.x`` + SUFFIX); a plain
+    file of that name is removed too.
     """
+    from nmbake.io.files import discard_folder
+
     removed = 0
     for output in outputs:
         p = Path(output)
@@ -112,6 +115,10 @@ def remove_temporaries(outputs: Iterable[str]) -> int:
             continue
         pattern = f".{globmod.escape(p.stem)}.{'?' * 8}.tmp{globmod.escape(p.suffix)}"
         for tmp in p.parent.glob(pattern):
+            if tmp.is_dir() and not tmp.is_symlink():
+                discard_folder(tmp)
+                removed += not tmp.exists()
+                continue
             with contextlib.suppress(OSError):
                 tmp.unlink()
                 removed += 1

@@ -99,8 +99,9 @@ def interruptible(work: Callable[[], T]) -> T:
     EXR writers: seconds on a large map) holds the main thread, and Python runs signal handlers
     only in the main thread between bytecodes, so Ctrl-C would wait for the write. zlib, ISA-L
     and OpenImageIO release the GIL while they work, so here the main thread takes the signal
-    at once; the handler's exception unwinds :func:`atomic_output` (which removes the temporary
-    file) while the daemon worker is abandoned.
+    at once; the handler's exception unwinds :func:`atomic_output`, which removes the temporary
+    file's folder (so the abandoned worker cannot make the file again, even if it had not
+    opened it yet), while the daemon worker is abandoned.
     """
     if threading.current_thread() is not threading.main_thread():
         return work()
@@ -120,44 +121,61 @@ def interruptible(work: Callable[[], T]) -> T:
     return box["value"]  # type: ignore[return-value]
 
 
-def _remove(tmp: Path) -> None:
-    with contextlib.suppress(OSError):
-        tmp.unlink()
+def discard_folder(folder: Path) -> None:
+    """Remove a temporary folder and what is in it.
+
+    A writer thread that :func:`interruptible` abandoned may open its file by name while the
+    folder is being removed: once the folder is gone it cannot (no such directory), and a file
+    it made in between fails the folder's removal, which is then tried again.
+    """
+    for _ in range(4):
+        shutil.rmtree(folder, ignore_errors=True)
+        if not os.path.lexists(folder):
+            return
+
+
+def _temporary(target: Path) -> Path:
+    """A new empty file for ``target``, alone in a new folder beside it, both named
+    ``.STEM.XXXXXXXX.tmpSUFFIX`` (the file keeps the extension writers choose a format by)."""
+    try:
+        folder = Path(tempfile.mkdtemp(prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}",
+                                       dir=target.parent))
+    except OSError as exc:
+        raise write_failed(target, exc) from None
+    tmp = folder / folder.name
+    try:
+        # Made 0666 for the kernel to apply the umask, as to a plain open(): reading the umask
+        # (to fix up mkstemp's 0600) means setting it, for every thread at once.
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    except OSError as exc:
+        discard_folder(folder)
+        raise write_failed(target, exc) from None
+    return tmp
 
 
 @contextlib.contextmanager
 def atomic_output(path: Path, *, inputs: Iterable[Path | None] = ()) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds.
 
-    The temporary file keeps ``path``'s extension so writers that choose a format by extension
-    still see it. The file is flushed to the disk before the rename. On any exception the
-    temporary file is removed and ``path`` is untouched; an :class:`OSError` (no space, file
-    too large, quota, permissions) becomes one :class:`OutputError` naming ``path`` and the
-    free space.
+    The temporary file (see :func:`_temporary`) is flushed to the disk before the rename. On
+    any exception its folder is removed and ``path`` is untouched; an :class:`OSError` (no
+    space, file too large, quota, permissions) becomes one :class:`OutputError` naming
+    ``path`` and the free space.
     """
     target = Path(path)
     check_output_path(target, inputs=inputs)
+    tmp = _temporary(target)
     try:
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}", dir=target.parent
-        )
-    except OSError as exc:
-        raise write_failed(target, exc) from None
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        # mkstemp makes the file 0600; give the output the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
         yield tmp
         sync_file(tmp)
         os.replace(tmp, target)
+        with contextlib.suppress(OSError):  # empty now; the output is in place whatever
+            tmp.parent.rmdir()
     except OSError as exc:
-        _remove(tmp)
+        discard_folder(tmp.parent)
         raise write_failed(target, exc) from exc
     except BaseException:
-        _remove(tmp)
+        discard_folder(tmp.parent)
         raise
 
 
@@ -217,7 +235,7 @@ def stdin_file(formats: Iterable[str], what: str) -> Iterator[Path]:
         path = spool.rename(folder / f"stdin{ext}")
         yield path
     finally:
-        shutil.rmtree(folder, ignore_errors=True)
+        discard_folder(folder)
 
 
 @contextlib.contextmanager
@@ -241,4 +259,4 @@ def stdout_output(ext: str) -> Iterator[Path]:
     except OSError as exc:
         raise write_failed(Path("-"), exc, folder=folder.parent) from exc
     finally:
-        shutil.rmtree(folder, ignore_errors=True)
+        discard_folder(folder)
