@@ -169,3 +169,24 @@ def to_depth(values: npt.NDArray[Any], bits: int) -> npt.NDArray[Any]:
     return np.floor(np.clip(unit, 0, 1) * np.float32(m) + np.float32(0.5)).astype(
         dtype_for_bits(bits)
     )
+
+
+def first_nonfinite(pixels: npt.NDArray[Any]) -> tuple[int, tuple[int, int] | None]:
+    """How many texels have a NaN or infinite channel, and the first (row, col) of them.
+
+    ``pixels`` is (H, W) or (H, W, C) (every channel counts: pass the ones that matter);
+    integer types hold only finite values.
+
+    >>> p = np.zeros((2, 3, 3), np.float32); p[1, 2, 0] = np.nan
+    >>> first_nonfinite(p)
+    (1, (1, 2))
+    """
+    p = np.asarray(pixels)
+    if not np.issubdtype(p.dtype, np.floating):
+        return 0, None
+    bad = ~np.isfinite(p).all(axis=-1) if p.ndim == 3 else ~np.isfinite(p)
+    count = int(bad.sum())
+    if not count:
+        return 0, None
+    r, c = np.argwhere(bad)[0]
+    return count, (int(r), int(c))

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from nmbake.encoding import first_nonfinite as first_nonfinite  # re-exported: cli/preview
+
 DEFAULT_LIGHT = (-1.0, 1.0, 1.0)
 """From the upper left, 45 degrees up (tangent space; for meshes, view space)."""
 DEFAULT_ALBEDO = 0.75
@@ -255,24 +257,6 @@ def render_mesh(
         col = sample_nearest(_albedo(albedo, np.shape(albedo)[:2]), uv)
     out[r.index] = col * (np.float32(ambient) + np.float32(1 - ambient) * lam)[:, None]
     return out.reshape(size, size, 3)
-
-
-def first_nonfinite(pixels: npt.NDArray[Any]) -> tuple[int, tuple[int, int] | None]:
-    """How many texels have a NaN or infinite channel, and the first (row, col) of them.
-
-    >>> p = np.zeros((2, 3, 3), np.float32); p[1, 2, 0] = np.nan
-    >>> first_nonfinite(p)
-    (1, (1, 2))
-    """
-    p = np.asarray(pixels)
-    if not np.issubdtype(p.dtype, np.floating):
-        return 0, None
-    bad = ~np.isfinite(p).all(axis=-1) if p.ndim == 3 else ~np.isfinite(p)
-    count = int(bad.sum())
-    if not count:
-        return 0, None
-    r, c = np.argwhere(bad)[0]
-    return count, (int(r), int(c))
 
 
 def to_8bit(picture: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, decode_normals
+from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, decode_normals, first_nonfinite
 from nmbake.validate_options import (  # noqa: F401 - re-exported: the module's public names
     SPACES,
     MapCheck,
@@ -271,16 +271,17 @@ def check_format(px: npt.NDArray[Any], is_float: bool) -> tuple[Check, npt.NDArr
     if C < 3:
         return verdict("format", C, 3, False, f"{C} channel(s): a normal map needs RGB"), \
             np.zeros((H, W), bool)
-    finite = np.isfinite(px[..., :3]).all(axis=2) if is_float else np.ones((H, W), bool)
-    bad = int((~finite).sum())
+    bad, first = first_nonfinite(px[..., :3]) if is_float else (0, None)
     msg = "RGB" + ("A" if C > 3 else "")
     detail: dict[str, Any] = {"nonfinite": bad}
-    if bad:
-        r, c = (int(i) for i in np.argwhere(~finite)[0])
-        msg += (f", {bad} texel(s) NaN or infinite, the first at row {r}, column {c}; "
-                "replace them in the source")
-        detail["first_nonfinite"] = [r, c]
-    return verdict("format", C, 3, bad == 0, msg, **detail), finite
+    if first is None:
+        return verdict("format", C, 3, True, msg, **detail), np.ones((H, W), bool)
+    r, c = first
+    msg += (f", {bad} texel(s) NaN or infinite, the first at row {r}, column {c}; "
+            "replace them in the source")
+    detail["first_nonfinite"] = [r, c]
+    finite = np.isfinite(px[..., :3]).all(axis=2)
+    return verdict("format", C, 3, False, msg, **detail), finite
 
 
 def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
