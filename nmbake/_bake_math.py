@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from nmbake.tangents import weld_vertices
+
 
 def averaged_normals(positions: npt.NDArray[np.float32],
                      normals: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
@@ -13,9 +15,8 @@ def averaged_normals(positions: npt.NDArray[np.float32],
 
     Rays along these stay continuous across hard edges and UV seams (the cage is closed).
     """
-    _, inv = np.unique(positions, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    acc = np.zeros((int(inv.max()) + 1, 3), np.float64)
+    inv, count = weld_vertices(positions)
+    acc = np.zeros((count, 3), np.float64)
     np.add.at(acc, inv, normals.astype(np.float64))
     out = acc[inv]
     length = np.linalg.norm(out, axis=1, keepdims=True)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from nmbake.tangents import weld_vertices
 from nmbake.validate_options import MapData, ValidateOptions
 from nmbake.validate_report import FAIL_SEAM, Check, _r, grade, info
 
@@ -39,13 +40,12 @@ def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
         ``creased``: smooth seam edges whose faces meet at more than :data:`CREASE_DEG`.
     """
     tri = mesh.triangles
-    _, pid = np.unique(mesh.positions, axis=0, return_inverse=True)
-    pid = pid.reshape(-1)
+    pid, n_positions = weld_vertices(mesh.positions)
     a = tri.reshape(-1)
     bnext = np.roll(tri, -1, axis=1).reshape(-1)
     pa, pb = pid[a], pid[bnext]
     lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
-    key = lo.astype(np.int64) * (int(pid.max()) + 1) + hi
+    key = lo.astype(np.int64) * n_positions + hi
     order = np.argsort(key, kind="stable")
     ks = key[order]
     same = np.flatnonzero((ks[1:] == ks[:-1]) & (pa[order][1:] != pb[order][1:]))
