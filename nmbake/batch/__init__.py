@@ -15,7 +15,7 @@ passes a :class:`Chain` that reads and runs the words (the CLI passes
 ``docs/batch.md`` describes the behaviour (skipping, isolation, interruption, exit codes).
 """
 
-from nmbake.batch.chain import Chain, ChainError, chain_ref, load_chain
+from nmbake.batch.chain import Chain, ChainExit, chain_ref, load_chain
 from nmbake.batch.dask_runner import run_job_isolated
 from nmbake.batch.manifest import (
     PLACEHOLDERS,
@@ -33,7 +33,7 @@ from nmbake.batch.supervisor import GRACE_S, Slot
 from nmbake.batch.worker import run_words
 
 __all__ = [
-    "GRACE_S", "PLACEHOLDERS", "STATE_NAME", "Callback", "Chain", "ChainError", "Job", "Outcome",
+    "GRACE_S", "PLACEHOLDERS", "STATE_NAME", "Callback", "Chain", "ChainExit", "Job", "Outcome",
     "Slot", "State", "Summary", "chain_ref", "default_jobs", "expand_template", "job_key",
     "jobs_from_glob", "load_chain", "load_manifest", "plan", "remove_temporaries",
     "run_batch", "run_job_isolated", "run_words",

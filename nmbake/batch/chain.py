@@ -35,8 +35,9 @@ class Chain(Protocol):
         ...
 
 
-class ChainError(NmbakeError):
-    """A chain that stopped with an exit code of its own (a usage error its parser found)."""
+class ChainExit(NmbakeError):
+    """A chain whose parser exited with a code of its own (a usage error it found), not a
+    step's failure (that is :class:`nmbake.pipeline.ChainError`)."""
 
     def __init__(self, message: str, exit_code: int) -> None:
         super().__init__(message)

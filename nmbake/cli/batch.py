@@ -71,7 +71,7 @@ class ClickChain:
 
     def run(self, words: Sequence[str], *, threads: int | None) -> Asset:
         """Parse, build and run the chain's steps; click's exits become batch errors."""
-        from nmbake.batch import ChainError
+        from nmbake.batch import ChainExit
         from nmbake.pipeline import run_chain
 
         try:
@@ -89,9 +89,9 @@ class ClickChain:
             code = int(exc.exit_code or 0)
             if code == 0:
                 return Asset()
-            raise ChainError(f"exited with code {code}", code) from None
+            raise ChainExit(f"exited with code {code}", code) from None
         except click.ClickException as exc:
-            raise ChainError(_click_message(exc), exc.exit_code) from None
+            raise ChainExit(_click_message(exc), exc.exit_code) from None
 
     def warm(self) -> None:
         """Import what the commands' steps import lazily: jobs then start in milliseconds."""
