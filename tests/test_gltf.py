@@ -351,6 +351,16 @@ def test_a_fifo_buffer_is_refused_without_blocking(tmp_path: Path) -> None:
     refused(tmp_path, src, "not a regular file")
 
 
+def test_a_link_loop_uri_is_refused(tmp_path: Path) -> None:
+    # resolving it raised RuntimeError: a traceback, exit 1
+    (tmp_path / "loop.bin").symlink_to(tmp_path / "loop.bin")
+    for key in ("buffer", "images"):
+        extra: dict[str, Any] = ({"buffer": {"byteLength": len(BLOB), "uri": "loop.bin"}}
+                                 if key == "buffer" else {"images": [{"uri": "loop.bin"}]})
+        refused(tmp_path, gltf_file(tmp_path, nodes=[{"mesh": 0}], **extra),
+                "cannot be resolved")
+
+
 def test_parts_in_world_space_are_named_by_their_node_at_any_transform(tmp_path: Path
                                                                       ) -> None:
     meshes = [{"name": "Cube.001", "primitives": [PRIM]}]

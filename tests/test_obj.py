@@ -153,6 +153,33 @@ def test_hostile_mtllib_is_refused(tmp_path: Path, ref: str) -> None:
     assert str(src) in str(err.value) and "\n" not in str(err.value)
 
 
+def test_mtllib_paths_follow_the_gltf_rules(tmp_path: Path) -> None:
+    # one rule for files an asset names: where the path resolves, not how it is spelt
+    (tmp_path / "sub").mkdir()
+    write(tmp_path / "sub", "s.mtl", "newmtl red\nKd 0.5 0 0\n")
+    for ref in ("sub/s.mtl", "sub\\s.mtl", "sub/../sub/s.mtl"):
+        src = write(tmp_path, "a.obj", f"mtllib {ref}\n" + QUAD + "usemtl red\nf 1 2 3\n")
+        assert read_mesh(src).material_colors == (("red", (0.5, 0.0, 0.0, 1.0)),), ref
+
+
+def test_a_huge_material_library_is_refused_unread(tmp_path: Path) -> None:
+    big = tmp_path / "big.mtl"
+    with open(big, "wb") as fh:
+        fh.truncate((64 << 20) + 1)  # sparse: nothing is written, and nothing may be read
+    src = write(tmp_path, "a.obj", "mtllib big.mtl\n" + QUAD + "usemtl red\nf 1 2 3\n")
+    with pytest.raises(InputError, match="mtllib names .*big.mtl, which is 67108865 bytes"):
+        read_mesh(src)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
+def test_a_fifo_swapped_in_after_the_check_does_not_block(tmp_path: Path) -> None:
+    from nmbake.io.local_files import read_local
+
+    os.mkfifo(tmp_path / "m.mtl")  # no writer: a blocking open would wait for ever
+    with pytest.raises(InputError, match="not a regular file"):
+        read_local(tmp_path / "m.mtl", "a.obj: line 1: mtllib")
+
+
 # --------------------------------------------------------------------------------------------
 # smoothing groups (the file has no normals)
 

@@ -1,22 +1,22 @@
 """Reading a glTF's files safely: GLB chunks, and buffers from data: URIs or files beside
 the asset, every size and path checked before anything is read.
 
-A pipeline reads files from strangers: a URI may not lead outside the asset's folder (an
-absolute path, ``..``, a link), name something that is not a regular file (``/dev/zero``, a
-FIFO, a folder), or claim more bytes than its file holds.
+A pipeline reads files from strangers: a URI may not lead outside the asset's folder, name
+something that is not a regular file (:mod:`nmbake.io.local_files` has those rules, shared
+with OBJ's material libraries), or claim more bytes than its file holds.
 """
 
 from __future__ import annotations
 
 import base64
 import json
-import os
-import stat
 import struct
 from pathlib import Path
 from typing import Any
 
 from nmbake.errors import InputError
+from nmbake.io.local_files import local_file as files_beside
+from nmbake.io.local_files import read_local
 
 GLB_MAGIC = 0x46546C67
 CHUNK_JSON = 0x4E4F534A
@@ -59,28 +59,13 @@ def glb_chunks(p: Path, data: bytes) -> tuple[Any, bytes | memoryview]:
 
 
 def local_file(p: Path, uri: Any, what: str) -> Path:
-    """The file a relative ``uri`` of asset ``p`` names, refused (before anything is read)
-    when it is absolute, has a scheme, or resolves (through ``..`` or links) outside the
-    asset's folder: files from strangers may not make nmbake read elsewhere."""
+    """The file a relative ``uri`` of asset ``p`` names (percent-escapes decoded), checked by
+    :func:`nmbake.io.local_files.local_file` before anything is read."""
     from urllib.parse import unquote
 
     if not isinstance(uri, str) or not uri:
         raise InputError(f"{p}: {what} has a uri that is not a string; the file is corrupt")
-    rel = unquote(uri)
-    scheme = rel.split("/", 1)[0]
-    if ":" in scheme or rel.startswith(("/", "\\")) or "\0" in rel:
-        raise InputError(f"{p}: {what} names {uri[:80]!r}, which is not a path relative to "
-                         "the asset; nmbake reads only files in the asset's folder")
-    folder = p.parent.resolve()
-    target = (p.parent / rel).resolve()
-    if not target.is_relative_to(folder):
-        raise InputError(f"{p}: {what} names {uri[:80]!r}, which leaves the asset's folder "
-                         f"{folder}; nmbake reads only files in that folder, move the file "
-                         "beside the asset")
-    if target.exists() and not target.is_file():
-        raise InputError(f"{p}: {what} names {target}, which is not a regular file; give the "
-                         "file itself")
-    return target
+    return files_beside(p, uri, f"{p}: {what}", path=unquote(uri))
 
 
 def read_buffer(p: Path, index: int, buf: Any, bin_chunk: bytes | memoryview | None
@@ -110,25 +95,11 @@ def read_buffer(p: Path, index: int, buf: Any, bin_chunk: bytes | memoryview | N
                              f"byteLength {size}; the file is corrupt")
         return base64.b64decode(payload, validate=True)
     target = local_file(p, uri, what)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)  # a FIFO must not block the open
     try:
-        fd = os.open(target, flags)
+        return read_local(target, f"{p}: {what}", size=size)
     except FileNotFoundError:
         raise InputError(f"{p}: {what} file {target} is missing; keep the .bin beside the "
                          ".gltf") from None
-    with os.fdopen(fd, "rb") as fh:
-        info = os.fstat(fh.fileno())
-        if not stat.S_ISREG(info.st_mode):
-            raise InputError(f"{p}: {what} names {target}, which is not a regular file; give "
-                             "the file itself")
-        if info.st_size < size:
-            raise InputError(f"{p}: {what} claims {size} bytes, {target} holds "
-                             f"{info.st_size}; the file is truncated or the wrong one")
-        data = fh.read(size)
-    if len(data) != size:
-        raise InputError(f"{p}: {what}: {target} ended after {len(data)} bytes while being "
-                         "read; it changed, try again")
-    return data
 
 
 def non_negative(value: Any, what: str, p: Path) -> int:

@@ -13,8 +13,9 @@ Reading (the loops are in :mod:`nmbake._obj_kernels` and :mod:`nmbake._obj_weld`
   the part, in order of first use.
 - ``mtllib``: each ``.mtl`` beside the OBJ gives ``Kd`` (and ``d``, else ``1 - Tr``, as alpha)
   of the materials the parts use. A path that leaves the OBJ's folder (absolute, ``..``, a
-  link out) or names something other than a regular file is refused before it is read; a
-  missing ``.mtl`` leaves the materials without colour.
+  link out) or names something other than a regular file is refused before it is read, by
+  the rules glTF's files follow (:mod:`nmbake.io.local_files`); a missing ``.mtl`` leaves
+  the materials without colour.
 - ``s`` (only where the file has no normals; given normals are kept as they are): corners in
   different smoothing groups do not share a vertex, so their smooth normals stay apart;
   ``s off``/``s 0`` faces get their own vertices, so their normals are the face's. Faces
@@ -24,14 +25,14 @@ Reading (the loops are in :mod:`nmbake._obj_kernels` and :mod:`nmbake._obj_weld`
 from __future__ import annotations
 
 import os
-import stat
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError
+from nmbake.io.local_files import local_file, read_local
 from nmbake.mesh import Mesh, make_mesh
 
 _MTL_MAX_BYTES = 64 << 20  # a material library is text of a few kB; refuse absurd ones
@@ -216,33 +217,16 @@ def _groups(smooth: npt.NDArray[np.int64], nf: int) -> npt.NDArray[np.int32]:
 
 
 def _mtl_path(obj: Path, ref: str, line: int) -> Path | None:
-    """The material library ``ref`` of ``obj``: refused if it leaves the OBJ's folder or is
-    not a regular file; None when it does not exist."""
-    at = f"{obj}: line {line}: mtllib {ref!r}"
-    rel = PurePosixPath(ref.replace("\\", "/"))
-    if "\0" in ref or rel.is_absolute() or ".." in rel.parts or ":" in ref:
-        raise InputError(f"{at} leaves the OBJ's folder; nmbake reads material libraries "
-                         "only beside the OBJ, copy it there and name it without a path")
-    target = obj.parent / rel
-    if not os.path.lexists(target):
-        return None
-    try:
-        real = target.resolve()
-        inside = real.is_relative_to(obj.parent.resolve())
-        info = os.stat(real) if inside and real.exists() else None
-    except (OSError, RuntimeError) as exc:  # a link loop, a name too long
-        raise InputError(f"{at} cannot be resolved ({type(exc).__name__}); give the name of "
-                         "a .mtl file beside the OBJ") from None
-    if not inside:
-        raise InputError(f"{at} links out of the OBJ's folder; copy the library beside the OBJ")
-    if info is None:
-        return None  # a link to nothing: as if the library were missing
-    if not stat.S_ISREG(info.st_mode):
-        raise InputError(f"{at} is not a regular file; give a .mtl text file")
-    if info.st_size > _MTL_MAX_BYTES:
-        raise InputError(f"{at} is {info.st_size} bytes, too large for a material library; "
-                         "fix the file")
-    return real
+    """The material library ``ref`` of ``obj`` (checked by
+    :func:`nmbake.io.local_files.local_file`); None when it does not exist (a link to
+    nothing too)."""
+    target = local_file(obj, ref, _mtl_at(obj, line), path=ref.replace("\\", "/"),
+                        owner="OBJ")
+    return target if target.exists() else None
+
+
+def _mtl_at(obj: Path, line: int) -> str:
+    return f"{obj}: line {line}: mtllib"
 
 
 def _colors(p: Path, mtls: list[tuple[str, int]], used: list[str]
@@ -251,23 +235,28 @@ def _colors(p: Path, mtls: list[tuple[str, int]], used: list[str]
     paths = []
     for ref, line in mtls:  # every path is checked before any library is read
         words = [ref] if os.path.lexists(p.parent / ref) else ref.split()
-        paths += [_mtl_path(p, w, line) for w in words]
+        paths += [(_mtl_path(p, w, line), line) for w in words]
     table: dict[str, tuple[float, float, float, float]] = {}
-    for path in paths:
-        if path is not None:
-            for key, rgba in _read_mtl(path).items():
-                table.setdefault(key, rgba)
+    for path, line in paths:
+        if path is None:
+            continue
+        try:
+            text = read_local(path, _mtl_at(p, line), limit=_MTL_MAX_BYTES)
+        except FileNotFoundError:  # gone since the check: as if it were missing
+            continue
+        for key, rgba in _read_mtl(path, text).items():
+            table.setdefault(key, rgba)
     return tuple((m, table[m]) for m in dict.fromkeys(used) if m in table)
 
 
-def _read_mtl(path: Path) -> dict[str, tuple[float, float, float, float]]:
+def _read_mtl(path: Path, text: bytes) -> dict[str, tuple[float, float, float, float]]:
     """``Kd`` and alpha (``d``, else ``1 - Tr``) of each material with a ``Kd``; colours are
     clamped to 0..1 (a base colour)."""
     out: dict[str, tuple[float, float, float, float]] = {}
     cur: str | None = None
     kd: dict[str, list[float]] = {}
     alpha: dict[str, float] = {}
-    for lineno, raw in enumerate(path.read_bytes().decode("utf-8", "replace").splitlines(), 1):
+    for lineno, raw in enumerate(text.decode("utf-8", "replace").splitlines(), 1):
         words = raw.split()
         if not words or words[0].startswith("#"):
             continue
