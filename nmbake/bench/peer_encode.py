@@ -133,10 +133,10 @@ def table(results: list[dict[str, Any]]) -> str:
 
 
 def png_bench(png: Path, folder: Path, repeat: int) -> list[str]:
-    """Time writing one map with ``nmbake.io.images.write_image`` (OpenImageIO/libpng, zlib
-    level 1, "up" filter) against ``nmbake.io.png.write_png`` (ISA-L level 1), 8 and 16 bit."""
+    """Time writing one map with libpng (OpenImageIO, zlib level 1, "up" filter) against
+    ``nmbake.io.images.write_image`` (nmbake.io.png, ISA-L level 1), 8 and 16 bit."""
+    from nmbake.bench.peer_png import write_libpng
     from nmbake.io.images import read_image, write_image
-    from nmbake.io.png import write_png
 
     px8 = read_image(png)[0][..., :3]
     px16 = (px8.astype(np.uint16) * 257)[:, ::-1] ^ np.uint16(0x00FF)  # 16-bit, all bits used
@@ -146,9 +146,9 @@ def png_bench(png: Path, folder: Path, repeat: int) -> list[str]:
         slow, fast = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
-            write_image(folder / "slow.png", px)
+            write_libpng(folder / "slow.png", px)
             t1 = time.perf_counter()
-            write_png(folder / "fast.png", px)
+            write_image(folder / "fast.png", px)
             fast.append(time.perf_counter() - t1)
             slow.append(t1 - t0)
         assert np.array_equal(read_image(folder / "fast.png")[0], px)  # libpng reads it back

@@ -46,17 +46,33 @@ normals, _ = height_to_normal(pixels[..., 0], options=NormalOptions(strength=8.0
 t_compute = time.time()
 write_image(out, normals, attributes={"nmbake:convention": "opengl"})
 t_write = time.time()
-import numpy as np, OpenImageIO as oiio
-spec = oiio.ImageSpec(normals.shape[1], normals.shape[0], 3, oiio.UINT8)
-spec.attribute("png:compressionLevel", 1)
-spec.attribute("png:filter", 32)
+from nmbake.bench.peer_png import write_libpng
 t0 = time.time()
-o = oiio.ImageOutput.create(ref); o.open(ref, spec); o.write_image(np.ascontiguousarray(normals))
-o.close()
+write_libpng(ref, normals)
 t_libpng = time.time() - t0
 print({"interpreter": entry - launch, "imports": t_imports - entry, "read": t_read - t_imports,
        "compute": t_compute - t_read, "write": t_write - t_compute, "write_libpng": t_libpng})
 """
+
+
+def write_libpng(path: str | Path, pixels: Any) -> None:
+    """Write 8/16-bit ``pixels`` with libpng (OpenImageIO): zlib level 1, the "up" filter on
+    every row (the writer nmbake used before :mod:`nmbake.io.png`), for comparisons."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    px = pixels if pixels.ndim == 3 else pixels[:, :, None]
+    fmt = oiio.UINT8 if px.dtype == np.uint8 else oiio.UINT16
+    spec = oiio.ImageSpec(px.shape[1], px.shape[0], px.shape[2], fmt)
+    spec.attribute("png:compressionLevel", 1)
+    spec.attribute("png:filter", 32)  # PNG_FILTER_UP
+    out = oiio.ImageOutput.create(str(path))
+    ok = out is not None and out.open(str(path), spec) and out.write_image(
+        np.ascontiguousarray(px))
+    if out is not None:
+        ok = out.close() and ok
+    if not ok:
+        raise OSError(f"{path}: libpng could not write it")
 
 
 def make_height(folder: Path, size: int) -> Path:

@@ -3,8 +3,8 @@
 libpng's deflate (zlib) dominates writing a 2K map at level 1; ISA-L's (``isal``, the Intel
 Storage Acceleration Library's igzip) is 3-4x faster at its level 1 and makes smaller files on
 normal maps (measured in docs/engine-formats.md, "Writing PNG fast"). The file is a standard
-PNG: signature, ``IHDR``, optional ``tEXt`` chunks, one ``IDAT`` holding a zlib stream of the
-filtered rows, ``IEND``; no ``sRGB``/``gAMA`` chunk (normal maps are data).
+PNG: signature, ``IHDR``, optional ``tEXt`` chunks, ``IDAT`` chunks holding one zlib stream of
+the filtered rows, ``IEND``; no ``sRGB``/``gAMA`` chunk (normal maps are data).
 
 Compression levels (``--compression``), chosen from those measurements:
 
@@ -15,6 +15,12 @@ Compression levels (``--compression``), chosen from those measurements:
 
 Without ``isal`` installed, levels 1-3 use the standard library's zlib (the same pixels a
 reader sees, a slower write).
+
+The rows are filtered a strip at a time into a small buffer that is reused, deflated at once
+and written as ``IDAT`` chunks as the stream comes: no full-size filtered copy and no joined
+stream, since fresh memory costs more than the work on it here (the first touch of 12 MB:
+about 30 ms in a new process on this VM, 3 ms when reused). Large images are deflated in
+pieces on threads, as pigz does (see :func:`_write_stream`).
 """
 
 from __future__ import annotations
@@ -22,13 +28,12 @@ from __future__ import annotations
 import os
 import struct
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
-
-from nmbake.io.files import atomic_output, interruptible
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 COLOUR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> grey, grey+alpha, RGB, RGBA
@@ -48,23 +53,61 @@ def _crc(kind: bytes, data: bytes | memoryview) -> bytes:
     return struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF)
 
 
-def _rows(pixels: Pixels) -> tuple[npt.NDArray[np.uint8], int]:
-    """The image as rows of bytes (16-bit samples big-endian, as PNG stores them) and the
-    bytes per pixel (the distance the Sub, Average and Paeth filters look left)."""
-    px = pixels if pixels.ndim == 3 else pixels[:, :, None]
-    h, _, c = px.shape
-    data = px.astype(">u2", copy=False) if px.dtype == np.uint16 else px
-    return np.ascontiguousarray(data).view(np.uint8).reshape(h, -1), c * px.dtype.itemsize
+class _Strips:
+    """Filtered scanlines of an image, a strip of rows at a time, in buffers reused from strip
+    to strip (one :class:`_Strips` per thread).
 
+    Each scanline is the filter type byte and the row's bytes filtered by it: type 2 (up,
+    byte minus the byte above) for every row, or libpng's adaptive choice per row.
+    """
 
-def filtered_rows(pixels: Pixels) -> npt.NDArray[np.uint8]:
-    """The image's scanlines, each prefixed by filter type 2 (up): byte minus the byte above."""
-    rows, _ = _rows(pixels)
-    out = np.empty((rows.shape[0], rows.shape[1] + 1), dtype=np.uint8)
-    out[:, 0] = FILTER_UP
-    out[0, 1:] = rows[0]  # the row above the first is zeros
-    np.subtract(rows[1:], rows[:-1], out=out[1:, 1:])  # wraps modulo 256, as PNG's filter does
-    return out
+    def __init__(self, pixels: Pixels, *, adaptive: bool) -> None:
+        px = pixels if pixels.ndim == 3 else pixels[:, :, None]
+        self.px = px
+        self.wide = px.dtype == np.uint16  # PNG stores 16-bit samples big-endian
+        self.bpp = px.shape[2] * px.dtype.itemsize
+        self.width = px.shape[1] * self.bpp
+        # 8-bit rows in one block are PNG's bytes already: read in place, never copied.
+        self.flat = (px.reshape(px.shape[0], -1)
+                     if not self.wide and px.flags.c_contiguous else None)
+        self.adaptive = adaptive
+        self.step = max(1, STRIP_BYTES // (self.width + 1))
+        self._src: npt.NDArray[Any] | None = None
+        self._out: npt.NDArray[np.uint8] | None = None
+
+    def _bytes(self, a: int, b: int) -> npt.NDArray[np.uint8]:
+        """Rows a-1 .. b-1 as PNG bytes (row a-1 zeros at the top of the image)."""
+        if self.flat is not None and a > 0:
+            return self.flat[a - 1:b]
+        n = b - a + 1
+        if self._src is None or self._src.shape[0] < n:
+            self._src = np.empty((self.step + 1, *self.px.shape[1:]),
+                                 ">u2" if self.wide else np.uint8)
+        src = self._src[:n]
+        if a > 0:
+            src[0] = self.px[a - 1]
+        else:
+            src[0] = 0
+        src[1:] = self.px[a:b]  # 16 bit: swapped to big-endian as it is copied
+        return src.view(np.uint8).reshape(n, self.width)
+
+    def strip(self, a: int, b: int) -> npt.NDArray[np.uint8]:
+        """Scanlines a .. b-1, filtered (valid until the next call)."""
+        src = self._bytes(a, b)
+        if self._out is None:
+            self._out = np.empty((self.step, self.width + 1), np.uint8)
+        out = self._out[:b - a]
+        if self.adaptive:
+            _adaptive(src[1:], src[0], self.bpp, out)
+        else:
+            out[:, 0] = FILTER_UP
+            np.subtract(src[1:], src[:-1], out=out[:, 1:])  # wraps modulo 256 as PNG's does
+        return out
+
+    def __call__(self, start: int, stop: int) -> Iterator[npt.NDArray[np.uint8]]:
+        """The strips of scanlines ``start`` .. ``stop - 1``, in order."""
+        for a in range(start, stop, self.step):
+            yield self.strip(a, min(a + self.step, stop))
 
 
 def _candidates(rows: npt.NDArray[np.uint8], above: npt.NDArray[np.uint8], bpp: int
@@ -87,80 +130,160 @@ def _candidates(rows: npt.NDArray[np.uint8], above: npt.NDArray[np.uint8], bpp: 
     return [rows, *((x - p).astype(np.uint8) for p in preds)]
 
 
-ADAPTIVE_STRIP_BYTES = 1 << 20
-"""Rows are filtered a strip of about this many bytes at a time (int16 temporaries stay small:
-a 4K 16-bit RGB image would need gigabytes at once)."""
-
-
-def adaptive_rows(pixels: Pixels) -> npt.NDArray[np.uint8]:
-    """Scanlines with libpng's heuristic filter per row: the one whose bytes, read as signed,
+def _adaptive(rows: npt.NDArray[np.uint8], above: npt.NDArray[np.uint8], bpp: int,
+              out: npt.NDArray[np.uint8]) -> None:
+    """libpng's heuristic filter per row into ``out``: the one whose bytes, read as signed,
     have the smallest sum of absolute values (smaller files at high zlib levels)."""
-    rows, bpp = _rows(pixels)
-    h, n = rows.shape
-    out = np.empty((h, n + 1), dtype=np.uint8)
-    step = max(1, ADAPTIVE_STRIP_BYTES // n)
-    for i in range(0, h, step):
-        block = rows[i:i + step]
-        above = rows[i - 1] if i else np.zeros(n, np.uint8)
-        options = _candidates(block, above, bpp)
-        scores = np.stack([np.abs(f.view(np.int8).astype(np.int16)).sum(axis=1)
-                           for f in options])
-        best = np.argmin(scores, axis=0)
-        dest = out[i:i + step]
-        dest[:, 0] = best
-        for kind, filtered in enumerate(options):
-            pick = best == kind
-            dest[pick, 1:] = filtered[pick]
-    return out
+    options = _candidates(rows, above, bpp)
+    scores = np.stack([np.abs(f.view(np.int8).astype(np.int16)).sum(axis=1) for f in options])
+    best = np.argmin(scores, axis=0)
+    out[:, 0] = best
+    for kind, filtered in enumerate(options):
+        pick = best == kind
+        out[pick, 1:] = filtered[pick]
 
 
+def filtered_scanlines(pixels: Pixels, *, adaptive: bool = False) -> npt.NDArray[np.uint8]:
+    """All scanlines as the writer filters them, in one (H, row bytes + 1) array: for tests
+    and tools (the writer itself never holds them all)."""
+    strips = _Strips(pixels, adaptive=adaptive)
+    return np.concatenate([s.copy() for s in strips(0, pixels.shape[0])])
+
+
+STRIP_BYTES = 1 << 18
+"""Scanlines are filtered and deflated about this many bytes at a time: small enough to stay
+in the core's cache between the filter and the deflate, large enough that Python's per-strip
+work is noise; adaptive filtering's int16 temporaries are a few times this."""
 PARALLEL_MIN_BYTES = 1 << 21
 """Rows of at least this many bytes per thread are deflated in parallel pieces (2K 8-bit RGB:
 12 MB, 32 ms in one piece, 20 ms in two on this 2-core machine, measured)."""
 MAX_PIECES = 4
+IDAT_BYTES = 1 << 18
+"""The compressed stream is written in IDAT chunks of about this size (libpng: 8 kB)."""
 
 
-def _pieces(data: memoryview) -> list[memoryview]:
-    count = min(MAX_PIECES, os.cpu_count() or 1, max(1, len(data) // PARALLEL_MIN_BYTES))
-    step = -(-len(data) // count)
-    return [data[i:i + step] for i in range(0, len(data), step)]
+def _piece_bounds(height: int, row_bytes: int) -> list[tuple[int, int]]:
+    """Row ranges of the pieces deflated on their own threads (one piece for small images)."""
+    total = height * (row_bytes + 1)
+    count = min(MAX_PIECES, os.cpu_count() or 1, max(1, total // PARALLEL_MIN_BYTES), height)
+    edges = [round(i * height / count) for i in range(count + 1)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def _isal_parallel(data: memoryview, level: int) -> bytes:
-    """One zlib stream deflated in pieces on threads (ISA-L releases the GIL), as pigz does:
-    each piece a raw deflate stream ended by a sync flush (a byte-aligned empty stored block),
-    the last one finished; then the zlib header and the Adler-32 of the whole."""
-    from concurrent.futures import ThreadPoolExecutor
+class _Idat:
+    """Writes a byte stream to ``fh`` as IDAT chunks of about :data:`IDAT_BYTES` (the parts of
+    a chunk go out as they are: never joined into one copy)."""
 
-    from isal import isal_zlib
+    def __init__(self, fh: BinaryIO, crc32: Callable[[Any, int], int]) -> None:
+        self.fh, self.crc32 = fh, crc32
+        self.parts: list[bytes] = []
+        self.size = 0
 
-    pieces = _pieces(data)
+    def write(self, data: bytes) -> None:
+        if data:
+            self.parts.append(data)
+            self.size += len(data)
+            if self.size >= IDAT_BYTES:
+                self.flush()
 
-    def piece(i: int) -> bytes:
-        c = isal_zlib.compressobj(level, isal_zlib.DEFLATED, -15)
-        last = i == len(pieces) - 1
-        return c.compress(pieces[i]) + c.flush(isal_zlib.Z_FINISH if last else
-                                               isal_zlib.Z_SYNC_FLUSH)
-
-    if len(pieces) == 1:
-        return bytes(isal_zlib.compress(data, level))
-    with ThreadPoolExecutor(len(pieces), thread_name_prefix="nmbake-deflate") as pool:
-        body = list(pool.map(piece, range(len(pieces))))
-    # 0x78 0x01: deflate, 32 KB window, "fastest" (the check bits make it divisible by 31)
-    return b"\x78\x01" + b"".join(body) + struct.pack(">I", isal_zlib.adler32(data))
+    def flush(self) -> None:
+        if not self.size:
+            return
+        crc = self.crc32(b"IDAT", 0)
+        self.fh.write(struct.pack(">I", self.size) + b"IDAT")
+        for part in self.parts:
+            crc = self.crc32(part, crc)
+            self.fh.write(part)
+        self.fh.write(struct.pack(">I", crc & 0xFFFFFFFF))
+        self.parts, self.size = [], 0
 
 
-def deflate(data: bytes | memoryview, level: int) -> bytes:
-    """A zlib stream of ``data``: ISA-L at levels 1-3 when installed (in parallel pieces for
-    large images), else zlib at ``level``."""
+def _zlib_header(level: int) -> bytes:
+    """CMF (deflate, 32 kB window) and FLG with the level hint (RFC 1950) and check bits."""
+    hint = 0 if level <= 1 else 1 if level <= 5 else 2 if level == 6 else 3
+    cmf, flg = 0x78, hint << 6
+    return bytes((cmf, flg + 31 - (cmf * 256 + flg) % 31))
+
+
+def _adler32_combine(first: int, second: int, second_len: int) -> int:
+    """The Adler-32 of two byte runs one after the other, from the two runs' Adler-32s (the
+    sums RFC 1950 defines: A = 1 + the bytes, B = the sum of each prefix's A, mod 65521)."""
+    base = 65521
+    a1, b1, a2, b2 = first & 0xFFFF, first >> 16, second & 0xFFFF, second >> 16
+    a = (a1 + a2 - 1) % base
+    b = (b1 + b2 + second_len * (a1 - 1)) % base
+    return (b << 16) | a
+
+
+def _codec(level: int) -> Any:
+    """The module that deflates at ``level``: ISA-L's zlib at 1-3 when installed, else zlib."""
     if 1 <= level <= FAST_MAX_LEVEL:
         try:
-            import isal  # noqa: F401
+            from isal import isal_zlib
         except ImportError:  # pragma: no cover - isal is a dependency
-            pass
-        else:
-            return _isal_parallel(memoryview(data).cast("B"), level)
-    return zlib.compress(data, level)
+            return zlib
+        return isal_zlib
+    return zlib
+
+
+def _deflate_rows(strips: _Strips, start: int, stop: int, *, level: int, last: bool,
+                  sink: Callable[[bytes], None]) -> tuple[int, int]:
+    """Filter and deflate scanlines ``start`` .. ``stop - 1`` as one raw deflate stream into
+    ``sink``, ended by a sync flush (a byte-aligned empty stored block) unless ``last``, when
+    it is finished. Returns the Adler-32 of the filtered bytes and their count."""
+    codec = _codec(level)
+    c = codec.compressobj(level, codec.DEFLATED, -15)
+    adler, count = 1, 0
+    for strip in strips(start, stop):
+        data = memoryview(strip).cast("B")
+        adler = codec.adler32(data, adler)
+        count += len(data)
+        sink(c.compress(data))
+    sink(c.flush(codec.Z_FINISH if last else codec.Z_SYNC_FLUSH))
+    return adler, count
+
+
+def _write_stream(fh: BinaryIO, pixels: Pixels, level: int) -> None:
+    """The IDAT chunks: one zlib stream of the filtered scanlines, deflated in pieces of rows
+    on threads when the image is large (the compressors release the GIL): each piece a raw
+    deflate stream closed by a sync flush, the last one finished, behind one zlib header and
+    followed by the Adler-32 of the whole, combined from the pieces'. The first piece is
+    written as it comes; the others are held (in small parts) until it is done."""
+    import threading
+
+    adaptive = level > FAST_MAX_LEVEL
+    channels = pixels.shape[2] if pixels.ndim == 3 else 1
+    bounds = _piece_bounds(pixels.shape[0], pixels.shape[1] * channels * pixels.dtype.itemsize)
+    out = _Idat(fh, _codec(level).crc32)
+    out.write(_zlib_header(level))
+    held: list[list[bytes]] = [[] for _ in bounds]
+    sums: list[tuple[int, int] | BaseException | None] = [None] * len(bounds)
+
+    def piece(i: int) -> None:
+        try:
+            sums[i] = _deflate_rows(_Strips(pixels, adaptive=adaptive), *bounds[i],
+                                    level=level, last=i == len(bounds) - 1,
+                                    sink=out.write if i == 0 else held[i].append)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the writing thread
+            sums[i] = exc
+
+    # Daemon threads: a signal that abandons the write (see save_png) never waits for them.
+    workers = [threading.Thread(target=piece, args=(i,), daemon=True, name="nmbake-deflate")
+               for i in range(1, len(bounds))]
+    for w in workers:
+        w.start()
+    piece(0)
+    for w in workers:
+        w.join()
+    adler = 1
+    for i, result in enumerate(sums):
+        if isinstance(result, BaseException) or result is None:
+            raise result if result is not None else RuntimeError("a deflate piece did not run")
+        for part in held[i]:
+            out.write(part)
+        adler = result[0] if i == 0 else _adler32_combine(adler, *result)
+    out.write(struct.pack(">I", adler))
+    out.flush()
 
 
 def _header(pixels: Pixels, text: dict[str, str] | None) -> bytes:
@@ -179,46 +302,26 @@ def _header(pixels: Pixels, text: dict[str, str] | None) -> bytes:
     return b"".join(parts)
 
 
-def _idat(pixels: Pixels, level: int) -> bytes:
-    if not 0 <= level <= 9:
-        raise ValueError(f"PNG compression level is 0-9, not {level}")
-    rows = adaptive_rows(pixels) if level > FAST_MAX_LEVEL else filtered_rows(pixels)
-    return deflate(memoryview(rows).cast("B"), level)
+def save_png(path: Path, pixels: Pixels, *, level: int = 1,
+             text: dict[str, str] | None = None) -> None:
+    """Encode ``pixels`` ((H, W) or (H, W, C), C = 1-4, uint8 or uint16) and write the file
+    at ``path``, as it is (no temporary file, no signal handling: commands, tests and tools
+    write through :func:`nmbake.io.images.write_image`, which adds both). A short write or a
+    failed close raises :class:`OSError`.
 
-
-def encode_png(pixels: Pixels, *, level: int = 1, text: dict[str, str] | None = None) -> bytes:
-    """The bytes of a PNG holding ``pixels`` ((H, W) or (H, W, C), C = 1-4, uint8 or uint16).
-
-    >>> png = encode_png(np.zeros((2, 3, 3), np.uint8))
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     save_png(Path(d) / "x.png", np.zeros((2, 3, 3), np.uint8))
+    ...     png = (Path(d) / "x.png").read_bytes()
     >>> png[:8] == SIGNATURE, png[12:16], struct.unpack(">II", png[16:24])
     (True, b'IHDR', (3, 2))
     """
-    head = _header(pixels, text)
-    idat = _idat(pixels, level)
-    return head + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
-
-
-def save_png(path: Path, pixels: Pixels, *, level: int = 1,
-             text: dict[str, str] | None = None) -> None:
-    """Encode ``pixels`` and write the file at ``path`` (no temporary file: see
-    :func:`write_png`). A short write or a failed close raises :class:`OSError`."""
+    if not 0 <= level <= 9:
+        raise ValueError(f"PNG compression level is 0-9, not {level}")
     head = _header(pixels, text)
     # Opened before the slow part: if a signal stops the run meanwhile, the caller removes
     # the name and this thread, abandoned, writes to an unlinked file, never a new one.
     with open(path, "wb") as fh:  # close() flushes and reports a full disk as OSError
-        idat = _idat(pixels, level)
         fh.write(head)
-        fh.write(struct.pack(">I", len(idat)) + b"IDAT")
-        fh.write(idat)  # the compressed stream is written as it is, never copied
-        fh.write(_crc(b"IDAT", idat))
+        _write_stream(fh, pixels, level)
         fh.write(_chunk(b"IEND", b""))
-
-
-def write_png(path: str | Path, pixels: Pixels, *, inputs: Iterable[Path | None] = (),
-              level: int = 1, text: dict[str, str] | None = None) -> Path:
-    """Write ``pixels`` as a PNG atomically, never over one of ``inputs``; a failed write
-    (a full disk) is one :class:`~nmbake.errors.OutputError` naming the free space."""
-    p = Path(path)
-    with atomic_output(p, inputs=inputs) as tmp:
-        interruptible(lambda: save_png(tmp, pixels, level=level, text=text))
-    return p
