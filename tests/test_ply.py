@@ -4,7 +4,9 @@ header that disagrees with the data refused in one line."""
 
 from __future__ import annotations
 
+import os
 import struct
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -231,3 +233,37 @@ def test_not_a_number_names_its_line(tmp_path: Path) -> None:
     data = ply_bytes("ascii", square_elements()).replace(b"\n7 ", b"\n7 zz", 1)
     with pytest.raises(InputError, match=r"line 20: 'zz0.0' is not a number"):
         read_mesh(write(tmp_path, "x.ply", data))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_a_pipe_reads_as_the_file_does(tmp_path: Path, fmt: str) -> None:
+    # a FIFO cannot seek back past the header it read first: the body is taken as it comes
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs on this system")
+    data = ply_bytes(fmt, square_elements())
+    want = read_mesh(write(tmp_path, "a.ply", data))
+    os.mkfifo(tmp_path / "p.ply")
+
+    def feed() -> None:
+        with open(tmp_path / "p.ply", "wb") as fh:
+            fh.write(data)
+
+    writer = threading.Thread(target=feed)
+    writer.start()
+    try:
+        got = read_mesh(tmp_path / "p.ply")
+    finally:
+        writer.join(timeout=10)
+    assert got.read_bytes == want.read_bytes == len(data)
+    for attr in ("positions", "triangles", "normals", "uvs"):
+        np.testing.assert_array_equal(getattr(got, attr), getattr(want, attr))
+
+
+def test_an_end_header_line_longer_than_the_first_read(tmp_path: Path) -> None:
+    # the header ends in the first MiB, its line (trailing blanks) runs on past it
+    data = ply_bytes("ascii", square_elements())
+    long = data.replace(b"end_header\n", b"end_header" + b" " * (2 << 20) + b"\n")
+    mesh = read_mesh(write(tmp_path, "long.ply", long))
+    want = read_mesh(write(tmp_path, "a.ply", data))
+    np.testing.assert_array_equal(mesh.positions, want.positions)
+    assert mesh.read_bytes == len(long)

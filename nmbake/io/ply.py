@@ -1,10 +1,11 @@
 """PLY, ASCII and binary (either byte order): a reader and a binary writer of our own.
 
 Binary tables are read as numpy views of the file; ASCII values are parsed in one
-``np.fromstring`` call. Where every row of an element has the same size (all triangles, all
-quads) the values are reshaped into columns directly; rows of varying size (mixed polygons,
-extra list properties) are walked by a compiled loop (:mod:`nmbake._mesh_kernels`). Property
-order is free and properties nmbake does not use are skipped. Polygons are fan-triangulated.
+``np.fromstring`` call over the body, read after the header. Where every row of an element
+has the same size (all triangles, all quads) the values are reshaped into columns directly;
+rows of varying size (mixed polygons, extra list properties) are walked by a compiled loop
+(:mod:`nmbake._mesh_kernels`). Property order is free and properties nmbake does not use
+are skipped. Polygons are fan-triangulated.
 A file whose header and data disagree is refused with the row or line where they part.
 """
 
@@ -28,6 +29,7 @@ _TYPES = {
 _UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 _SHOW = 5
+_HEAD_BYTES = (1 << 20) + (1 << 16)  # the header must end in the first MiB (and its line soon)
 
 
 @dataclasses.dataclass
@@ -279,13 +281,34 @@ def _ascii_element(values: npt.NDArray[np.float64], at: int, el: _Element, name:
     return cols, int(stop)
 
 
-def _tables(data: bytes, name: str) -> dict[str, Columns]:
-    """The columns of the vertex and face elements; every element is walked so that the
-    header's counts are checked against the data."""
-    fmt, elements, body, header_lines = _header(data, name)
+def _read(p: Path, name: str) -> tuple[str, list[_Element], bytes, int, int, int]:
+    """(format, elements, data, where the elements start in it, lines in the header, the
+    file's size). An ASCII file's data is its body alone, read after the header (slicing it
+    off the whole file held a second copy while it was parsed); a binary file's is the whole
+    file (its columns view it)."""
+    with open(p, "rb") as fh:
+        head = fh.read(_HEAD_BYTES)
+        end = head.find(b"\nend_header", 0, 1 << 20)
+        if end >= 0 and head.find(b"\n", end + 1) < 0:
+            head += fh.read()  # the end_header line runs on: _header sees all of it
+        fmt, elements, body, header_lines = _header(head, name)
+        ascii_ = fmt == "ascii"
+        if fh.seekable():
+            fh.seek(body if ascii_ else 0)
+            data = fh.read()
+        else:  # a pipe: what follows the head, once
+            data = (head[body:] if ascii_ else head) + fh.read()
+    return fmt, elements, data, 0 if ascii_ else body, header_lines, \
+        len(data) + (body if ascii_ else 0)
+
+
+def _tables(fmt: str, elements: list[_Element], data: bytes, at: int, name: str,
+            header_lines: int) -> dict[str, Columns]:
+    """The columns of the vertex and face elements (:func:`_read`'s data from ``at``); every
+    element is walked so that the header's counts are checked against the data."""
     out: dict[str, Columns] = {}
     if fmt == "ascii":
-        values = _ascii_values(data[body:], name, header_lines + 1)
+        values = _ascii_values(data, name, header_lines + 1)  # data: the body alone
         at = 0
         for el in elements:
             out[el.name], at = _ascii_element(values, at, el, name,
@@ -296,7 +319,6 @@ def _tables(data: bytes, name: str) -> dict[str, Columns]:
                              "wrong or the file has junk appended")
         return out
     order = "<" if fmt == "binary_little_endian" else ">"
-    at = body
     for el in elements:
         out[el.name], at = _binary_element(data, at, el, order, name,
                                            el.name in ("vertex", "face"))
@@ -332,9 +354,8 @@ def _adjacent(*columns: npt.NDArray[Any]) -> npt.NDArray[Any] | None:
 def read_ply(p: Path) -> Mesh:
     """A PLY file's vertex and face elements as a mesh (one part)."""
     name = str(p)
-    data = p.read_bytes()
-    nbytes = len(data)
-    tables = _tables(data, name)
+    fmt, elements, data, at, header_lines, nbytes = _read(p, name)
+    tables = _tables(fmt, elements, data, at, name, header_lines)
     del data  # binary columns view it and keep it; ASCII ones do not need it any more
     vert = tables.get("vertex")
     if vert is None:
