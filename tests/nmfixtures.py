@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from nmbake.analytic import wave_field
@@ -120,3 +122,22 @@ def bake_for_mesh(mesh, size: int = 128, *, bits: int = 8, fill=(0, 0, 0),
         _, (rows, cols) = distance_transform_edt(~r.mask, return_indices=True)
         out = out[rows, cols]
     return out
+
+
+@functools.cache
+def sphere_bakes(*, amplitude: float, bits: int):
+    """A latitude-longitude sphere (MikkTSpace frames) and a bumpy sphere of ``amplitude``
+    baked onto it in both spaces at 128 x 128, ``bits`` deep: ``(low, {space: map})``, made
+    once per (amplitude, bits) for the whole run (the maps are read-only)."""
+    from nmbake.analytic import bumpy_sphere, uv_sphere
+    from nmbake.bake import BakeOptions, bake_normals
+
+    p, t, n, uv = uv_sphere(16, 32)
+    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
+    hp, ht, hn = bumpy_sphere(4, amplitude=amplitude)
+    high = make_mesh(hp, ht, normals=hn)
+    maps = {s: encode_normals(bake_normals(low, high, options=BakeOptions(
+        width=128, height=128, space=s)).normals, bits=bits) for s in ("tangent", "object")}
+    for m in maps.values():
+        m.flags.writeable = False
+    return low, maps

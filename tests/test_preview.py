@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import run_nmbake
-from nmfixtures import bake_for_mesh, two_chart_mesh, wave_normal_map
+from nmfixtures import bake_for_mesh, sphere_bakes, two_chart_mesh, wave_normal_map
 
 from nmbake.cli import cli
 from nmbake.encoding import decode_normals, encode_normals
@@ -201,27 +201,10 @@ def test_cli_preview_of_nan_texels_is_exit_3_naming_the_count_and_the_first(tmp_
     assert not (tmp_path / "lit.png").exists()
 
 
-@pytest.fixture(scope="module")
-def sphere_maps():
-    """A latitude-longitude sphere baked from a bumpy sphere in both spaces (16 bit)."""
-    from nmbake.analytic import bumpy_sphere, uv_sphere
-    from nmbake.bake import BakeOptions, bake_normals
-    from nmbake.mesh import make_mesh
-    from nmbake.tangents import mesh_with_tangents
-
-    p, t, n, uv = uv_sphere(16, 32)
-    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
-    hp, ht, hn = bumpy_sphere(4, amplitude=0.05)
-    high = make_mesh(hp, ht, normals=hn)
-    maps = {s: encode_normals(bake_normals(low, high, options=BakeOptions(
-        width=128, height=128, space=s)).normals, bits=16) for s in ("tangent", "object")}
-    return low, maps
-
-
-def test_object_space_map_on_its_mesh_looks_like_the_tangent_space_bake(sphere_maps):
+def test_object_space_map_on_its_mesh_looks_like_the_tangent_space_bake():
     # The same high surface baked both ways: shaded through the frames or taken as it is,
     # the pictures agree; read as tangent space, the object-space map does not.
-    low, maps = sphere_maps
+    low, maps = sphere_bakes(amplitude=0.05, bits=16)
     ts = render_mesh(low, decode_normals(maps["tangent"], bits=16), size=96)
     obj = render_mesh(low, decode_normals(maps["object"], bits=16), size=96, space="object")
     wrong = render_mesh(low, decode_normals(maps["object"], bits=16), size=96)
@@ -231,11 +214,11 @@ def test_object_space_map_on_its_mesh_looks_like_the_tangent_space_bake(sphere_m
     assert np.abs(ts - wrong)[lit].mean() > 5 * np.abs(ts - obj)[lit].mean()
 
 
-def test_cli_preview_takes_the_space_from_the_chain_or_the_option(tmp_path, sphere_maps):
+def test_cli_preview_takes_the_space_from_the_chain_or_the_option(tmp_path):
     from nmbake.cli.preview import run_preview
     from nmbake.pipeline import Asset, NormalMap
 
-    low, maps = sphere_maps
+    low, maps = sphere_bakes(amplitude=0.05, bits=16)
     asset = Asset(mesh=low, normal_map=NormalMap(pixels=maps["object"], bits=16,
                                                  space="object"))
     out = run_preview(asset, None, tmp_path / "a.png", albedo_path=None, light=None,

@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import REPO, run_nmbake
-from nmfixtures import bake_for_mesh, height_map, two_chart_mesh, wave_normal_map
+from nmfixtures import (
+    bake_for_mesh,
+    height_map,
+    sphere_bakes,
+    two_chart_mesh,
+    wave_normal_map,
+)
 
 from nmbake.analytic import quantise
 from nmbake.cli import cli
@@ -512,26 +518,9 @@ def test_shipped_maps_fail_the_strict_limits(tmp_path):
     assert "unit_length" in check(px, bits=info.bits, strict=True).failed
 
 
-@pytest.fixture(scope="module")
-def sphere_bakes():
-    """A latitude-longitude sphere baked from a bumpy sphere, in both spaces (8 bit)."""
-    from nmbake.analytic import bumpy_sphere, uv_sphere
-    from nmbake.bake import BakeOptions, bake_normals
-    from nmbake.mesh import make_mesh
-    from nmbake.tangents import mesh_with_tangents
-
-    p, t, n, uv = uv_sphere(16, 32)
-    low, _ = mesh_with_tangents(make_mesh(p, t, normals=n, uvs=uv))
-    hp, ht, hn = bumpy_sphere(4, amplitude=0.03)
-    high = make_mesh(hp, ht, normals=hn)
-    maps = {s: encode_normals(bake_normals(low, high, options=BakeOptions(
-        width=128, height=128, space=s)).normals, bits=8) for s in ("tangent", "object")}
-    return low, maps
-
-
 @pytest.mark.parametrize("space", ["tangent", "object"])
-def test_good_bakes_pass_in_their_space_and_fail_in_the_other(sphere_bakes, space):
-    low, maps = sphere_bakes
+def test_good_bakes_pass_in_their_space_and_fail_in_the_other(space):
+    low, maps = sphere_bakes(amplitude=0.03, bits=8)
     rep = mesh_check(maps[space], low, space=space)
     assert rep.passed and rep.warned == [], (rep.failed, rep.warned)
     other = "object" if space == "tangent" else "tangent"
@@ -541,8 +530,8 @@ def test_good_bakes_pass_in_their_space_and_fail_in_the_other(sphere_bakes, spac
     assert wrong.diagnosis.startswith(expected + ":"), wrong.diagnosis
 
 
-def test_object_space_checks(sphere_bakes):
-    low, maps = sphere_bakes
+def test_object_space_checks():
+    low, maps = sphere_bakes(amplitude=0.03, bits=8)
     rep = check(maps["object"], space="object")
     names = [c.name for c in rep.checks]
     assert rep.passed and "tangent_space" not in names and "green_convention" not in names
@@ -584,11 +573,11 @@ def test_seam_score_range_on_the_two_chart_patch(baked, mesh):
     assert good.detail["max"] <= 180 and flipped.status == "fail"
 
 
-def test_cli_space_from_the_chain_and_from_the_option(tmp_path, sphere_bakes):
+def test_cli_space_from_the_chain_and_from_the_option(tmp_path):
     from nmbake.cli.validate import run_validate
     from nmbake.pipeline import Asset, NormalMap
 
-    low, maps = sphere_bakes
+    low, maps = sphere_bakes(amplitude=0.03, bits=8)
     asset = Asset(mesh=low, normal_map=NormalMap(pixels=maps["object"], bits=8,
                                                  space="object"))
     out = run_validate(asset, None, None, convention=None, signed=False, heatmap_path=None,
@@ -626,12 +615,12 @@ def test_cli_strict_and_warnings(tmp_path, gl8, truth):
     assert res.exit_code == 1 and "rounding" in res.output
 
 
-def test_cli_chain_bake_object_space_then_validate(tmp_path, sphere_bakes):
+def test_cli_chain_bake_object_space_then_validate(tmp_path):
     # the chain's map carries its space: an object-space bake gets the object-space checks
     from nmbake.analytic import bumpy_sphere
     from nmbake.mesh import make_mesh
 
-    low, _ = sphere_bakes
+    low, _ = sphere_bakes(amplitude=0.03, bits=8)
     hp, ht, hn = bumpy_sphere(4, amplitude=0.03)
     write_mesh(tmp_path / "low.obj", low)
     write_mesh(tmp_path / "high.ply", make_mesh(hp, ht, normals=hn))
