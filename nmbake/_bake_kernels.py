@@ -337,6 +337,69 @@ def splat(texel: Any, hit: Any, vec: Any, acc: Any) -> Any:
 
 
 @kernel
+def fill_unhit(table: Any, low_tri: Any, texel: Any, tri: Any, bary: Any, unhit: Any,
+               width: Any, acc: Any) -> Any:
+    """Add to each texel in ``unhit`` (T,) bool the sum of its samples' interpolated low
+    normals (table columns 3:6), in ``acc`` (T, 3): summed in float64 in sample order and
+    rounded once, ``float32(acc + sum)``, as numpy's ``acc += bincount(texel, weights)``
+    does, without its (T,) float64 arrays. A texel's samples lie in one texel row of the
+    raster's row-major order, so sums are kept for one row (``width``) at a time; samples in
+    another order (sorted by part under ``--match name``) are visited in a stable row order.
+    """
+    order = _row_order(texel, unhit, width)
+    sums = np.zeros((width, 3))
+    cols = np.empty(width, np.int64)
+    seen = np.zeros(width, np.bool_)
+    nc, row = 0, -1
+    for j in range(order.shape[0] if order.shape[0] else texel.shape[0]):
+        i = order[j] if order.shape[0] else j
+        t = texel[i]
+        if not unhit[t]:
+            continue
+        r = t // width
+        if r != row:
+            _flush_row(acc, sums, cols, seen, nc, row, width)
+            nc, row = 0, r
+        c = t - r * width
+        if not seen[c]:
+            seen[c] = True
+            cols[nc] = c
+            nc += 1
+        x, y, z = _lerp3(table, 3, _sample(low_tri, tri, bary, i))
+        sums[c, 0] += x
+        sums[c, 1] += y
+        sums[c, 2] += z
+    _flush_row(acc, sums, cols, seen, nc, row, width)
+
+
+@kernel
+def _row_order(texel: Any, unhit: Any, width: Any) -> Any:
+    """The samples of ``unhit`` texels in a stable order of texel rows; empty when the samples
+    are in that order already."""
+    last = -1
+    for i in range(texel.shape[0]):
+        if unhit[texel[i]]:
+            r = texel[i] // width
+            if r < last:
+                idx = np.flatnonzero(unhit[texel])
+                return idx[np.argsort(texel[idx] // width, kind="mergesort")]
+            last = r
+    return np.empty(0, np.int64)
+
+
+@kernel
+def _flush_row(acc: Any, sums: Any, cols: Any, seen: Any, nc: Any, row: Any, width: Any) -> Any:
+    """Round row ``row``'s float64 sums into ``acc`` and clear them."""
+    for j in range(nc):
+        c = cols[j]
+        t = row * width + c
+        for k in range(3):
+            acc[t, k] = np.float32(np.float64(acc[t, k]) + sums[c, k])
+            sums[c, k] = 0
+        seen[c] = False
+
+
+@kernel
 def normalise_or_flat(acc: Any) -> Any:
     """Normalise rows of ``acc`` (T, 3) float32 in place; zero rows become (0, 0, 1)."""
     for r in range(acc.shape[0]):

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake._bake_math import _interp32, _unit, averaged_normals, to_tangent_space
+from nmbake._bake_math import _unit, averaged_normals, to_tangent_space
 from nmbake._bake_rays import (
     MATCHES,
     HighSurface,
@@ -428,7 +428,7 @@ def bake_prepared(
                                        names))
     t1 = time.perf_counter()
     _fill(acc, segs, outs, None if direct else k.splat, low,
-          (missed | lonely) if o.space == "object" else None)
+          (missed | lonely) if o.space == "object" else None, W)
     n_samples = sum(len(seg[0]) for seg in segs)
     del outs, tasks, segs, groups  # the per-sample arrays (match: sorted copies) go before pad
     _normalise(acc)  # gutter and misses: flat
@@ -470,17 +470,18 @@ def map_buffer(width: int, height: int) -> npt.NDArray[np.float32]:
 
 def _fill(acc: npt.NDArray[np.float32], segs: list[Segment], outs: list[Any],
           splat: Callable[..., Any] | None, low: LowSamples,
-          unhit: npt.NDArray[np.bool_] | None) -> None:
+          unhit: npt.NDArray[np.bool_] | None, width: int) -> None:
     """Sum the per-sample vectors into ``acc`` (``splat``; None: the cast did), and give the
     texels in ``unhit`` the low surface's own normal (object space; tangent space: flat)."""
+    from nmbake import _bake_kernels as k
+
     for (texel, tri, bary), (out_vec, out_hit) in zip(segs, outs, strict=True):
         if splat is not None:
             splat(texel, out_hit, out_vec, acc)
         if unhit is not None and unhit.any():
-            miss = np.flatnonzero(unhit[texel])
-            nrm = _interp32(low.table[:, 3:6], low.triangles, tri[miss], bary[miss])
-            for c in range(3):
-                acc[:, c] += np.bincount(texel[miss], weights=nrm[c], minlength=len(acc))
+            # summed in float64 and rounded once, as numpy's bincount did (1.78 s at 4096 x
+            # 4096 with half the texels missed; a compiled pass is 25x faster)
+            k.fill_unhit(low.table, low.triangles, texel, tri, bary, unhit, width, acc)
 
 
 def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[np.int64],

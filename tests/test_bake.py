@@ -678,3 +678,47 @@ def test_cli_bake_writes_engine_textures_through_the_shared_output_path(tmp_path
     obj = run_nmbake("bake", "--high", hi, "--low", lo, "-o", tmp_path / "o.dds",
                      "--space", "object", "--size", "32")
     assert obj.returncode == 3 and not (tmp_path / "o.dds").exists()
+
+
+@pytest.mark.parametrize("order", ["rows", "shuffled"])
+def test_object_space_misses_sum_the_low_normals_as_one_float64_pass(order):
+    # the fill of texels no ray hit (object space): per texel, its samples' interpolated low
+    # normals summed in float64 in sample order and rounded once into the float32 map (numpy's
+    # acc += bincount rule), whether the samples come in texel-row order or not (--match name)
+    from nmbake import _bake_kernels as k
+
+    rng = np.random.default_rng(3)
+    W, H, V, F, S = 37, 11, 50, 40, 2000
+    table = rng.normal(size=(V, 6)).astype(np.float32)
+    low_tri = rng.integers(0, V, size=(F, 3))
+    texel = np.sort(rng.integers(0, W * H, size=S))
+    if order == "shuffled":
+        texel = rng.permutation(texel)
+    tri = rng.integers(0, F, size=S)
+    bary = rng.dirichlet([1, 1, 1], size=S).astype(np.float32)
+    unhit = rng.random(W * H) < 0.5
+    acc = rng.normal(size=(W * H, 3)).astype(np.float32)
+    want = acc.copy()
+    pick = np.flatnonzero(unhit[texel])
+    i0, i1, i2 = low_tri[tri[pick]].T
+    w = bary[pick]
+    for c in range(3):
+        col = table[:, 3 + c]
+        nrm = (col[i0] * w[:, 0] + col[i1] * w[:, 1]) + col[i2] * w[:, 2]
+        want[:, c] += np.bincount(texel[pick], weights=nrm, minlength=W * H)
+    k.fill_unhit(table, low_tri, texel, tri, bary, unhit, W, acc)
+    assert np.array_equal(acc, want)
+
+
+def test_object_space_misses_take_the_low_surface_normal(spheres):
+    low, _, high = spheres
+    keep = np.abs(high.positions[high.triangles][:, :, 2]).max(axis=1) < 0.9
+    capless = make_mesh(high.positions, high.triangles[keep], normals=high.normals)
+    for samples in (1, 4):
+        res = bake_normals(low, capless, options=BakeOptions(
+            width=64, height=32, padding=0, space="object", samples=samples))
+        assert res.report["texels_missed"] > 0
+        got = res.normals[res.missed]
+        # the low sphere's own normal at a missed texel is radial: |z| high near the poles
+        assert np.allclose(np.linalg.norm(got, axis=1), 1, atol=1e-6)
+        assert (np.abs(got[:, 2]) > 0.85).all()
