@@ -94,6 +94,19 @@ def touched_candidates(xy: Any, tris: Any, W: Any, H: Any, skip: Any) -> Any:
 
 
 @kernel
+def subsample_texels(index: Any, n: Any, width: Any) -> Any:
+    """The texel (flat, of a ``width``-wide map) of each sub-sample of a raster ``n`` times as
+    fine, from its flat index there: one array, not numpy's four temporaries (each 8 bytes a
+    sub-sample: 0.26 GB apiece at 4096 x 4096 with 4 samples)."""
+    fine_w = width * n
+    out = np.empty(index.shape[0], np.int64)
+    for i in range(index.shape[0]):
+        r = index[i] // fine_w
+        out[i] = (r // n) * width + (index[i] - r * fine_w) // n
+    return out
+
+
+@kernel
 def _lerp(table: Any, c: Any, i0: Any, i1: Any, i2: Any, w0: Any, w1: Any, w2: Any) -> Any:
     return (table[i0, c] * w0 + table[i1, c] * w1) + table[i2, c] * w2
 
@@ -186,22 +199,21 @@ def _shade_one(table: Any, low_tri: Any, tri: Any, bary: Any, i: Any, high_n: An
 @kernel
 def shade(
     table: Any, low_tri: Any, tri: Any, bary: Any, high_n: Any, high_tri: Any, prim: Any, u: Any,
-    v: Any, t: Any, tmax: Any, tangent: Any, out_vec: Any, out_hit: Any, offset: Any,
+    v: Any, t: Any, tmax: Any, tangent: Any, out_vec: Any, out_hit: Any,
 ) -> Any:
     """Per sample: the high mesh's interpolated normal at the hit, in the low mesh's shading
-    frame (``tangent``) or object space, into ``out_vec[:, offset + i]``; ``out_hit`` marks
-    samples whose ray hit within ``tmax``.
+    frame (``tangent``) or object space, into ``out_vec[:, i]``; ``out_hit`` marks samples
+    whose ray hit within ``tmax``.
 
     Tangent space is ``normalize(M^-1 n)`` with ``M = [T B N]`` interpolated and not
     renormalised (:func:`_to_tangent`): the exact inverse of a MikkTSpace shader's
     ``normalize(x T + y B + z N)``.
     """
     for i in range(tri.shape[0]):
-        j = offset + i
         hit = prim[i] >= 0 and t[i] <= tmax[i]
-        out_hit[j] = hit
+        out_hit[i] = hit
         if hit:
-            out_vec[0, j], out_vec[1, j], out_vec[2, j] = _shade_one(
+            out_vec[0, i], out_vec[1, i], out_vec[2, i] = _shade_one(
                 table, low_tri, tri, bary, i, high_n, high_tri, prim[i], u[i], v[i], tangent)
 
 
@@ -236,7 +248,7 @@ def cast_shade(
     ``prim_map`` maps the scene's primitives to rows of ``high_tri`` (empty: the same).
     With ``acc`` (T, 3) non-empty, each normal is added straight into its texel's row
     (``texel``), as :func:`splat` would: only where every texel has one sample, so that
-    threads never share a row; else it goes to ``out_vec``.
+    threads never share a row; else it goes to ``out_vec[:, i - a]`` (the batch's own).
     Returns (rays cast, back faces stepped through)."""
     buf = np.zeros(48, np.float32)
     off = ((16 - buf.ctypes.data % 16) % 16) // 4  # RTCRayHit is 16-byte aligned
@@ -273,7 +285,7 @@ def cast_shade(
                 acc[r, 1] += y
                 acc[r, 2] += z
             else:
-                out_vec[0, i], out_vec[1, i], out_vec[2, i] = x, y, z
+                out_vec[0, i - a], out_vec[1, i - a], out_vec[2, i - a] = x, y, z
     return rays, stepped
 
 

@@ -11,12 +11,13 @@ embreex casts (its ``run`` releases the GIL too) and the compiled loops shade ar
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 import re
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -210,43 +211,64 @@ class RayJob:
     tangent: bool
     backfaces: bool
     acc: npt.NDArray[np.float32]
-    """(T, 3): where batches Embree casts directly add their normals (one sample a texel);
-    (0, 3): they write ``out_vec``."""
+    """(T, 3): the map's sums, into which each normal is added."""
+    direct: bool
+    """Whether the casting loop adds each normal into ``acc`` itself (one sample a texel,
+    Embree called directly: threads never share a texel); else :func:`cast_all` splats the
+    batch's vectors."""
 
 
 def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
-                out_vec: npt.NDArray[np.float32], out_hit: npt.NDArray[np.bool_]
-                ) -> tuple[int, int, int, float]:
-    """Bake samples ``a..b`` against scene ``g`` into ``out_vec`` / ``out_hit``; returns (rays
-    cast, back faces stepped through, samples done, seconds inside Embree)."""
+                out_hit: npt.NDArray[np.bool_]
+                ) -> tuple[int, int, float, npt.NDArray[np.float32] | None]:
+    """Bake samples ``a..b`` against scene ``g``: hits into ``out_hit``, normals into the map
+    (``job.direct``) or into the batch's own vectors (3, b - a), returned for
+    :func:`cast_all` to splat. Returns (rays cast, back faces stepped through, seconds inside
+    Embree, vectors or None)."""
     from nmbake import _bake_kernels as k
 
     a, b, g = span
     scene = high.scenes[g]
+    pm = high.prim_maps[g]
+    vec = None if job.direct else np.empty((3, b - a), np.float32)
     if hasattr(scene, "intersect"):  # Embree directly: the whole batch in one compiled loop
-        pm = high.prim_maps[g]
         t0 = time.perf_counter()
         rays, stepped = k.cast_shade(
             scene.intersect, scene.handle, job.table, job.low_tri, job.tri, job.bary, job.mode,
             np.float32(job.front), np.float32(job.rear), job.face_n, high.normals,
             high.triangles, _NO_MAP if pm is None else pm, job.tangent, job.backfaces,
-            np.float32(job.eps), out_vec, out_hit, a, b, job.texel, job.acc)
-        return rays, stepped, b - a, time.perf_counter() - t0
+            np.float32(job.eps), _NO_VEC if vec is None else vec, out_hit, a, b, job.texel,
+            job.acc if job.direct else _NO_ACC)
+        return rays, stepped, time.perf_counter() - t0, vec
+    assert vec is not None  # embreex: never direct
     tri, bary = job.tri[a:b], job.bary[a:b]
     org = np.empty((b - a, 3), np.float32)
     drs = np.empty((b - a, 3), np.float32)
     tmax = np.empty(b - a, np.float32)
     k.ray_inputs(job.table, job.low_tri, tri, bary, job.mode, np.float32(job.front),
                  np.float32(job.rear), job.face_n, org, drs, tmax)
-    t_ray = time.perf_counter()
+    prim, u, v, t, rays, stepped, t_ray = _embreex_cast(scene, org, drs, tmax, job)
+    if pm is not None:  # the scene's own primitive numbers -> rows of the high mesh
+        prim = np.where(prim >= 0, pm[np.maximum(prim, 0)], -1)
+    k.shade(job.table, job.low_tri, tri, bary, high.normals, high.triangles, prim, u, v, t,
+            tmax, job.tangent, vec, out_hit[a:b])
+    return rays, stepped, t_ray, vec
+
+
+def _embreex_cast(scene: Any, org: npt.NDArray[np.float32], drs: npt.NDArray[np.float32],
+                  tmax: npt.NDArray[np.float32], job: RayJob) -> tuple[Any, ...]:
+    """embreex's hits of a batch, back faces stepped through (a few times) unless wanted:
+    (prim, u, v, t, rays cast, steps, seconds inside embreex)."""
+    from nmbake import _bake_kernels as k
+
     # Embree's tfar is the search length (it culls the BVH beyond it); embreex writes the hit
     # distances into that array, so give it a copy.
+    t_ray = time.perf_counter()
     r = scene.run(org, drs, dists=tmax.copy(), output=1)
     t_ray = time.perf_counter() - t_ray
     prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
-    rays, stepped, eps = b - a, 0, np.float32(job.eps)
+    rays, stepped, eps = len(org), 0, np.float32(job.eps)
     if not job.backfaces:
-        # Step through back faces of the high mesh (a few times), unless they are wanted.
         # Embree's Ng is cross(v1 - v0, v2 - v0): outward for counter-clockwise triangles.
         for _ in range(4):
             back = k.back_faces(prim, t, tmax, ng, drs)
@@ -261,41 +283,74 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
                                np.float32(np.inf))
             stepped += len(back)
             rays += len(back)
-    pm = high.prim_maps[g]
-    if pm is not None:  # the scene's own primitive numbers -> rows of the high mesh
-        prim = np.where(prim >= 0, pm[np.maximum(prim, 0)], -1)
-    k.shade(job.table, job.low_tri, tri, bary, high.normals, high.triangles, prim, u, v, t,
-            tmax, job.tangent, out_vec, out_hit, a)
-    return rays, stepped, b - a, t_ray
+    return prim, u, v, t, rays, stepped, t_ray
 
 
-Task = tuple[RayJob, npt.NDArray[np.float32], npt.NDArray[np.bool_], tuple[int, int, int]]
-"""A batch: its samples' job, their output vectors and hits, and the span ``(a, b, scene)``."""
+_NO_VEC = np.zeros((3, 0), np.float32)
+_NO_ACC = np.zeros((0, 3), np.float32)
+
+Task = tuple[RayJob, npt.NDArray[np.bool_], tuple[int, int, int]]
+"""A batch: its samples' job, their hits (the whole run's array), and the span
+``(a, b, scene)``."""
 
 
 def cast_all(high: HighSurface, tasks: list[Task], *, threads: int | None,
              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Cast every batch on ``threads`` threads (None: all cores) sharing the scenes; returns
-    rays, back-face steps, threads and the cast loops' seconds summed over threads."""
+    rays, back-face steps, threads and the cast loops' seconds summed over threads.
+
+    Batches whose normals do not go straight into the map are splatted here, in the calling
+    thread and in task order (so each texel sums its samples in the order of one splat over
+    all of them), as soon as they are cast: only the batches in flight hold their vectors
+    (at most ``2 * threads`` are submitted ahead of the next one to splat)."""
     n = max(1, min(threads or os.cpu_count() or 1, len(tasks) or 1))
-    rays = stepped = 0
-    busy = 0.0
+    totals = [0, 0, 0.0]
+
+    def finish(task: Task, result: tuple[int, int, float, Any]) -> None:
+        from nmbake import _bake_kernels as k
+
+        job, hit, (a, b, _) = task
+        rays, stepped, seconds, vec = result
+        if vec is not None:
+            k.splat(job.texel[a:b], hit[a:b], vec, job.acc)
+        totals[0] += rays
+        totals[1] += stepped
+        totals[2] += seconds
+        if progress:
+            progress(b - a)
+
     if n == 1:
-        results: Any = (_cast_batch(job, high, sp, ov, oh) for job, ov, oh, sp in tasks)
-        pool = None
+        for task in tasks:
+            finish(task, _cast_batch(task[0], high, task[2], task[1]))
     else:
-        pool = ThreadPoolExecutor(n, thread_name_prefix="nmbake-cast")
-        futures = [pool.submit(_cast_batch, job, high, sp, ov, oh) for job, ov, oh, sp in tasks]
-        results = (f.result() for f in as_completed(futures))
+        _cast_threads(high, tasks, n, finish)
+    return {"rays": totals[0], "backface_steps": totals[1], "threads": n,
+            "cast_thread_seconds": totals[2]}
+
+
+def _cast_threads(high: HighSurface, tasks: list[Task], n: int,
+                  finish: Callable[[Task, Any], None]) -> None:
+    """:func:`_cast_batch` of every task on ``n`` threads, ``finish`` called on each result in
+    task order, with at most ``2 n`` tasks submitted ahead of it."""
+    pool = ThreadPoolExecutor(n, thread_name_prefix="nmbake-cast")
+    todo = iter(tasks)
+    pending: collections.deque[tuple[Task, Any]] = collections.deque()
+
+    def submit() -> None:
+        task = next(todo, None)
+        if task is not None:
+            pending.append((task, pool.submit(_cast_batch, task[0], high, task[2], task[1])))
+
     try:
-        for r, st, done, te in results:
-            rays, stepped, busy = rays + r, stepped + st, busy + te
-            if progress:
-                progress(done)
+        for _ in range(2 * n):
+            submit()
+        while pending:
+            task, future = pending.popleft()
+            result = future.result()
+            submit()
+            finish(task, result)
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-    return {"rays": rays, "backface_steps": stepped, "threads": n, "cast_thread_seconds": busy}
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def spans_of(groups: npt.NDArray[np.int64] | None, n: int, batch: int

@@ -105,7 +105,12 @@ def sample_segments(
     at 4096 x 4096 costs more (fresh memory) than the raster itself."""
     n = round(math.sqrt(samples))
     fine = rasterize(uvs, triangles, width * n, height * n)
-    texel = fine.index if n == 1 else (fine.rows // n) * width + fine.cols // n
+    if n == 1:
+        texel = fine.index
+    else:
+        from nmbake import _bake_kernels as k
+
+        texel = k.subsample_texels(fine.index, n, width)
     covered = np.zeros(width * height, bool)
     covered[texel] = True
     extra = _touched_texels(uvs, triangles, width, height, covered)

@@ -403,23 +403,20 @@ def bake_prepared(
         for i, (seg, g) in enumerate(zip(segs, groups, strict=True)):
             order = np.argsort(g, kind="stable")
             segs[i], groups[i] = (seg[0][order], seg[1][order], seg[2][order]), g[order]
-    from nmbake import _bake_kernels as k
-
     acc = np.zeros((W * H, 3), np.float32) if out is None else out
     tasks: list[Task] = []
-    outs = []
+    hits = []
     for i, seg in enumerate(segs):
-        job, direct = _job(low, high, o, *seg, acc)
+        job = _job(low, high, o, *seg, acc)
         n_i = len(seg[0])
-        vec_hit = (np.empty((3, 0 if direct else n_i), np.float32), np.zeros(n_i, np.bool_))
-        outs.append(vec_hit)
-        tasks += [(job, *vec_hit, span) for span in
+        hits.append(np.zeros(n_i, np.bool_))
+        tasks += [(job, hits[-1], span) for span in
                   spans_of(None if groups is None else groups[i], n_i, o.batch)]
     t0 = time.perf_counter()
-    stats = cast_all(high, tasks, threads=o.threads, progress=progress)
+    stats = cast_all(high, tasks, threads=o.threads, progress=progress)  # and splats
     t_cast = time.perf_counter() - t0
     (covered, missed, lonely), (n_covered, n_missed, n_lonely) = _masks(
-        segs, [h for _, h in outs], groups, W * H)
+        segs, hits, groups, W * H)
     n_paired = n_covered - n_lonely
     _check_unpaired(n_lonely, n_covered, o.max_missed, pairing, names)
     fraction = n_missed / n_paired if n_paired else 1.0
@@ -427,10 +424,10 @@ def bake_prepared(
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
                                        names))
     t1 = time.perf_counter()
-    _fill(acc, segs, outs, None if direct else k.splat, low,
-          (missed | lonely) if o.space == "object" else None, W)
+    if o.space == "object":
+        _fill_unhit(acc, segs, low, missed | lonely, W)
     n_samples = sum(len(seg[0]) for seg in segs)
-    del outs, tasks, segs, groups  # the per-sample arrays (match: sorted copies) go before pad
+    del hits, tasks, segs, groups  # the per-sample arrays (match: sorted copies) go before pad
     _normalise(acc)  # gutter and misses: flat
     img = acc.reshape(H, W, 3)
     t2 = time.perf_counter()
@@ -468,35 +465,30 @@ def map_buffer(width: int, height: int) -> npt.NDArray[np.float32]:
     return buf
 
 
-def _fill(acc: npt.NDArray[np.float32], segs: list[Segment], outs: list[Any],
-          splat: Callable[..., Any] | None, low: LowSamples,
-          unhit: npt.NDArray[np.bool_] | None, width: int) -> None:
-    """Sum the per-sample vectors into ``acc`` (``splat``; None: the cast did), and give the
-    texels in ``unhit`` the low surface's own normal (object space; tangent space: flat)."""
+def _fill_unhit(acc: npt.NDArray[np.float32], segs: list[Segment], low: LowSamples,
+                unhit: npt.NDArray[np.bool_], width: int) -> None:
+    """Give the texels in ``unhit`` (none of whose rays hit: their rows of ``acc`` are zero)
+    the low surface's own normal, the sum of its samples' interpolated normals (object
+    space)."""
     from nmbake import _bake_kernels as k
 
-    for (texel, tri, bary), (out_vec, out_hit) in zip(segs, outs, strict=True):
-        if splat is not None:
-            splat(texel, out_hit, out_vec, acc)
-        if unhit is not None and unhit.any():
-            # summed in float64 and rounded once, as numpy's bincount did (1.78 s at 4096 x
-            # 4096 with half the texels missed; a compiled pass is 25x faster)
-            k.fill_unhit(low.table, low.triangles, texel, tri, bary, unhit, width, acc)
+    if not unhit.any():
+        return
+    for texel, tri, bary in segs:
+        k.fill_unhit(low.table, low.triangles, texel, tri, bary, unhit, width, acc)
 
 
 def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[np.int64],
          tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32],
-         acc: npt.NDArray[np.float32]) -> tuple[RayJob, bool]:
-    """What every batch reads; and whether the normals go straight into ``acc`` (one sample
-    a texel, Embree called directly) rather than per-sample vectors."""
-    direct = o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes)
-    job = RayJob(table=low.table, low_tri=low.triangles, texel=texel, tri=tri, bary=bary,
-                 mode=low.mode,
-                 face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
-                 front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
-                 tangent=o.space == "tangent", backfaces=o.backfaces,
-                 acc=acc if direct else np.zeros((0, 3), np.float32))
-    return job, direct
+         acc: npt.NDArray[np.float32]) -> RayJob:
+    """What every batch reads; the normals go straight into ``acc`` (``direct``: one sample a
+    texel, Embree called directly) or through per-batch vectors that are splatted."""
+    return RayJob(table=low.table, low_tri=low.triangles, texel=texel, tri=tri, bary=bary,
+                  mode=low.mode,
+                  face_n=low.face_n if low.face_n is not None else np.zeros((1, 3), np.float32),
+                  front=low.front, rear=low.rear, eps=1e-5 * max(low.diag, 1e-12),
+                  tangent=o.space == "tangent", backfaces=o.backfaces, acc=acc,
+                  direct=o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes))
 
 
 def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],

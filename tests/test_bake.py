@@ -722,3 +722,33 @@ def test_object_space_misses_take_the_low_surface_normal(spheres):
         # the low sphere's own normal at a missed texel is radial: |z| high near the poles
         assert np.allclose(np.linalg.norm(got, axis=1), 1, atol=1e-6)
         assert (np.abs(got[:, 2]) > 0.85).all()
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_sub_samples_are_splatted_per_batch_in_order(spheres, monkeypatch, threads):
+    # with samples > 1 each batch's normals are summed into the map as soon as it is cast, in
+    # batch order: only the batches in flight hold per-sample vectors, and each texel still
+    # sums its sub-samples in one order, whatever the batch size (texels split across batches)
+    import weakref
+
+    from nmbake import _bake_rays
+
+    low, _, high = spheres
+    live, most = [], [0]
+    cast = _bake_rays._cast_batch
+
+    def counting(*args):
+        out = cast(*args)
+        live.append(weakref.ref(out[3]))
+        most[0] = max(most[0], sum(r() is not None for r in live))
+        return out
+
+    whole = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4,
+                                                       batch=1 << 20, threads=1))
+    monkeypatch.setattr(_bake_rays, "_cast_batch", counting)
+    split = bake_normals(low, high, options=BakeOptions(width=64, height=32, samples=4,
+                                                       batch=61, threads=threads))
+    assert len(live) > 100  # many batches
+    assert most[0] <= 2 * threads + 1
+    assert np.array_equal(whole.normals, split.normals)
+    assert whole.report["rays"] == split.report["rays"]
