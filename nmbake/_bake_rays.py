@@ -223,8 +223,8 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
                 ) -> tuple[int, int, float, npt.NDArray[np.float32] | None]:
     """Bake samples ``a..b`` against scene ``g``: hits into ``out_hit``, normals into the map
     (``job.direct``) or into the batch's own vectors (3, b - a), returned for
-    :func:`cast_all` to splat. Returns (rays cast, back faces stepped through, seconds inside
-    Embree, vectors or None)."""
+    :func:`cast_all` to splat. Returns (rays cast, back faces stepped through, seconds from
+    the rays' set-up to the shaded normals, vectors or None): one span on both paths."""
     from nmbake import _bake_kernels as k
 
     a, b, g = span
@@ -241,31 +241,30 @@ def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
             job.acc if job.direct else _NO_ACC)
         return rays, stepped, time.perf_counter() - t0, vec
     assert vec is not None  # embreex: never direct
+    t0 = time.perf_counter()
     tri, bary = job.tri[a:b], job.bary[a:b]
     org = np.empty((b - a, 3), np.float32)
     drs = np.empty((b - a, 3), np.float32)
     tmax = np.empty(b - a, np.float32)
     k.ray_inputs(job.table, job.low_tri, tri, bary, job.mode, np.float32(job.front),
                  np.float32(job.rear), job.face_n, org, drs, tmax)
-    prim, u, v, t, rays, stepped, t_ray = _embreex_cast(scene, org, drs, tmax, job)
+    prim, u, v, t, rays, stepped = _embreex_cast(scene, org, drs, tmax, job)
     if pm is not None:  # the scene's own primitive numbers -> rows of the high mesh
         prim = np.where(prim >= 0, pm[np.maximum(prim, 0)], -1)
     k.shade(job.table, job.low_tri, tri, bary, high.normals, high.triangles, prim, u, v, t,
             tmax, job.tangent, vec, out_hit[a:b])
-    return rays, stepped, t_ray, vec
+    return rays, stepped, time.perf_counter() - t0, vec
 
 
 def _embreex_cast(scene: Any, org: npt.NDArray[np.float32], drs: npt.NDArray[np.float32],
                   tmax: npt.NDArray[np.float32], job: RayJob) -> tuple[Any, ...]:
     """embreex's hits of a batch, back faces stepped through (a few times) unless wanted:
-    (prim, u, v, t, rays cast, steps, seconds inside embreex)."""
+    (prim, u, v, t, rays cast, steps)."""
     from nmbake import _bake_kernels as k
 
     # Embree's tfar is the search length (it culls the BVH beyond it); embreex writes the hit
     # distances into that array, so give it a copy.
-    t_ray = time.perf_counter()
     r = scene.run(org, drs, dists=tmax.copy(), output=1)
-    t_ray = time.perf_counter() - t_ray
     prim, u, v, t, ng = r["primID"], r["u"], r["v"], r["tfar"], r["Ng"]
     rays, stepped, eps = len(org), 0, np.float32(job.eps)
     if not job.backfaces:
@@ -275,15 +274,13 @@ def _embreex_cast(scene: Any, org: npt.NDArray[np.float32], drs: npt.NDArray[np.
             if not len(back):
                 break
             o2 = org[back] + (t[back] + eps)[:, None] * drs[back]
-            t_back = time.perf_counter()
             r2 = scene.run(np.ascontiguousarray(o2, np.float32), drs[back], output=1)
-            t_ray += time.perf_counter() - t_back
             prim[back], u[back], v[back], ng[back] = r2["primID"], r2["u"], r2["v"], r2["Ng"]
             t[back] = np.where(r2["primID"] >= 0, t[back] + eps + r2["tfar"],
                                np.float32(np.inf))
             stepped += len(back)
             rays += len(back)
-    return prim, u, v, t, rays, stepped, t_ray
+    return prim, u, v, t, rays, stepped
 
 
 _NO_VEC = np.zeros((3, 0), np.float32)

@@ -42,7 +42,8 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
         "raster_seconds": round(phases["rasterise"], 4),
         "setup_seconds": round(phases["bvh"], 4), "trace_seconds": round(phases["cast"], 4),
         "shade_seconds": round(phases["shade"] + phases["pad"], 4),
-        # the cast loops' time summed over threads: rays per second per busy core
+        # the batches' time summed over threads, each batch one span from its rays' set-up to
+        # its shaded normals on both Embree paths: rays per second per busy core
         "cast_thread_seconds": round(busy, 4),
         "rays_per_second_per_core": stats["rays"] / max(busy, 1e-9),
         "warnings": warnings,

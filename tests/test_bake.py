@@ -752,3 +752,31 @@ def test_sub_samples_are_splatted_per_batch_in_order(spheres, monkeypatch, threa
     assert most[0] <= 2 * threads + 1
     assert np.array_equal(whole.normals, split.normals)
     assert whole.report["rays"] == split.report["rays"]
+
+
+@pytest.mark.parametrize("backend", ["auto", "embreex"])
+def test_rays_per_second_time_one_span_per_batch_on_both_paths(spheres, monkeypatch, backend):
+    # each batch is timed once, from its rays' set-up to its shaded normals, on both Embree
+    # paths: with a clock that ticks once per reading, every batch lasts exactly one tick
+    # (embreex's back-face passes are not timed apart)
+    import itertools
+    import types
+
+    from nmbake import _bake_rays
+    from nmbake.bake import bake_prepared, prepare_high, prepare_low
+
+    low, _, high = spheres
+    p, t, n = bumpy_sphere(3, amplitude=0.0)  # an inward shell: back faces to step through
+    shell = make_mesh(np.concatenate([high.positions, p * np.float32(1.03)]),
+                      np.concatenate([high.triangles, t[:, ::-1] + len(high.positions)]),
+                      normals=np.concatenate([high.normals, -n]))
+    opts = BakeOptions(width=64, height=32, padding=0, batch=333, threads=1)
+    prep, surface = prepare_low(low, options=opts), prepare_high(shell, backend=backend)
+    batches = sum(-(-len(seg[0]) // opts.batch) for seg in prep.segments)
+    ticks = itertools.count()
+    monkeypatch.setattr(_bake_rays, "time", types.SimpleNamespace(
+        perf_counter=lambda: float(next(ticks))))
+    rep = bake_prepared(prep, surface, options=opts).report
+    assert rep["backface_steps"] > 0
+    assert rep["cast_thread_seconds"] == batches
+    assert rep["rays_per_second_per_core"] == rep["rays"] / batches
