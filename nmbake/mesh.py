@@ -62,6 +62,11 @@ class Mesh:
         node that shows it (a part may be shown several times, or not at all). Empty means
         every part once, as stored (OBJ, PLY). The arrays stay in each part's own space (where
         tangents are computed and written); :func:`to_world` applies the matrices.
+    unplaced : str
+        The file's name where its scene shows none of its parts (a glTF whose scene has no
+        node that references a mesh, as a library of meshes has); empty otherwise. The parts
+        stay as stored, for what works in their own space (tangents, unwrap), and
+        :func:`to_world` refuses the mesh: where the parts stand is unknown.
     normals_repaired : int
         How many zero-length normals of the file were replaced by smooth normals (a normal
         must have a direction: glTF requires unit normals).
@@ -87,6 +92,7 @@ class Mesh:
     part_materials: tuple[str | None, ...] = ()
     material_colors: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
     instances: tuple[tuple[int, npt.NDArray[np.float64], str], ...] = ()
+    unplaced: str = ""
     read_seconds: float = 0.0
     read_bytes: int = 0
     source: Any = dataclasses.field(default=None, repr=False)
@@ -393,7 +399,9 @@ def to_world(mesh: Mesh) -> Mesh:
     """The mesh as its scene shows it: every instance's part placed by its world matrix.
 
     A mesh without ``instances`` (OBJ, PLY, a glTF whose nodes are all identity) is returned
-    as it is. Otherwise the result has one part per instance, named by the instance.
+    as it is. Otherwise the result has one part per instance, named by the instance. A mesh
+    whose scene shows none of its parts (``unplaced``) is refused: baking or checking the
+    parts as stored would put them where the file does not.
 
     Examples
     --------
@@ -403,6 +411,12 @@ def to_world(mesh: Mesh) -> Mesh:
     >>> w.positions[:, 0].tolist(), w.part_names
     ([5.0, 6.0, 5.0, 0.0, 1.0, 0.0], ('a', 'b'))
     """
+    if mesh.unplaced:
+        raise InputError(f"{mesh.unplaced}: the file's scene shows none of its meshes (no node "
+                         "of the scene references one, as in a library file), so where they "
+                         "stand is unknown; add a node showing the mesh to the scene, or "
+                         "export the scene with its objects (tangents and unwrap work on the "
+                         "meshes as stored)")
     if not mesh.instances:
         return mesh
     pieces = split_parts(mesh)

@@ -361,6 +361,46 @@ def test_a_link_loop_uri_is_refused(tmp_path: Path) -> None:
                 "cannot be resolved")
 
 
+LIBRARIES = [
+    ("no nodes, no scenes", {"nodes": []}),
+    ("no node shows a mesh", {"nodes": [{"name": "camera"}], "scenes": [{"nodes": [0]}]}),
+    ("the default scene is empty", {"nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]},
+                                                                       {"nodes": []}],
+                                    "scene": 1}),
+]
+
+
+@pytest.mark.parametrize(("case", "extra"), LIBRARIES, ids=[c[0] for c in LIBRARIES])
+def test_a_scene_that_shows_no_mesh_is_refused_in_world_space_only(
+        tmp_path: Path, case: str, extra: dict[str, Any]) -> None:
+    # the parts were baked as stored, exit 0: the scene says nothing of where they stand
+    src = gltf_file(tmp_path, **extra)
+    mesh = read_mesh(src)
+    assert mesh.n_triangles == 2 and mesh.instances == () and mesh.unplaced == str(src)
+    with pytest.raises(InputError, match="scene shows none of its meshes"):
+        to_world(mesh)
+    # mesh space: tangents proceed
+    out = tmp_path / "t.glb"
+    r = CliRunner().invoke(cli, ["tangents", str(src), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert read_mesh(out).tangents is not None
+    # world space: one line naming the file and the fix, exit 3, nothing written
+    from nmbake.io.images import write_image
+
+    flat = write_image(tmp_path / "n.png", np.full((8, 8, 3), (128, 128, 255), np.uint8))
+    runs = [(["bake", "--low", src, "--high", src, "-o", tmp_path / "b.png", "--size", "16"],
+             tmp_path / "b.png"),
+            (["validate", flat, "--mesh", src, "--heatmap", tmp_path / "h.png"],
+             tmp_path / "h.png"),
+            (["preview", flat, "--mesh", src, "-o", tmp_path / "p.png"], tmp_path / "p.png")]
+    for args, target in runs:
+        r = CliRunner().invoke(cli, [str(a) for a in args])
+        assert r.exit_code == 3, (args[0], r.output)
+        line = r.stderr.strip()
+        assert "\n" not in line and str(src) in line and "add a node showing the mesh" in line
+        assert not target.exists()
+
+
 def test_parts_in_world_space_are_named_by_their_node_at_any_transform(tmp_path: Path
                                                                       ) -> None:
     meshes = [{"name": "Cube.001", "primitives": [PRIM]}]

@@ -205,7 +205,8 @@ def _primitive(g: _Gltf, name: str, mi: int, pi: int, prim: dict[str, Any]) -> _
 
 def read_gltf(p: Path) -> Mesh:
     """Every triangle primitive of a glTF/GLB as one part, in its mesh's own space, named by
-    its mesh; ``instances`` say where the scene's nodes place them."""
+    its mesh; ``instances`` say where the scene's nodes place them (``unplaced`` where they
+    place none)."""
     try:
         return _read_gltf(p)
     except (AttributeError, TypeError, KeyError, IndexError, ValueError, OverflowError,
@@ -271,7 +272,8 @@ def _read_gltf(p: Path) -> Mesh:
         else (),  # the file names none
         part_materials=materials if any(m is not None for m in materials) else (),
         material_colors=tuple((m, colors[m]) for m in dict.fromkeys(materials) if m in colors),
-        instances=tuple((part, m, n) for (part, m, _), n in zip(rows, names, strict=True)))
+        instances=tuple((part, m, n) for (part, m, _), n in zip(rows, names, strict=True)),
+        unplaced="" if rows else name)  # a library: docs/conventions.md, parts and space
     return mesh.replace(normals_generated=generated)
 
 

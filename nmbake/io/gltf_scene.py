@@ -2,7 +2,8 @@
 
 The scene read is the document's ``scene`` (else scene 0; with no scenes, every root node).
 Each node that shows a mesh gives one instance per triangle primitive of that mesh: the part,
-its world matrix (the product of the local matrices from the root), and a name. Nodes must
+its world matrix (the product of the local matrices from the root), and a name; a scene that
+shows no mesh gives none (the reader marks the mesh ``unplaced``). Nodes must
 form trees (glTF 2.0, 3.5.2): a cycle, a node reached twice, an index out of range or a
 matrix that is not finite or (where a mesh is shown) singular is refused with its node.
 """
