@@ -138,6 +138,18 @@ class ChainError(NmbakeError):
                 "exit_code": self.exit_code}
 
 
+def missing_input(name: str, kind: str, hint: str | None) -> str:
+    """The message for step ``name`` that has no ``kind`` (:data:`KINDS`) to work on; ``hint``
+    says how to give one on the command line.
+
+    >>> missing_input("validate", "map", None)
+    'validate: no normal map to work on; put a command that makes one before it'
+    """
+    give = f"give one ({hint}) or " if hint else ""
+    return (f"{name}: no {KINDS.get(kind, kind)} to work on; {give}put a command that makes "
+            "one before it")
+
+
 def step_name(step: Step) -> str:
     """A step's command name (``"step"`` for a plain callable without one)."""
     return str(getattr(step, "name", None) or getattr(step, "__name__", "step"))
@@ -185,11 +197,8 @@ def check_chain(steps: list[Step], asset: Asset | None = None) -> None:
         hints = dict(getattr(step, "hints", ()))
         for kind in sorted(getattr(step, "needs", ())):
             if kind not in have:
-                what = KINDS.get(kind, kind)
-                give = f"give one ({hints[kind]}) or " if kind in hints else ""
                 raise _refusal(step, i, InputError(
-                    f"{name}: no {what} to work on; {give}put a command that makes one before "
-                    f"it (nothing was run)"))
+                    missing_input(name, kind, hints.get(kind)) + " (nothing was run)"))
         have |= set(getattr(step, "makes", ()))
 
 

@@ -34,7 +34,8 @@ always a unit tangent orthogonal to the normal with ``w = +-1``.
 Steps 3 to 6 are in :mod:`nmbake.mikktspace`. The hot loops (welding, edge pairing, groups,
 the per-corner terms and their sums) are in :mod:`nmbake._tangents_kernels`, compiled with numba
 (:mod:`nmbake.jit`); the rare paths (the group-with-any flood, sub-groups, fallbacks) stay in
-numpy and Python.
+numpy and Python. Both are imported inside the functions that run them: defining the kernels
+imports numba, which the command line's start-up (``METHODS`` for ``--help``) must not pay.
 
 Not reproduced from the reference: its sequential float32 summation order, its edge-sorting
 bug, and sub-group splits caused by opposite v directions alone. ``docs/tangents.md`` has the
@@ -49,23 +50,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake._tangents_kernels import (
-    _FLT_MIN,
-    _components,
-    _first_corners,
-    _triangle_kernel,
-    _unit_normals_kernel,
-    _weld_bits,
-)
-from nmbake.mikktspace import _normalize64, _project, mikktspace_frames
-
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from nmbake.mesh import Mesh
 
 METHODS = ("mikktspace", "lengyel", "face")
 """The tangent methods, the first being the default."""
 
-DEFAULT_METHOD = "mikktspace"
+DEFAULT_METHOD = METHODS[0]
 # MikkTSpace is the default because it is what glTF viewers, Blender and Unity compute when a
 # file has no tangents: a map baked in other frames shows seams in those renderers.
 
@@ -95,6 +86,8 @@ def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
     >>> bool(ids[0] == ids[1] != ids[2]), n
     (True, 2)
     """
+    from nmbake._tangents_kernels import _weld_bits
+
     rows = np.concatenate([np.asarray(c, dtype=np.float32).reshape(len(c), -1)
                            for c in columns], axis=1)
     if len(rows) == 0:
@@ -107,6 +100,8 @@ def weld_vertices(*columns: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], int]:
 def _fallback_axis(n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """A unit vector orthogonal to each unit ``n`` (N, 3): the world axis least aligned with
     ``n``, projected onto its plane (for ``n = +Z`` this is +X, the identity-UV tangent)."""
+    from nmbake.mikktspace import _normalize64, _project
+
     out = np.zeros_like(n)
     if len(n) == 0:
         return out
@@ -119,6 +114,8 @@ def _fallback_axis(n: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
 def _unit_normals(normals: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float64], int]:
     """Unit float64 copies (N, 3) of float32 ``normals`` (N, 3); zero-length ones become +Z.
     Returns (n, count_zero)."""
+    from nmbake._tangents_kernels import _unit_normals_kernel
+
     n, zero = _unit_normals_kernel(np.ascontiguousarray(normals, dtype=np.float32))
     return n, int(zero)
 
@@ -137,6 +134,8 @@ def _triangle_terms(pos: npt.NDArray[np.float32], uv: npt.NDArray[np.float32],
     ``good`` (F,) bool (both magnitudes non-zero), ``zero_area_3d`` and ``degenerate`` (two
     equal positions).
     """
+    from nmbake._tangents_kernels import _triangle_kernel
+
     area, vos, vot, orient, good, zero_3d, degenerate = _triangle_kernel(pos, uv, tri)
     return {"area": area, "vos": vos, "vot": vot, "orient": orient, "good": good,
             "zero_area_3d": zero_3d, "degenerate": degenerate}
@@ -207,6 +206,9 @@ def compute_corner_frames(
     """
     if method not in METHODS:
         raise ValueError(f"unknown tangent method {method!r}; choose one of {', '.join(METHODS)}")
+    from nmbake._tangents_kernels import _FLT_MIN
+    from nmbake.mikktspace import mikktspace_frames
+
     pos, nrm, uv, tri = _kernel_arrays(positions, normals, uvs, triangles)
     nf = len(tri)
     corner_v = tri.ravel()
@@ -263,6 +265,8 @@ def _kernel_arrays(positions: npt.ArrayLike, normals: npt.ArrayLike, uvs: npt.Ar
 def _simple_frames(method: str, pos: Any, uv: Any, tri: Any, terms: dict[str, Any], good: Any,
                    zero_area_uv: Any, n_unit_v: Any) -> tuple[Any, Any, Any]:
     """``face`` or ``lengyel`` frames per corner: (frames (3F, 4) float32, valid, keys)."""
+    from nmbake.mikktspace import _normalize64, _project
+
     corner_v = tri.ravel()
     n_c = n_unit_v[corner_v]
     if method == "face":
@@ -283,6 +287,8 @@ def _simple_frames(method: str, pos: Any, uv: Any, tri: Any, terms: dict[str, An
 def _lengyel(p_c32: Any, uv: Any, tri: Any, area: Any, zero_area_uv: Any,
              n_unit_v: Any) -> tuple[Any, Any, Any]:
     """Per-vertex Lengyel frames at every corner: (t (3F, 3), w (3F,), valid (3F,))."""
+    from nmbake.mikktspace import _normalize64, _project
+
     p64 = p_c32.astype(np.float64)
     corner_v = tri.ravel()
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -321,6 +327,9 @@ def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: An
               wcorner: Any, n_weld: int, vos: Any, area: Any, nf: int,
               ) -> tuple[Any, Any, Any, int, int]:
     """Replace the frames of corners where ``valid`` is False (see compute_corner_frames)."""
+    from nmbake._tangents_kernels import _FLT_MIN
+    from nmbake.mikktspace import _normalize64, _project
+
     nc = len(t)
     t = t.copy()
     w = w.copy()
@@ -403,6 +412,8 @@ def compute_tangents(
     >>> tang.tolist()[2], rep["seams_split"]
     ([1.0, 0.0, 0.0, 1.0], 0)
     """
+    from nmbake._tangents_kernels import _first_corners
+
     frames, keys, report = compute_corner_frames(positions, normals, uvs, triangles,
                                                  method=method)
     nv = len(np.asarray(positions).reshape(-1, 3))
@@ -498,6 +509,8 @@ def count_uv_charts(positions: npt.ArrayLike, uvs: npt.ArrayLike,
     ...                 [[0, 0], [1, 0], [0, 1], [1, 1]], [[0, 1, 2], [1, 3, 2]])
     1
     """
+    from nmbake._tangents_kernels import _components
+
     tri = np.asarray(triangles).reshape(-1, 3).astype(np.intp)
     if len(tri) == 0:
         return 0

@@ -214,3 +214,34 @@ def test_a_chain_never_writes_over_a_file_one_of_its_steps_reads(files):
     # a file an earlier step writes may be written again by a later one that does not read it
     step = ChainStep(run=lambda a: a, name="x", writes=(root / "n.png",))
     check_chain([ChainStep(run=lambda a: a, name="w", writes=(root / "n.png",)), step])
+
+
+def _run_alone(command: str):
+    """The step of ``command`` run on an empty asset, without the chain's check."""
+    from nmbake.cli.preview import _mesh
+    from nmbake.cli.tangents import run_tangents
+    from nmbake.cli.unwrap import DEFAULTS, run_unwrap
+    from nmbake.tangents import DEFAULT_METHOD
+
+    return {"tangents": lambda: run_tangents(Asset(), None, None, method=DEFAULT_METHOD),
+            "unwrap": lambda: run_unwrap(Asset(), None, None, DEFAULTS),
+            "preview": lambda: _mesh(Asset(), None, True)}[command]()
+
+
+@pytest.mark.parametrize("command, params", [
+    ("tangents", {"mesh": None, "output": None}),
+    ("unwrap", {"mesh": None, "output": None}),
+    ("preview", {"normalmap": "{h}", "chain_mesh": True, "output": "{root}/p.png"}),
+])
+def test_a_step_run_alone_words_its_missing_input_as_the_chains_check(files, command, params):
+    """One wording, from CHAIN_IO's hints: the step's own error is the check's, less the note
+    that nothing ran."""
+    from nmbake.cli import CHAIN_IO
+
+    params = {k: v.format(**files) if isinstance(v, str) else v for k, v in params.items()}
+    with pytest.raises(ChainError) as checked:
+        check_chain([CHAIN_IO[command].step(lambda a: a, command, params)])
+    with pytest.raises(InputError) as alone:
+        _run_alone(command)
+    assert str(checked.value) == f"{alone.value} (nothing was run)"
+    assert dict(CHAIN_IO[command].hints)["mesh"] in str(alone.value)  # it says how to give one

@@ -218,6 +218,26 @@ def test_exit_after_compiled_kernels_keeps_output_and_status(tmp_path):
     assert json.loads(done.stdout)["steps"][0]["size"] == [8, 8]
 
 
+def test_help_and_the_tangents_options_do_not_start_numba():
+    """The tangents options come from the core (nmbake.tangents), which imports its compiled
+    kernels, and with them numba (0.15 s or more), only when a function runs them."""
+    import subprocess
+    import sys
+
+    import nmbake.cli.tangents as cli_tangents
+    import nmbake.tangents as core
+
+    assert cli_tangents.METHODS is core.METHODS
+    code = ("import sys\nfrom nmbake.cli import cli\n"
+            "cli([sys.argv[1], '--help'], prog_name='nmbake', standalone_mode=False)\n"
+            "sys.stderr.write(str('numba' in sys.modules))")
+    for command in ("tangents", "bake"):
+        res = subprocess.run([sys.executable, "-c", code, command], capture_output=True,
+                             text=True, timeout=120)
+        assert res.stderr.endswith("False"), (command, res.stderr)
+        assert "--method" in res.stdout or "--high" in res.stdout, res.stdout
+
+
 # --- standard input and output -------------------------------------------------------------
 
 

@@ -477,3 +477,31 @@ def test_gltf_tangents_round_trip(tmp_path: Path) -> None:
     assert back.tangents is not None
     np.testing.assert_allclose(back.tangents, mesh.tangents, atol=1e-6)
     np.testing.assert_allclose(back.uvs, mesh.uvs, atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# standard output and the format check, in write_mesh for every command
+
+
+@pytest.mark.parametrize("name, ext", [("-", ".glb"), ("obj:-", ".obj"), ("PLY:-", ".ply"),
+                                       ("gltf:-", ".gltf"), ("npz:-", ".npz")])
+def test_write_mesh_to_standard_output_writes_the_files_bytes(tmp_path, capsysbinary, name,
+                                                              ext) -> None:
+    mesh = read_mesh(write(tmp_path, "q.obj", QUAD_OBJ))
+    write_mesh(name, mesh)
+    assert capsysbinary.readouterr().out == write_mesh(tmp_path / f"m{ext}", mesh).read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"m{ext}", "q.obj"]
+
+
+@pytest.mark.parametrize("name", ["xyz:-", "m.xyz", "m"])
+def test_write_mesh_refuses_an_unknown_format_and_writes_nothing(tmp_path, capsysbinary,
+                                                                  name) -> None:
+    from nmbake.errors import OutputError
+    from nmbake.io.meshes import WRITE_FORMATS
+
+    mesh = read_mesh(write(tmp_path, "q.obj", QUAD_OBJ))
+    with pytest.raises(OutputError, match="unknown mesh format") as info:
+        write_mesh(name if name.endswith("-") else tmp_path / name, mesh)
+    assert all(f[1:] in str(info.value) for f in WRITE_FORMATS)  # it lists what can be written
+    assert capsysbinary.readouterr().out == b""
+    assert [p.name for p in tmp_path.iterdir()] == ["q.obj"]

@@ -18,11 +18,14 @@ import json
 import sys
 import traceback
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from nmbake import __version__
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from nmbake.errors import InputError
 
 EXIT_OK, EXIT_VALIDATION, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 
@@ -62,10 +65,12 @@ def progress(label: str, total: int) -> Iterator[Callable[[int], None] | None]:
         yield bar.update
 
 
-def input_mesh(asset: Any, path: Any, command: str, usage: str) -> tuple[Any, Any]:
+def input_mesh(asset: Any, path: Any, command: str, usage: str | None = None
+               ) -> tuple[Any, Any]:
     """The mesh a command works on: read from ``path``, else the chain's; and its name.
 
-    ``usage`` completes the error when there is neither (``nmbake tangents MESH -o OUT.glb``).
+    With neither, the error is :func:`no_input`'s (``usage`` is not used: the hint is
+    :data:`CHAIN_IO`'s; it stays for callers that still pass one).
     """
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
@@ -84,8 +89,17 @@ def input_mesh(asset: Any, path: Any, command: str, usage: str) -> tuple[Any, An
         return read_mesh(path), path
     if asset.mesh is not None:
         return asset.mesh, asset.mesh_path
-    raise InputError(f"{command}: no mesh; give one ({usage}) or put a command that makes one "
-                     "before it")
+    raise no_input(command, "mesh")
+
+
+def no_input(command: str, kind: str) -> InputError:
+    """The error for ``command`` run with no ``kind`` (``"mesh"``, ``"map"``) to work on,
+    worded as the chain's check words it, with :data:`CHAIN_IO`'s hint for the command."""
+    from nmbake.errors import InputError
+    from nmbake.pipeline import missing_input
+
+    io = CHAIN_IO.get(command)
+    return InputError(missing_input(command, kind, dict(io.hints if io else ()).get(kind)))
 
 
 def say(message: str) -> None:
@@ -158,14 +172,15 @@ CHAIN_IO: dict[str, StepIO] = {
     "preview": StepIO(needs=(("map", "normalmap"), ("mesh", None)),
                       only_if=(("mesh", "chain_mesh"),),
                       reads=("normalmap", "albedo", "mesh_path"), writes=("output",),
-                      hints=(("map", "nmbake preview MAP.png -o OUT.png"),)),
+                      hints=(("map", "nmbake preview MAP.png -o OUT.png"),
+                             ("mesh", "--mesh FILE instead of --chain-mesh"))),
     "encode": StepIO(needs=(("map", "map_path"),), makes=("map",),
                      reads=("map_path", "roughness_path"),
                      writes=("output", "roughness_out"),
                      hints=(("map", "nmbake encode MAP -o OUT.dds"),)),
 }
-"""Each command's :class:`StepIO` (a command may set its own as ``command.chain_io``); the
-chain is checked with these before its first step runs."""
+"""Each command's :class:`StepIO`; the chain is checked with these before its first step runs,
+and :func:`no_input` words a step's missing input from their hints."""
 
 
 class ChainCommand(click.Command):
@@ -210,7 +225,7 @@ class ChainCommand(click.Command):
     def invoke(self, ctx: click.Context) -> Any:
         """The command's step, told what it needs and makes (see :data:`CHAIN_IO`)."""
         run = super().invoke(ctx)
-        io = getattr(self, "chain_io", None) or CHAIN_IO.get(self.name or "")
+        io = CHAIN_IO.get(self.name or "")
         if io is None or not callable(run):
             return run
         return io.step(run, self.name or "step", ctx.params)

@@ -177,8 +177,9 @@ def _mesh(asset: Asset, mesh_path: Path | None, chain_mesh: bool
         read = read_report(mesh)
     elif chain_mesh:
         if asset.mesh is None:
-            raise InputError("preview --chain-mesh: the chain has no mesh; put unwrap, tangents"
-                             " or bake before preview, or give --mesh FILE")
+            from nmbake.cli import no_input
+
+            raise no_input("preview", "mesh")
         mesh, name = asset.mesh, asset.mesh_path or "the chain's mesh"
     if mesh is not None and mesh.uvs is None:
         raise InputError(f"{name}: the mesh has no UVs, so the map cannot be put on "

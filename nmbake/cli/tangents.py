@@ -10,9 +10,8 @@ import click
 from nmbake.cli import cli, input_mesh, say
 from nmbake.pipeline import Asset, Step
 
-# Light constants only (the module itself imports numpy, which the CLI needs anyway).
-METHODS = ("mikktspace", "lengyel", "face")
-TANGENT_FORMATS = (".glb", ".gltf", ".npz")
+# The core's own names: nmbake.tangents imports numpy alone until a function runs its kernels.
+from nmbake.tangents import DEFAULT_METHOD, METHODS  # noqa: E402  isort: skip
 
 
 @cli.command(
@@ -31,7 +30,7 @@ Examples:
               help="Mesh to write: .glb or .gltf (TANGENT, NORMAL, TEXCOORD_0) or .npz "
                    "(per-vertex arrays); - for standard output (GLB; gltf:- or npz:- name "
                    "another). OBJ and PLY cannot hold tangents.")
-@click.option("--method", type=click.Choice(METHODS), default=METHODS[0], show_default=True,
+@click.option("--method", type=click.Choice(METHODS), default=DEFAULT_METHOD, show_default=True,
               help="mikktspace (what renderers use), lengyel (per-vertex sum), face (flat).")
 def tangents_command(mesh: Path | None, output: Path | None, method: str) -> Step:
     """Compute MikkTSpace tangent frames (per corner, vertices split at mirror seams).
@@ -45,31 +44,22 @@ def tangents_command(mesh: Path | None, output: Path | None, method: str) -> Ste
     return step
 
 
-def output_extension(output: Path) -> str:
-    """The format ``output`` is written in: its extension; GLB for standard output (``-``),
-    or ``FORMAT`` of ``FORMAT:-`` (``gltf:-``, ``npz:-``)."""
-    from nmbake.io.files import is_stdio, stdio_extension
-
-    return stdio_extension(output, ".glb") if is_stdio(output) else output.suffix.lower()
-
-
 def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
                  method: str) -> Asset:
     """Read (or take the chain's mesh), compute frames, write, report."""
     from nmbake.errors import InputError
-    from nmbake.io.files import is_stdio, stdout_output
-    from nmbake.io.meshes import read_report, write_mesh
+    from nmbake.io.meshes import TANGENT_FORMATS, mesh_format, read_report, write_mesh
     from nmbake.jit import preload
 
     t0 = time.perf_counter()
     preload()  # numba's start-up runs while the mesh is read
-    ext = None if output is None else output_extension(output)
+    ext = None if output is None else mesh_format(output)
     if output is not None and ext not in TANGENT_FORMATS:
         from nmbake.errors import OutputError
 
         kind = (ext or "")[1:].upper() or "a file without an extension"
         raise OutputError(f"{output}: {kind} cannot hold tangents; write .glb, .gltf or .npz")
-    mesh, source = input_mesh(asset, mesh_path, "tangents", "nmbake tangents MESH -o OUT.glb")
+    mesh, source = input_mesh(asset, mesh_path, "tangents")
     name = source if source is not None else "mesh"
     if mesh.uvs is None:
         raise InputError(f"{name}: the mesh has no UVs, so it has no tangent frames; run "
@@ -81,11 +71,7 @@ def run_tangents(asset: Asset, mesh_path: Path | None, output: Path | None, *,
     t_write = 0.0
     if output is not None:
         t1 = time.perf_counter()
-        if is_stdio(output):
-            with stdout_output(str(ext)) as tmp:
-                write_mesh(tmp, out_mesh)
-        else:
-            write_mesh(output, out_mesh, inputs=[source])
+        write_mesh(output, out_mesh, inputs=[source])
         t_write = time.perf_counter() - t1
     report = {
         "step": "tangents", "input": source, "output": output, **report,

@@ -88,31 +88,21 @@ def unwrap_command(mesh: Path | None, output: Path | None, **flags: object) -> S
 def run_unwrap(asset: Asset, mesh_path: Path | None, output: Path | None,
                options: UnwrapOptions) -> Asset:
     """Read (or take the chain's mesh), unwrap, write, report."""
-    from nmbake.io.files import is_stdio, stdio_extension, stdout_output
-    from nmbake.io.meshes import read_report, write_mesh
+    from nmbake.io.meshes import check_mesh_output, read_report, write_mesh
     from nmbake.unwrap import unwrap_mesh
 
     t0 = time.perf_counter()
     options.check()
-    if output is not None and is_stdio(output):
-        from nmbake.errors import OutputError
-        from nmbake.io.meshes import WRITE_FORMATS
-
-        if stdio_extension(output, ".glb") not in WRITE_FORMATS:
-            raise OutputError(f"{output}: unknown mesh format; write one of "
-                              f"{', '.join(f[1:] + ':-' for f in WRITE_FORMATS)}")
-    mesh, source = input_mesh(asset, mesh_path, "unwrap", "nmbake unwrap MESH -o OUT.glb")
+    if output is not None:
+        check_mesh_output(output)
+    mesh, source = input_mesh(asset, mesh_path, "unwrap")
     name = str(source) if source is not None else "mesh"
     t_read = time.perf_counter() - t0
     out_mesh, report = unwrap_mesh(mesh, options, name=name)
     t_write = 0.0
     if output is not None:
         t1 = time.perf_counter()
-        if is_stdio(output):
-            with stdout_output(stdio_extension(output, ".glb")) as tmp:
-                write_mesh(tmp, out_mesh)
-        else:
-            write_mesh(output, out_mesh, inputs=[source])
+        write_mesh(output, out_mesh, inputs=[source])
         t_write = time.perf_counter() - t1
     report = {"step": "unwrap", "input": source, "output": output, **report,
               "normals_generated": mesh.normals_generated,

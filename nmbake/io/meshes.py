@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from nmbake.errors import InputError, OutputError
-from nmbake.io.files import atomic_output
+from nmbake.io.files import atomic_output, is_stdio, stdio_extension, stdout_output
 from nmbake.mesh import Mesh
 
 
@@ -141,9 +141,29 @@ def read_report(mesh: Mesh) -> dict[str, Any]:
             "triangles": mesh.n_triangles}
 
 
+def mesh_format(path: str | Path) -> str:
+    """The extension ``path`` is written as: its own; for standard output (``-``) GLB, or
+    ``FORMAT`` of ``FORMAT:-`` (``obj:-``)."""
+    return stdio_extension(path, ".glb") if is_stdio(path) else Path(path).suffix.lower()
+
+
+def check_mesh_output(path: str | Path) -> str:
+    """:func:`mesh_format` of ``path``, or :class:`OutputError` when no writer writes it
+    (checked before any work, so a bad ``-o`` costs nothing)."""
+    p, ext = Path(path), mesh_format(path)
+    if ext in WRITERS:
+        return ext
+    if is_stdio(path):
+        raise OutputError(f"{p}: unknown mesh format; write one of "
+                          f"{', '.join(f[1:] + ':-' for f in WRITE_FORMATS)}")
+    raise OutputError(f"{p}: unknown mesh format {ext or '(none)'}; write one of "
+                      f"{', '.join(WRITE_FORMATS)}")
+
+
 def write_mesh(path: str | Path, mesh: Mesh, *, inputs: list[Path | None] | tuple[Any, ...] = ()
                ) -> Path:
-    """Write ``mesh`` atomically; the format follows the extension.
+    """Write ``mesh`` atomically, or whole to standard output (``-``, ``FORMAT:-``); the
+    format follows the extension (:func:`mesh_format`).
 
     ``.glb``/``.gltf``: ``POSITION``, ``NORMAL`` (unit), ``TANGENT`` (VEC4, unit xyz,
     ``w = +-1``), ``TEXCOORD_0`` (``v' = 1 - v``); a mesh read from glTF keeps its nodes,
@@ -157,10 +177,8 @@ def write_mesh(path: str | Path, mesh: Mesh, *, inputs: list[Path | None] | tupl
         Unknown extension, or the path is one of ``inputs``.
     """
     p = Path(path)
-    writer = WRITERS.get(p.suffix.lower())
-    if writer is None:
-        raise OutputError(f"{p}: unknown mesh format {p.suffix.lower() or '(none)'}; write one "
-                          f"of {', '.join(WRITE_FORMATS)}")
-    with atomic_output(p, inputs=inputs) as tmp:
-        writer(tmp, mesh)
+    ext = check_mesh_output(path)
+    target = stdout_output(ext) if is_stdio(path) else atomic_output(p, inputs=inputs)
+    with target as tmp:
+        WRITERS[ext](tmp, mesh)
     return p
