@@ -18,9 +18,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from nmbake.batch.manifest import Job
-from nmbake.batch.state import State, remove_temporaries
+from nmbake.batch.state import State
 from nmbake.batch.summary import Outcome, outcome_from
-from nmbake.batch.supervisor import GRACE_S, Slot, Stopper, crash_reason, log_path
+from nmbake.batch.supervisor import GRACE_S, Slot, Stopper, log_path
 from nmbake.errors import InputError, OptionError
 
 _local = threading.local()
@@ -111,13 +111,8 @@ def _wait(slot: Slot, job: Job, event: Any, log: str) -> dict[str, Any]:
                     _local.slot = None
                 return {k: v for k, v in msg.items() if k != "id"}
         if slot.dead:
-            code = slot.reap()
             _local.slot = None
-            remove_temporaries(job.outputs)
-            if slot.kill_reason == "interrupted":
-                return {"status": "interrupted", "code": 0, "reason": "interrupted"}
-            return {"status": "failed", "code": 3,
-                    "reason": slot.kill_reason or crash_reason(code, log)}
+            return slot.died(job, log)
 
 
 def run_dask(todo: Sequence[Job], address: str, *, chain: str, threads: int | None, logs: str,

@@ -8,9 +8,9 @@ from collections import deque
 from collections.abc import Callable, Sequence
 
 from nmbake.batch.manifest import Job
-from nmbake.batch.state import State, remove_temporaries
+from nmbake.batch.state import State
 from nmbake.batch.summary import Outcome, outcome_from
-from nmbake.batch.supervisor import GRACE_S, Slot, Stopper, crash_reason, log_path
+from nmbake.batch.supervisor import GRACE_S, Slot, Stopper, log_path
 from nmbake.errors import NmbakeError
 
 
@@ -102,22 +102,15 @@ class LocalRunner:
 
     def _bury(self, s: Slot) -> None:
         """A worker's output ended: account for its job, clean up, start a replacement."""
-        code = s.reap()
         job = s.job
         if job is not None:
-            remove_temporaries(job.outputs)
             log = log_path(self.logs, job)
-            seconds = round(time.perf_counter() - s.job_started, 4)
-            if s.kill_reason == "interrupted":
-                self.finish(Outcome(job, "interrupted", reason="interrupted", code=0,
-                                    seconds=seconds, log=log))
-            else:
-                reason = s.kill_reason or crash_reason(code, log)
-                self.finish(Outcome(job, "failed", reason=reason, code=3, seconds=seconds,
-                                    log=log))
+            self.finish(outcome_from(job, s.died(job, log), log))
             s.job = None
-        elif not s.ready and not self.stopping:
-            raise NmbakeError(f"a batch worker failed to start ({s.startup_error()}); "
-                              "check that `python -m nmbake.batch --worker` runs")
+        else:
+            s.reap()
+            if not s.ready and not self.stopping:
+                raise NmbakeError(f"a batch worker failed to start ({s.startup_error()}); "
+                                  "check that `python -m nmbake.batch --worker` runs")
         if self.pending and not self.stopping:
             self.slots[self.slots.index(s)] = Slot(self.logs, self.chain)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from nmbake.batch.manifest import Job
+from nmbake.batch.state import remove_temporaries
 from nmbake.processes import exit_description
 
 GRACE_S = 5.0
@@ -130,6 +131,18 @@ class Slot:
         with contextlib.suppress(OSError):
             if self.proc.stdin is not None:
                 self.proc.stdin.close()
+
+    def died(self, job: Job, log: str | None) -> dict[str, Any]:
+        """The answer for ``job`` when the worker's output ended without one: reap the worker,
+        remove the job's temporary files, and say why (as a worker's answer would)."""
+        code = self.reap()
+        remove_temporaries(job.outputs)
+        seconds = round(time.perf_counter() - self.job_started, 4)
+        if self.kill_reason == "interrupted":
+            return {"status": "interrupted", "code": 0, "reason": "interrupted",
+                    "seconds": seconds}
+        return {"status": "failed", "code": 3, "seconds": seconds,
+                "reason": self.kill_reason or crash_reason(code, log)}
 
     def startup_error(self) -> str:
         with contextlib.suppress(OSError):
