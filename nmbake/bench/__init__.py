@@ -20,17 +20,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-# task (its module in nmbake.bench): its measure and markdown functions there, its chart in
-# nmbake.bench.charts, its stability table in nmbake.bench.stability (or None)
-TASK_TABLE: tuple[tuple[str, str, str, str, str | None], ...] = (
-    ("height2normal", "measure_height2normal", "markdown_height2normal", "chart_height2normal",
-     "h2n_stability"),
-    ("tangents", "measure_tangents", "markdown_tangents", "chart_tangents", "tan_stability"),
-    ("bake", "measure_bake", "markdown_bake", "chart_bake", None),
-    ("unwrap", "measure_unwrap", "markdown_unwrap", "chart_unwrap", None),
-    ("encode", "measure_encode", "markdown_encode", "chart_encode", None),
-)
-TASKS = tuple(t[0] for t in TASK_TABLE)
+TASKS = ("height2normal", "tangents", "bake", "unwrap", "encode")
+"""The tasks, each a module of nmbake.bench, in the order ``nmbake bench all`` runs them."""
+
+STABILITY = {"height2normal": "h2n_stability", "tangents": "tan_stability"}
+"""The task's stability table in nmbake.bench.stability, for the tasks that have one."""
+
+# Per task: its module in nmbake.bench, its measure_TASK and markdown_TASK functions there,
+# its chart_TASK in nmbake.bench.charts and its stability table (or None).
+TASK_TABLE: tuple[tuple[str, str, str, str, str | None], ...] = tuple(
+    (task, f"measure_{task}", f"markdown_{task}", f"chart_{task}", STABILITY.get(task))
+    for task in TASKS)
 
 
 def best_time(fn: Callable[[], Any], repeats: int) -> float:
