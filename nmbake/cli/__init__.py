@@ -92,6 +92,21 @@ def input_mesh(asset: Any, path: Any, command: str, usage: str | None = None
     raise no_input(command, "mesh")
 
 
+def optional_mesh(asset: Any, path: Any, *, from_chain: bool = True
+                  ) -> tuple[Any, Any, dict[str, Any] | None]:
+    """The mesh a command may also take (``validate --mesh``, ``preview --mesh``): read from
+    ``path``, else the chain's when ``from_chain``, else None; its name and its read report
+    (None when it was not read here)."""
+    from nmbake.io.meshes import read_mesh, read_report
+
+    if path is not None:
+        mesh = read_mesh(path)
+        return mesh, path, read_report(mesh)
+    if from_chain and asset.mesh is not None:
+        return asset.mesh, asset.mesh_path, None
+    return None, None, None
+
+
 def no_input(command: str, kind: str) -> InputError:
     """The error for ``command`` run with no ``kind`` (``"mesh"``, ``"map"``) to work on,
     worded as the chain's check words it, with :data:`CHAIN_IO`'s hint for the command."""

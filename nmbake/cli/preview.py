@@ -168,19 +168,14 @@ def _unit_normals(m: Any) -> tuple[Any, str, str]:
 def _mesh(asset: Asset, mesh_path: Path | None, chain_mesh: bool
           ) -> tuple[Any, Any, dict[str, Any] | None]:
     """The mesh to render the map on (None: the flat map), its name and its read report."""
+    from nmbake.cli import no_input, optional_mesh
     from nmbake.errors import InputError
-    from nmbake.io.meshes import read_mesh, read_report
 
-    mesh, name, read = None, mesh_path, None
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        read = read_report(mesh)
-    elif chain_mesh:
-        if asset.mesh is None:
-            from nmbake.cli import no_input
-
-            raise no_input("preview", "mesh")
-        mesh, name = asset.mesh, asset.mesh_path or "the chain's mesh"
+    mesh, name, read = optional_mesh(asset, mesh_path, from_chain=chain_mesh)
+    if chain_mesh and mesh is None:
+        raise no_input("preview", "mesh")
+    if mesh is not None and name is None:
+        name = "the chain's mesh"
     if mesh is not None and mesh.uvs is None:
         raise InputError(f"{name}: the mesh has no UVs, so the map cannot be put on "
                          f"it; run `nmbake unwrap {name} tangents ...` first")

@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 
-from nmbake.cli import cli, say
+from nmbake.cli import cli, optional_mesh, say
 from nmbake.pipeline import Asset, Step
 
 # Light module (numpy only at import): imported for the defaults of the threshold options.
@@ -147,7 +147,6 @@ def run_validate(
         raise OptionError("--against applies to .dds/.ktx2 inputs; give the texture")
     from nmbake.cli.output import input_map
     from nmbake.io.images import check_image_output, write_image
-    from nmbake.io.meshes import read_mesh, read_report
     from nmbake.mesh import to_world
     from nmbake.validate import heatmap, validate_map
 
@@ -157,12 +156,7 @@ def run_validate(
     m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
                   command="validate", usage="nmbake validate MAP.png")
     pixels, bits, is_float, source = m.pixels, m.bits, m.is_float, m.source
-    mesh, mesh_source, read = None, None, None
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        mesh_source, read = mesh_path, read_report(mesh)
-    elif asset.mesh is not None:
-        mesh, mesh_source = asset.mesh, asset.mesh_path
+    mesh, mesh_source, read = optional_mesh(asset, mesh_path)
     if mesh is not None:
         mesh = to_world(mesh)  # docs/conventions.md: validate works in world space
     options = dataclasses.replace(DEFAULTS, convention=m.convention, signed=m.signed,
