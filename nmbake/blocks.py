@@ -23,13 +23,14 @@ the last row and column, which the decoder crops again.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.encoding import CONVENTIONS, ZERO_SNAP, encode_component
-from nmbake.mips import normalise
+from nmbake.encoding import CONVENTIONS, ZERO_SNAP, encode_normals
+from nmbake.mips import normalise, strips
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,8 +86,9 @@ def pack_normals(unit_normals: npt.ArrayLike, *, fmt: str, convention: str = "op
                  ) -> npt.NDArray[np.uint8]:
     """8-bit texels of ``fmt``'s layout: (h, w, 4), or (h, w, 2) for rg8.
 
-    Codes are the conventions' encoding (:func:`nmbake.encoding.encode_component`), computed only
-    for the components the format stores. bc5 stores (x, y, 0, 255), bc3n (1, y, 1, x).
+    Codes are the conventions' encoding (:func:`nmbake.encoding.encode_component`: float noise
+    within ``ZERO_SNAP`` of 0 is 0, then clipped to -1..1), computed only for the components
+    the format stores. bc5 stores (x, y, 0, 255), bc3n (1, y, 1, x).
 
     >>> pack_normals(np.float32([[[0, 0, 1]]]), fmt="bc3n")[0, 0].tolist()
     [255, 128, 255, 128]
@@ -97,20 +99,47 @@ def pack_normals(unit_normals: npt.ArrayLike, *, fmt: str, convention: str = "op
         raise ValueError(f"convention must be one of {CONVENTIONS}, not {convention!r}")
     n = np.asarray(unit_normals, dtype=np.float32)
     where, channels, fill = _LAYOUT[fmt]
-    out = np.full((*n.shape[:2], channels), fill, dtype=np.uint8)
-    if channels == 4:
-        out[..., 3] = 255 if fmt != "bc3n" else 0
-    for axis, channel in enumerate(where):
-        if channel < 0:
-            continue
-        component = n[..., axis].copy()
-        if axis == 1 and convention == "directx":
-            np.negative(component, out=component)
-        # As encode_normals: float noise around 0 is 0 (a rounding tie), then clip to -1..1.
-        component[np.abs(component) < ZERO_SNAP] = 0
-        np.clip(component, -1, 1, out=component)
-        encode_component(component, out[..., channel], bits=8)
+    out = np.empty((*n.shape[:2], channels), dtype=np.uint8)
+    stored = [c for c in where if c >= 0]
+    for channel in range(channels):
+        if channel not in stored:
+            out[..., channel] = 0 if fmt == "bc3n" and channel == 3 else (
+                255 if channel == 3 else fill)
+    rows = strips(n.shape[0], n[0].size) if n.size else []
+    t = np.empty((rows[0].stop if rows else 0, n.shape[1]), dtype=np.float32)
+    codes = np.empty(t.shape, dtype=np.uint8)
+    for r in rows:  # strip by strip: the scratch stays in the cache
+        size = r.stop - r.start
+        for axis, channel in enumerate(where):
+            if channel >= 0:
+                _codes(n[r, ..., axis], out[r, ..., channel], t[:size], codes[:size],
+                       flip=axis == 1 and convention == "directx")
     return out
+
+
+_HALF = np.float32(127.5)
+
+
+def _codes(component: npt.NDArray[np.float32], out: npt.NDArray[np.uint8],
+           t: npt.NDArray[np.float32], codes: npt.NDArray[np.uint8], *, flip: bool) -> None:
+    """8-bit codes of one component (any strided view) into ``out``, as
+    :func:`nmbake.encoding.encode_component` after the snap and clip; ``t``, ``codes``:
+    scratch.
+
+    ``c * 127.5 + 128`` clipped to 0.5..255.5 equals clipping ``c`` to -1..1 first (both
+    steps are monotone and exact at the ends); the snap of ``|c| < ZERO_SNAP`` to 0 only
+    changes texels that truncate to 127 (a tiny negative), so only those are looked at.
+    """
+    np.multiply(component, -_HALF if flip else _HALF, out=t)  # the flip is exact
+    t += np.float32(128)
+    np.maximum(t, np.float32(0.5), out=t)
+    np.minimum(t, np.float32(255.5), out=t)
+    codes[...] = t
+    low = np.flatnonzero(codes == 127)
+    if low.size:
+        where = np.unravel_index(low, codes.shape)
+        codes[tuple(w[np.abs(component[where]) < ZERO_SNAP] for w in where)] = 128
+    out[...] = codes
 
 
 def _pad4(texels: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
@@ -140,7 +169,7 @@ def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str) -> bytes:
     from quicktex.s3tc.bc4 import BC4Encoder
     from quicktex.s3tc.bc5 import BC5Encoder
 
-    raw = quicktex.RawTexture.frombytes(padded.tobytes(), pw, ph)
+    raw = quicktex.RawTexture.frombytes(memoryview(padded).cast("B"), pw, ph)
     encoder: Any = {"bc5": lambda: BC5Encoder(0, 1), "bc3n": lambda: BC3Encoder(5),
                     "bc4": lambda: BC4Encoder(0)}[fmt]()
     return bytes(encoder.encode(raw).tobytes())
@@ -162,8 +191,13 @@ def decode_texels(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDAr
     decode = {"bc5": texture2ddecoder.decode_bc5, "bc3n": texture2ddecoder.decode_bc3,
               "bc7": texture2ddecoder.decode_bc7, "bc4": texture2ddecoder.decode_bc4}[fmt]
     bgra = np.frombuffer(decode(data, pw, ph), dtype=np.uint8).reshape(ph, pw, 4)
-    rgba = bgra[:height, :width][..., [2, 1, 0, 3]]
-    return np.ascontiguousarray(rgba[..., 0] if fmt == "bc4" else rgba)
+    bgra = bgra[:height, :width]
+    if fmt == "bc4":
+        return np.ascontiguousarray(bgra[..., 2])
+    rgba = np.empty((height, width, 4), dtype=np.uint8)
+    for channel, source in enumerate((2, 1, 0, 3)):  # channel copies: 3x a fancy index
+        rgba[..., channel] = bgra[..., source]
+    return rgba
 
 
 CODE_TO_UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
@@ -174,27 +208,71 @@ def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str =
                    ) -> npt.NDArray[np.float32]:
     """Decoded texels to unit vectors, z rebuilt where ``fmt`` drops it (as a shader does).
 
+    Where z is rebuilt, a texel's vector depends on its x and y codes only: it is looked up in
+    a table of all 65536 pairs (:func:`_rebuild_z` of each, made once), one pass.
+
     >>> flat = unpack_normals(pack_normals(np.float32([[[0, 0, 1]]]), fmt="bc5"), fmt="bc5")
     >>> [round(float(c), 3) for c in flat[0, 0]]
     [0.004, 0.004, 1.0]
     """
+    if FORMATS[fmt].z_rebuilt:
+        return np.take(_pair_table(convention), pair_index(texels, fmt=fmt), axis=0)
     h, w = texels.shape[:2]
     n = np.empty((h, w, 3), dtype=np.float32)
-    x_channel = 3 if fmt == "bc3n" else 0
-    n[..., 0] = CODE_TO_UNIT[texels[..., x_channel]]
-    n[..., 1] = CODE_TO_UNIT[texels[..., 1]]
+    for axis in range(3):
+        n[..., axis] = CODE_TO_UNIT[texels[..., axis]]
     if convention == "directx":
         n[..., 1] *= -1
+    return normalise(n, inplace=True)
+
+
+def pair_index(texels: npt.NDArray[np.uint8], *, fmt: str) -> npt.NDArray[np.intp]:
+    """``256 * x + y`` of each texel's stored x and y codes (a z-rebuilt format's texels)."""
+    index = texels[..., 3 if fmt == "bc3n" else 0].astype(np.intp)
+    index <<= 8
+    index |= texels[..., 1]
+    return index
+
+
+def _rebuild_z(x: npt.NDArray[np.float32], y: npt.NDArray[np.float32]
+               ) -> npt.NDArray[np.float32]:
+    """The shader's vector of stored x, y: z = sqrt(max(0, 1 - x² - y²)); where x² + y² > 1
+    the shader's z is 0 and (x, y) is not unit: those are renormalised."""
+    n = np.stack([x, y, np.zeros_like(x)], axis=-1)
+    xy2 = x * x + y * y
+    n[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - xy2))
+    long = xy2 > 1
+    n[long, :2] /= np.sqrt(xy2[long])[:, None]
+    return n
+
+
+@functools.cache
+def _pair_table(convention: str) -> npt.NDArray[np.float32]:
+    """The vector of every (x, y) code pair, row ``256 * x + y`` (0.8 MB, made once)."""
+    x = np.repeat(CODE_TO_UNIT, 256)
+    y = np.tile(CODE_TO_UNIT, 256)
+    if convention == "directx":
+        y = -y
+    table = _rebuild_z(x, y)
+    table.setflags(write=False)
+    return table
+
+
+@functools.cache
+def _pair_codes(convention: str) -> npt.NDArray[np.uint8]:
+    table = encode_normals(_pair_table(convention), bits=8, convention=convention)
+    table.setflags(write=False)
+    return table
+
+
+def shown_codes(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str = "opengl"
+                ) -> npt.NDArray[np.uint8]:
+    """8-bit RGB codes (green in ``convention``) of decoded texels as a shader sees them:
+    ``encode_normals(unpack_normals(texels))``, by table where z is rebuilt."""
     if FORMATS[fmt].z_rebuilt:
-        xy2 = n[..., 0] * n[..., 0] + n[..., 1] * n[..., 1]
-        n[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - xy2))
-        # Where x² + y² > 1 the shader's z is 0 and (x, y) is not unit: renormalise just those.
-        long = xy2 > 1
-        if long.any():
-            n[long, :2] /= np.sqrt(xy2[long])[:, None]
-        return n
-    n[..., 2] = CODE_TO_UNIT[texels[..., 2]]
-    return normalise(n)
+        return np.take(_pair_codes(convention), pair_index(texels, fmt=fmt), axis=0)
+    return encode_normals(unpack_normals(texels, fmt=fmt, convention=convention), bits=8,
+                          convention=convention)
 
 
 def encode_normal_levels(levels: list[npt.NDArray[np.float32]], *, fmt: str,

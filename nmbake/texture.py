@@ -15,7 +15,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.blocks import FORMATS, NORMAL_FORMATS, decode_normal_levels, encode_normal_levels
+from nmbake.blocks import (
+    FORMATS,
+    NORMAL_FORMATS,
+    decode_normal_levels,
+    decode_texels,
+    encode_normal_levels,
+    shown_codes,
+    unpack_normals,
+)
 from nmbake.encoding import CONVENTIONS
 from nmbake.errors import InputError, OptionError
 from nmbake.io.dds import Texture
@@ -26,6 +34,8 @@ from nmbake.mips import (
     level_sizes,
     mip_chain,
     roughness_mips,
+    scale_to_unit,
+    strips,
 )
 
 MIPS = ("full", "none")
@@ -60,33 +70,61 @@ class TextureOptions:
 def check_normals(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float) -> None:
     """Raise :class:`InputError` unless ``vectors`` (decoded, not renormalised) look like a
     tangent-space normal map that ``fmt`` can hold. ``bound`` is the depth's rounding bound."""
-    # Compare squared lengths with the squared band: one pass, no square roots.
-    length2 = length_squared(vectors)
+    checked_unit(np.asarray(vectors, dtype=np.float32), fmt=fmt, bound=bound, scale=False)
+
+
+def checked_unit(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float,
+                 scale: bool = True) -> npt.NDArray[np.float32]:
+    """:func:`check_normals` and :func:`nmbake.mips.normalise` in one pass, in place.
+
+    ``vectors`` (H, W, 3) float32, decoded and not renormalised, are scaled to unit length
+    in place (``scale``) once the squared lengths the check needs are computed, strip by
+    strip, and returned. Raises :class:`InputError` as :func:`check_normals` does.
+    """
+    length2 = np.empty(vectors.shape[:-1], dtype=np.float32)
     low, high = (1 - LENGTH_TOLERANCE - bound) ** 2, (1 + LENGTH_TOLERANCE + bound) ** 2
-    off = 1 - float(np.count_nonzero((length2 >= low) & (length2 <= high))) / length2.size
+    inside = below = 0
+    rows = strips(vectors.shape[0], vectors[0].size) if vectors.ndim == 3 else [slice(None)]
+    for r in rows:
+        v, l2 = vectors[r], length2[r]
+        length_squared(v, out=l2)
+        # Squared lengths against the squared band: no square roots.
+        inside += int(np.count_nonzero((l2 >= low) & (l2 <= high)))
+        below += int(np.count_nonzero(v[..., 2] < 0))
+    _raise_unless_normals(length2, inside, below, fmt=fmt)
+    if scale:
+        for r in rows:
+            scale_to_unit(vectors[r], length2[r])
+    return vectors
+
+
+def _raise_unless_normals(length2: npt.NDArray[np.float32], inside: int, below: int, *,
+                          fmt: str) -> None:
+    count = max(1, length2.size)
+    off = 1 - inside / count
     if off > NOT_UNIT_SHARE:
-        length = np.sqrt(length2)
         raise InputError(
             f"not a normal map: {off:.0%} of texels do not decode to unit vectors (median "
-            f"length {float(np.nanmedian(length)):.2f}); give a tangent-space normal map "
-            "(e.g. from nmbake height2normal)"
+            f"length {float(np.nanmedian(np.sqrt(length2))):.2f}); give a tangent-space "
+            "normal map (e.g. from nmbake height2normal)"
         )
-    below = float(np.mean(vectors[..., 2] < 0))
-    if FORMATS[fmt].z_rebuilt and below > NEGATIVE_Z_SHARE:
+    if FORMATS[fmt].z_rebuilt and below / count > NEGATIVE_Z_SHARE:
         raise InputError(
-            f"{below:.1%} of texels have z < 0, which {fmt} cannot hold (it rebuilds z >= 0); "
-            "an object-space map needs --format bc7 or rgba8"
+            f"{below / count:.1%} of texels have z < 0, which {fmt} cannot hold (it rebuilds "
+            "z >= 0); an object-space map needs --format bc7 or rgba8"
         )
 
 
 @dataclasses.dataclass(frozen=True)
 class Encoded:
-    """What :func:`encode_texture` made: the stored ``texture``, its ``report``, and level 0 as
-    a shader decodes it (``decoded``; None when not measured)."""
+    """What :func:`encode_texture` made: the stored ``texture``, its ``report``, level 0 as
+    a shader decodes it (``decoded``; None when not measured), and that level's 8-bit RGB
+    codes (``codes``, green in the stored convention: always, one cheap decode)."""
 
     texture: Texture
     report: dict[str, Any]
     decoded: npt.NDArray[np.float32] | None
+    codes: npt.NDArray[np.uint8]
 
 
 def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
@@ -115,14 +153,18 @@ def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
     }
     if report["padded"]:
         report["padded_to"] = [-(-w // 4) * 4, -(-h // 4) * 4]
+    texels = decode_texels(data[0], fmt=options.fmt, width=w, height=h)
+    codes = shown_codes(texels, fmt=options.fmt, convention=options.convention)
     decoded = None
     if options.measure:
-        levels = decode_normal_levels(data, fmt=options.fmt, convention=options.convention,
-                                      sizes=[lv.shape[:2] for lv in chain])
+        levels = [unpack_normals(texels, fmt=options.fmt, convention=options.convention)]
+        levels += decode_normal_levels(list(data[1:]), fmt=options.fmt,
+                                       convention=options.convention,
+                                       sizes=[lv.shape[:2] for lv in chain[1:]])
         report.update(compression_report(chain[0], chain, levels))
         report["seconds_measure"] = round(time.perf_counter() - t2, 4)
         decoded = levels[0]
-    return Encoded(Texture(options.fmt, w, h, tuple(data)), report, decoded)
+    return Encoded(Texture(options.fmt, w, h, tuple(data)), report, decoded, codes)
 
 
 def encode_roughness(roughness: npt.ArrayLike, unit_normals: npt.ArrayLike, *, levels: int,
@@ -195,11 +237,38 @@ def compression_report(source: npt.ArrayLike, chain: list[npt.NDArray[np.float32
     mean0 = round(float(a0.mean()), 4)
     return {
         "error_deg": {"mean": mean0,
-                      "p99": round(float(np.percentile(a0, 99)), 4),
+                      "p99": round(float(percentile(a0, 99)), 4),
                       "max": round(float(a0.max()), 4)},
         "mip_mean_deg": [mean0] + [round(float(angles_deg(d, c, unit=True).mean()), 4)
                                    for d, c in zip(decoded[1:], chain[1:], strict=True)],
     }
+
+
+def percentile(values: npt.NDArray[np.float32], q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation) of a high ``q``, without sorting
+    most of the array: the values above a threshold guessed from a strided sample are
+    partitioned alone (numpy copies and partitions all of them). Falls back to numpy when
+    the guess leaves the rank out, and for NaNs."""
+    flat = values.reshape(-1)
+    n = flat.size
+    rank = q / 100 * (n - 1)
+    lo = int(np.floor(rank))
+    if n < 1 << 16 or q < 90:
+        return float(np.percentile(flat, q))
+    sample = np.sort(flat[:: max(1, n // 4096)])
+    # A margin of 4 standard errors of the sample's rank keeps the guess below the rank.
+    share = 1 - q / 100
+    margin = 4 * np.sqrt(share * (1 - share) / sample.size)
+    guess = sample[max(0, int(np.floor((1 - share - margin) * (sample.size - 1))))]
+    top = flat[flat >= guess]
+    skip = n - top.size
+    if lo < skip or lo + 1 >= n or np.isnan(top).any():
+        return float(np.percentile(flat, q))
+    top.partition([lo - skip, lo + 1 - skip])
+    a, b = float(top[lo - skip]), float(top[lo + 1 - skip])
+    gamma = rank - lo
+    # numpy's _lerp: a + (b - a) * g, from the upper end where g >= 0.5.
+    return b - (b - a) * (1 - gamma) if gamma >= 0.5 else a + (b - a) * gamma
 
 
 def decode_texture(texture: Texture, *, convention: str = "opengl"

@@ -142,8 +142,8 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
     from nmbake.errors import InputError, OptionError
     from nmbake.io.files import check_output_path
     from nmbake.io.textures import is_texture_path
-    from nmbake.mips import level_sizes, normalise
-    from nmbake.texture import check_normals
+    from nmbake.mips import level_sizes
+    from nmbake.texture import checked_unit
 
     t0 = time.perf_counter()
     kind, fmt, target = _settle(output, kw)
@@ -167,11 +167,10 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
     if kw["roughness_out"] is not None:
         check_output_path(kw["roughness_out"], inputs=[*inputs, output])
     conv = kw["convention"] or (target.convention if target is not None else in_conv)
-    try:
-        check_normals(n, fmt=fmt or "rgba8", bound=quantisation_bound(8))
+    try:  # n is this step's own array: renormalised in place, once, for every output
+        unit = checked_unit(n, fmt=fmt or "rgba8", bound=quantisation_bound(8))
     except InputError as exc:
         raise InputError(f"{src or 'the chain normal map'}: {exc}") from None
-    unit = normalise(n)
     if kind == "image":
         nm, _ = write_map(dest, normals=unit, convention=conv, inputs=inputs,
                           attributes={"nmbake:convention": conv})
@@ -180,7 +179,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
     if kw["roughness_path"] is not None:
         levels = len(level_sizes(*n.shape[:2])) if kw["mips"] == "full" else 1
         rough = _roughness(kw["roughness_path"], unit, levels, dest.texture.fmt)
-    nm, written = write_map(dest, normals=n, convention=conv, inputs=inputs)  # renormalises
+    nm, written = write_map(dest, normals=unit, convention=conv, inputs=inputs, unit=True)
     report = {"step": "encode", "input": src, "output": output,
               "target": target.name if target is not None else None, **written["texture"],
               "seconds_read": round(read_s, 4)}

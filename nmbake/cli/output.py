@@ -98,10 +98,11 @@ def map_target(path: Path, *, bits: int | None, source_bits: int,
 
 def write_map(target: MapTarget, *, pixels: Any = None, normals: Any = None, convention: str,
               signed: bool = False, space: str = "tangent", inputs: Iterable[Path | None] = (),
-              compression: int | None = None, attributes: dict[str, Any] | None = None
-              ) -> tuple[Any, dict[str, Any]]:
+              compression: int | None = None, attributes: dict[str, Any] | None = None,
+              unit: bool = False) -> tuple[Any, dict[str, Any]]:
     """Store a normal map at ``target``: encoded ``pixels`` (at ``target.compute_bits``, green
-    in ``convention``, raw -1..1 when ``signed``) or unit ``normals`` (opengl axes).
+    in ``convention``, raw -1..1 when ``signed``) or unit ``normals`` (opengl axes; ``unit``:
+    already checked as a normal map and renormalised, :func:`nmbake.texture.checked_unit`).
 
     Returns the :class:`~nmbake.pipeline.NormalMap` as written (a texture: its level 0 as a
     shader decodes it, in 8-bit codes) and the report fields every writer shares: ``output``,
@@ -112,7 +113,7 @@ def write_map(target: MapTarget, *, pixels: Any = None, normals: Any = None, con
     inputs = list(inputs)
     if target.texture is not None:
         return _write_texture(target, pixels=pixels, normals=normals, convention=convention,
-                              signed=signed, space=space, inputs=inputs)
+                              signed=signed, space=space, inputs=inputs, unit=unit)
     from nmbake.io.images import as_stored, write_image
 
     if pixels is None:
@@ -127,30 +128,32 @@ def write_map(target: MapTarget, *, pixels: Any = None, normals: Any = None, con
 
 
 def _write_texture(target: MapTarget, *, pixels: Any, normals: Any, convention: str,
-                   signed: bool, space: str, inputs: list[Path | None]
+                   signed: bool, space: str, inputs: list[Path | None], unit: bool
                    ) -> tuple[Any, dict[str, Any]]:
     """The .dds/.ktx2 branch of :func:`write_map`: check, mips, encode, write, measure."""
-    from nmbake.encoding import decode_normals, encode_normals, quantisation_bound
+    import numpy as np
+
+    from nmbake.encoding import decode_normals, quantisation_bound
     from nmbake.errors import InputError
     from nmbake.io.textures import write_texture_file
-    from nmbake.mips import normalise
     from nmbake.pipeline import NormalMap
-    from nmbake.texture import check_normals, encode_texture
+    from nmbake.texture import checked_unit, encode_texture
 
-    if normals is None:
-        normals = decode_normals(pixels[..., :3], bits=target.compute_bits,
-                                 convention=convention, signed=signed)
     options = dataclasses.replace(target.texture, convention=convention)
-    try:
-        check_normals(normals, fmt=options.fmt, bound=quantisation_bound(8))
-    except InputError as exc:
-        raise InputError(f"{target.path}: {exc}") from None
-    n = normalise(normals)
-    encoded = encode_texture(n, options=options)
+    if not unit:
+        if normals is None:  # decoded here: a fresh array, renormalised in place
+            n = decode_normals(pixels[..., :3], bits=target.compute_bits,
+                               convention=convention, signed=signed)
+        else:  # the caller's: a copy
+            n = np.array(normals, dtype=np.float32, copy=True)
+        try:
+            normals = checked_unit(n, fmt=options.fmt, bound=quantisation_bound(8))
+        except InputError as exc:
+            raise InputError(f"{target.path}: {exc}") from None
+    encoded = encode_texture(normals, options=options)
     write_texture_file(target.path, encoded.texture, inputs=inputs, zstd_level=target.zstd)
-    shown = encoded.decoded if encoded.decoded is not None else n
-    px = encode_normals(shown, bits=8, convention=convention)
-    nm = NormalMap(pixels=px, bits=8, convention=convention, path=target.path, space=space)
+    nm = NormalMap(pixels=encoded.codes, bits=8, convention=convention, path=target.path,
+                   space=space)
     texture = {**encoded.report, "container": target.path.suffix.lower()[1:],
                "zstd": target.zstd}
     return nm, {"output": target.path, "bits": 8, "convention": convention, "texture": texture}
