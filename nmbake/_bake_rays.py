@@ -15,6 +15,7 @@ import collections
 import dataclasses
 import os
 import re
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -127,14 +128,26 @@ def _scene(positions: npt.NDArray[np.float32], triangles: npt.NDArray[np.int32],
     return build_scene(positions, triangles)
 
 
-def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> HighSurface:
+class Cancelled(Exception):
+    """Raised by :func:`prepare_high` in its thread once the bake no longer wants it."""
+
+
+def _stop_if(cancel: threading.Event | None) -> None:
+    if cancel is not None and cancel.is_set():
+        raise Cancelled
+
+
+def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto",
+                 cancel: threading.Event | None = None) -> HighSurface:
     """The high mesh in world space as Embree scenes: one, or one per match key.
 
     ``backend``: ``auto`` (Embree directly where its library loads, else embreex) or
-    ``embreex``; both give the same hits.
+    ``embreex``; both give the same hits. ``cancel``: once set (the low side failed), the
+    work stops before its next step (the BVH build among them) with :class:`Cancelled`.
     """
     t0 = time.perf_counter()
     high = to_world(high)
+    _stop_if(cancel)
     if high.n_vertices >= 2**31 or high.n_triangles >= 2**31:
         raise InputError("the high mesh has more than 2**31 vertices or triangles; split it")
     tri = np.ascontiguousarray(high.triangles, np.int32)
@@ -149,6 +162,7 @@ def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> H
     # Only what the bake needs stays: the mesh (its int64 triangles, uvs, ...) goes before the
     # BVH is built, where the caller holds no other reference to it.
     del high
+    _stop_if(cancel)
     if match == "none":
         scenes: list[Any] = [_scene(pos, tri, backend)]
         maps: list[npt.NDArray[np.int64] | None] = [None]
@@ -156,6 +170,7 @@ def prepare_high(high: Mesh, *, match: str = "none", backend: str = "auto") -> H
     else:
         scenes, maps, keys = [], [], []
         for key in dict.fromkeys(match_key(n) for n in names):
+            _stop_if(cancel)
             pick = [r for r, n in zip(ranges, names, strict=True) if match_key(n) == key]
             sub_pos = np.concatenate([pos[v0:v0 + nv] for v0, nv, _, _ in pick])
             offs = np.cumsum([0] + [nv for _, nv, _, _ in pick])[:-1]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -336,11 +337,20 @@ def bake_normals(
         More than ``max_missed`` of the covered texels missed the high surface.
     """
     _check(options)
-    # The high mesh's BVH builds in a thread while the low mesh is sampled.
-    with ThreadPoolExecutor(1, thread_name_prefix="nmbake-bvh") as pool:
-        surface = pool.submit(prepare_high, high, match=options.match)
+    _check_low(low, options, None, names[0])  # the cheap refusals, before any thread starts
+    # The high mesh's BVH builds in a thread while the low mesh is sampled. A low-side error
+    # is raised at once: the thread is told to stop at its next step, and nobody waits for it.
+    cancel = threading.Event()
+    pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-bvh")
+    try:
+        surface = pool.submit(prepare_high, high, match=options.match, cancel=cancel)
         prep = prepare_low(low, options=options, cage=cage, name=names[0])
         high_surface = surface.result()
+    except BaseException:
+        cancel.set()
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     return bake_prepared(prep, high_surface, options=options, progress=progress, names=names)
 
 

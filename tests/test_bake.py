@@ -780,3 +780,69 @@ def test_rays_per_second_time_one_span_per_batch_on_both_paths(spheres, monkeypa
     assert rep["backface_steps"] > 0
     assert rep["cast_thread_seconds"] == batches
     assert rep["rays_per_second_per_core"] == rep["rays"] / batches
+
+
+def _blocking_high(monkeypatch, module, name):
+    """Replace ``module.name`` (the high side's work) with one that holds until released;
+    returns (started, release, done, state): whether it saw its cancel event set."""
+    import threading
+
+    started, release, done, state = (threading.Event(), threading.Event(), threading.Event(),
+                                     {})
+
+    def slow(*args, cancel=None, **kw):
+        cancel = cancel if cancel is not None else args[-1]
+        started.set()
+        release.wait(60)
+        state["cancelled"] = cancel.is_set()
+        done.set()
+        raise RuntimeError("the high side was not cancelled")
+
+    monkeypatch.setattr(module, name, slow)
+    return started, release, done, state
+
+
+def test_a_low_side_error_does_not_wait_for_the_high_side(spheres, monkeypatch):
+    # the high mesh's BVH (a thread) may take seconds: a low mesh that cannot bake is an error
+    # at once, and the thread is told to stop; no wait, whatever the high side still does
+    import importlib
+
+    bake_module = importlib.import_module("nmbake.bake")  # nmbake.bake is also the API's bake
+    low, _, high = spheres
+    started, release, done, state = _blocking_high(monkeypatch, bake_module, "prepare_high")
+    flat = low.replace(uvs=np.full_like(low.uvs, 0.5))
+    try:
+        with pytest.raises(InputError, match="cover no texel"):
+            bake_normals(flat, high, options=BakeOptions(width=32, height=16))
+        assert started.is_set() and not state  # raised while the high side still ran
+    finally:
+        release.set()
+    assert done.wait(60) and state == {"cancelled": True}
+    # a low mesh without UVs is refused before the high side starts
+    started.clear()
+    with pytest.raises(InputError, match="no UVs"):
+        bake_normals(low.replace(uvs=None), high)
+    assert not started.is_set()
+
+
+def test_cli_a_low_side_error_does_not_wait_for_the_high_side(tmp_path, spheres, monkeypatch):
+    from click.testing import CliRunner
+
+    import nmbake.cli.bake as cli_bake
+    from nmbake.cli import cli
+
+    low, _, high = spheres
+    hi = write_mesh(tmp_path / "high.ply", high)
+    flat = write_mesh(tmp_path / "flat.obj", make_mesh(
+        low.positions, low.triangles, normals=low.normals, uvs=np.full_like(low.uvs, 0.5)))
+    out = tmp_path / "n.png"
+    started, release, done, state = _blocking_high(monkeypatch, cli_bake, "_load_high")
+    try:
+        res = CliRunner().invoke(cli, ["bake", "--high", str(hi), "--low", str(flat), "-o",
+                                       str(out), "--size", "32"])
+        assert started.is_set() and not state
+    finally:
+        release.set()
+    assert res.exit_code == 3 and "cover no texel" in res.output and "Traceback" not in res.output
+    assert not out.exists() and not list(tmp_path.glob("*.png*"))
+    assert done.wait(60) and state == {"cancelled": True}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -113,15 +114,21 @@ def bake_command(high_path: Path, low_path: Path | None, output: Path, **kw: Any
     return step
 
 
-def _load_high(path: Path, match: str) -> tuple[Any, dict[str, Any]]:
+def _load_high(path: Path, match: str, cancel: threading.Event) -> tuple[Any, dict[str, Any]]:
     """Read the high mesh and build its scenes (in a thread beside the low mesh's work); the
-    mesh itself is dropped, only what the bake needs is kept."""
+    mesh itself is dropped, only what the bake needs is kept. Once ``cancel`` is set (the low
+    side failed) it stops before its next step."""
     from nmbake.bake import prepare_high
     from nmbake.io.meshes import read_mesh, read_report
 
     box = [read_mesh(path)]
     report = read_report(box[0])
-    return prepare_high(box.pop(), match=match), report  # prepare_high holds the only ref
+    if cancel.is_set():
+        from nmbake._bake_rays import Cancelled
+
+        raise Cancelled
+    # prepare_high holds the only reference
+    return prepare_high(box.pop(), match=match, cancel=cancel), report
 
 
 def _low_with_tangents(low: Any, space: str) -> tuple[Any, str | None, float]:
@@ -149,8 +156,9 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
 
+    cancel = threading.Event()
     pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
-    high_job = pool.submit(_load_high, high_path, options.match)
+    high_job = pool.submit(_load_high, high_path, options.match, cancel)
     try:
         low, low_name = input_mesh(asset, low_path, "bake", "--low LOW")
         low_name = str(low_name or "the chain's mesh")
@@ -165,6 +173,11 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
         t_wait = time.perf_counter()
         surface, high_read = high_job.result()
         t_wait = time.perf_counter() - t_wait
+    except BaseException:
+        # A low-side error surfaces at once: the high thread is told to stop at its next step
+        # (read, BVH) and not waited for; the command's exit (os._exit) ends it.
+        cancel.set()
+        raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
     return low, low_name, note, t_tangents, cage, (prep, buf), surface, high_read, t_wait
