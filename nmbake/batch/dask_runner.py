@@ -83,8 +83,7 @@ def _thread_slot(logs: str, chain: str) -> Slot | dict[str, Any]:
             if slot.dead:
                 slot.reap()
                 _local.slot = None
-                return {"status": "failed", "code": 3, "reason":
-                        f"a batch worker failed to start ({slot.startup_error()})"}
+                return {"status": "failed", "code": 3, "reason": slot.startup_error()}
     return slot
 
 

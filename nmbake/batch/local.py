@@ -110,7 +110,7 @@ class LocalRunner:
         else:
             s.reap()
             if not s.ready and not self.stopping:
-                raise NmbakeError(f"a batch worker failed to start ({s.startup_error()}); "
-                                  "check that `python -m nmbake.batch --worker` runs")
+                raise NmbakeError(f"{s.startup_error()}; check that `python -m nmbake.batch "
+                                  "--worker` runs")
         if self.pending and not self.stopping:
             self.slots[self.slots.index(s)] = Slot(self.logs, self.chain)

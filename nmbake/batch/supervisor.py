@@ -145,11 +145,14 @@ class Slot:
                 "reason": self.kill_reason or crash_reason(code, log)}
 
     def startup_error(self) -> str:
+        """Why the worker ended before it was ready, in one line: the last line it wrote, or
+        how it exited."""
+        why = exit_description(self.proc.returncode)
         with contextlib.suppress(OSError):
             text = Path(self.startup_log).read_text(errors="replace").strip().splitlines()
             if text:
-                return text[-1].strip()
-        return exit_description(self.proc.returncode)
+                why = text[-1].strip()
+        return f"a batch worker failed to start ({why})"
 
 
 def log_path(logs: str, job: Job) -> str:
