@@ -58,6 +58,8 @@ def seam_edges(mesh: Any) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
     ea, eb = order[same], order[same + 1]
     opposite = (pa[ea] == pb[eb]) & (pb[ea] == pa[eb])
     ea, eb = ea[opposite], eb[opposite]
+    by_corner = np.argsort(ea)  # in corner order, whatever numbering the weld gave
+    ea, eb = ea[by_corner], eb[by_corner]
     va0, va1 = a[ea], bnext[ea]
     vb0, vb1 = bnext[eb], a[eb]  # face b's vertices at a's start and end
     uv = mesh.uvs
