@@ -178,26 +178,50 @@ def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str) -> bytes:
 def decode_texels(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[np.uint8]:
     """Bytes of one level back to 8-bit texels in RGBA order ((h, w, 4); (h, w, 2) for rg8,
     (h, w) for bc4/r8)."""
+    raw = _decoded(data, fmt=fmt, width=width, height=height)
+    if not FORMATS[fmt].compressed:
+        return raw.copy()
+    if fmt == "bc4":
+        return np.ascontiguousarray(raw[..., 2])
+    rgba = np.empty((height, width, 4), dtype=np.uint8)
+    for channel, source in enumerate((2, 1, 0, 3)):  # channel copies: 3x a fancy index
+        rgba[..., channel] = raw[..., source]
+    return rgba
+
+
+def _decoded(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[np.uint8]:
+    """The decoder's texels, not copied: BGRA (h, w, 4) for block formats (texture2ddecoder's
+    order), the stored layout for the others."""
     info = FORMATS[fmt]
     if len(data) != info.level_bytes(width, height):
         raise ValueError(f"{fmt} {width} x {height} needs {info.level_bytes(width, height)} "
                          f"bytes, not {len(data)}")
     if not info.compressed:
         shape = (height, width) if info.texel == 1 else (height, width, info.texel)
-        return np.frombuffer(data, dtype=np.uint8).reshape(shape).copy()
+        return np.frombuffer(data, dtype=np.uint8).reshape(shape)
     import texture2ddecoder
 
     pw, ph = -(-width // 4) * 4, -(-height // 4) * 4
     decode = {"bc5": texture2ddecoder.decode_bc5, "bc3n": texture2ddecoder.decode_bc3,
               "bc7": texture2ddecoder.decode_bc7, "bc4": texture2ddecoder.decode_bc4}[fmt]
     bgra = np.frombuffer(decode(data, pw, ph), dtype=np.uint8).reshape(ph, pw, 4)
-    bgra = bgra[:height, :width]
-    if fmt == "bc4":
-        return np.ascontiguousarray(bgra[..., 2])
-    rgba = np.empty((height, width, 4), dtype=np.uint8)
-    for channel, source in enumerate((2, 1, 0, 3)):  # channel copies: 3x a fancy index
-        rgba[..., channel] = bgra[..., source]
-    return rgba
+    return bgra[:height, :width]
+
+
+def decode_level(data: bytes, *, fmt: str, width: int, height: int, convention: str = "opengl",
+                 vectors: bool = True) -> tuple[npt.NDArray[np.uint8],
+                                                npt.NDArray[np.float32] | None]:
+    """One level as a shader decodes it: its 8-bit RGB codes (green in ``convention``,
+    :func:`shown_codes`) and, with ``vectors``, its unit vectors (:func:`unpack_normals`)."""
+    if FORMATS[fmt].z_rebuilt:  # straight from the decoder's x and y: no RGBA copy
+        raw = _decoded(data, fmt=fmt, width=width, height=height)
+        x, y = (raw[..., 0], raw[..., 1]) if fmt == "rg8" else (
+            raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1])
+        codes = _lookup(_pair_codes(convention), x, y)
+        return codes, _lookup(_pair_table(convention), x, y) if vectors else None
+    texels = decode_texels(data, fmt=fmt, width=width, height=height)
+    n = unpack_normals(texels, fmt=fmt, convention=convention)
+    return encode_normals(n, bits=8, convention=convention), n if vectors else None
 
 
 CODE_TO_UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
@@ -216,7 +240,8 @@ def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str =
     [0.004, 0.004, 1.0]
     """
     if FORMATS[fmt].z_rebuilt:
-        return np.take(_pair_table(convention), pair_index(texels, fmt=fmt), axis=0)
+        return _lookup(_pair_table(convention), texels[..., 3 if fmt == "bc3n" else 0],
+                       texels[..., 1])
     h, w = texels.shape[:2]
     n = np.empty((h, w, 3), dtype=np.float32)
     for axis in range(3):
@@ -226,12 +251,19 @@ def unpack_normals(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str =
     return normalise(n, inplace=True)
 
 
-def pair_index(texels: npt.NDArray[np.uint8], *, fmt: str) -> npt.NDArray[np.intp]:
-    """``256 * x + y`` of each texel's stored x and y codes (a z-rebuilt format's texels)."""
-    index = texels[..., 3 if fmt == "bc3n" else 0].astype(np.intp)
-    index <<= 8
-    index |= texels[..., 1]
-    return index
+def _lookup(table: npt.NDArray[Any], x: npt.NDArray[np.uint8], y: npt.NDArray[np.uint8]
+            ) -> npt.NDArray[Any]:
+    """``table[256 * x + y]`` for every texel, strip by strip (one small index buffer)."""
+    h, w = x.shape[:2]
+    out = np.empty((h, w, table.shape[1]), dtype=table.dtype)
+    rows = strips(h, w * table.shape[1])
+    index = np.empty((rows[0].stop if rows else 0, w), dtype=np.intp)
+    for r in rows:
+        i = index[: r.stop - r.start]
+        np.left_shift(x[r], 8, out=i, dtype=np.intp)
+        np.bitwise_or(i, y[r], out=i)
+        np.take(table, i, axis=0, out=out[r])
+    return out
 
 
 def _rebuild_z(x: npt.NDArray[np.float32], y: npt.NDArray[np.float32]
@@ -270,7 +302,8 @@ def shown_codes(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str = "o
     """8-bit RGB codes (green in ``convention``) of decoded texels as a shader sees them:
     ``encode_normals(unpack_normals(texels))``, by table where z is rebuilt."""
     if FORMATS[fmt].z_rebuilt:
-        return np.take(_pair_codes(convention), pair_index(texels, fmt=fmt), axis=0)
+        return _lookup(_pair_codes(convention), texels[..., 3 if fmt == "bc3n" else 0],
+                       texels[..., 1])
     return encode_normals(unpack_normals(texels, fmt=fmt, convention=convention), bits=8,
                           convention=convention)
 
@@ -285,5 +318,9 @@ def encode_normal_levels(levels: list[npt.NDArray[np.float32]], *, fmt: str,
 def decode_normal_levels(data: list[bytes], *, fmt: str, sizes: list[tuple[int, int]],
                          convention: str = "opengl") -> list[npt.NDArray[np.float32]]:
     """The inverse of :func:`encode_normal_levels`; ``sizes`` holds (height, width) per level."""
-    return [unpack_normals(decode_texels(d, fmt=fmt, width=w, height=h), fmt=fmt,
-                           convention=convention) for d, (h, w) in zip(data, sizes, strict=True)]
+    out = []
+    for d, (h, w) in zip(data, sizes, strict=True):
+        n = decode_level(d, fmt=fmt, width=w, height=h, convention=convention)[1]
+        assert n is not None
+        out.append(n)
+    return out

@@ -18,11 +18,9 @@ import numpy.typing as npt
 from nmbake.blocks import (
     FORMATS,
     NORMAL_FORMATS,
+    decode_level,
     decode_normal_levels,
-    decode_texels,
     encode_normal_levels,
-    shown_codes,
-    unpack_normals,
 )
 from nmbake.encoding import CONVENTIONS
 from nmbake.errors import InputError, OptionError
@@ -153,17 +151,15 @@ def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
     }
     if report["padded"]:
         report["padded_to"] = [-(-w // 4) * 4, -(-h // 4) * 4]
-    texels = decode_texels(data[0], fmt=options.fmt, width=w, height=h)
-    codes = shown_codes(texels, fmt=options.fmt, convention=options.convention)
-    decoded = None
-    if options.measure:
-        levels = [unpack_normals(texels, fmt=options.fmt, convention=options.convention)]
+    codes, decoded = decode_level(data[0], fmt=options.fmt, width=w, height=h,
+                                  convention=options.convention, vectors=options.measure)
+    if decoded is not None:
+        levels = [decoded]
         levels += decode_normal_levels(list(data[1:]), fmt=options.fmt,
                                        convention=options.convention,
                                        sizes=[lv.shape[:2] for lv in chain[1:]])
         report.update(compression_report(chain[0], chain, levels))
         report["seconds_measure"] = round(time.perf_counter() - t2, 4)
-        decoded = levels[0]
     return Encoded(Texture(options.fmt, w, h, tuple(data)), report, decoded, codes)
 
 
