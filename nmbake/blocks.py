@@ -208,6 +208,23 @@ def _decoded(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[n
     return bgra[:height, :width]
 
 
+def stored_xy(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[np.float32]:
+    """A z-rebuilt format's level as stored: signed x and y, ``z = sqrt(max(0, 1 - x² - y²))``
+    and not renormalised where ``x² + y² > 1`` (what a map check should see), by table."""
+    raw = _decoded(data, fmt=fmt, width=width, height=height)
+    x, y = (raw[..., 0], raw[..., 1]) if fmt == "rg8" else (
+        raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1])
+    return _lookup(_stored_table(), x, y)
+
+
+@functools.cache
+def _stored_table() -> npt.NDArray[np.float32]:
+    x, y = np.repeat(CODE_TO_UNIT, 256), np.tile(CODE_TO_UNIT, 256)
+    table = np.stack([x, y, np.sqrt(np.maximum(np.float32(0), 1 - x ** 2 - y ** 2))], axis=-1)
+    table.setflags(write=False)
+    return table
+
+
 def decode_level(data: bytes, *, fmt: str, width: int, height: int, convention: str = "opengl",
                  vectors: bool = True) -> tuple[npt.NDArray[np.uint8],
                                                 npt.NDArray[np.float32] | None]:

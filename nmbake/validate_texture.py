@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.blocks import CODE_TO_UNIT, FORMATS, decode_texels
+from nmbake.blocks import FORMATS, decode_texels, stored_xy
 from nmbake.io.dds import Texture
 from nmbake.mips import angles_deg, box_halve, mip_chain, normalise
 from nmbake.validate import ValidateOptions, validate_map
@@ -38,15 +38,11 @@ def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
     """
     if not FORMATS[texture.fmt].normal:
         raise ValueError(f"{texture.fmt} is a one-channel format, not a normal map")
-    codes = decode_texels(texture.levels[0], fmt=texture.fmt, width=texture.width,
-                          height=texture.height)
+    size = {"width": texture.width, "height": texture.height}
     if not FORMATS[texture.fmt].z_rebuilt:
+        codes = decode_texels(texture.levels[0], fmt=texture.fmt, **size)
         return np.ascontiguousarray(codes[..., :3]), 8, False
-    v = np.empty((*codes.shape[:2], 3), dtype=np.float32)
-    v[..., 0] = CODE_TO_UNIT[codes[..., 3 if texture.fmt == "bc3n" else 0]]
-    v[..., 1] = CODE_TO_UNIT[codes[..., 1]]
-    v[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - v[..., 0] ** 2 - v[..., 1] ** 2))
-    return v, 32, True
+    return stored_xy(texture.levels[0], fmt=texture.fmt, **size), 32, True
 
 
 def _error_stats(a: npt.NDArray[np.float32]) -> dict[str, float]:
