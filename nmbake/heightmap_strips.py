@@ -73,12 +73,12 @@ class _Scratch:
     """Per-thread float32 buffers, reused from strip to strip (no allocation per strip)."""
 
     def __init__(self) -> None:
-        self.bufs: dict[str, npt.NDArray[np.float32]] = {}
+        self.bufs: dict[str, npt.NDArray[Any]] = {}
 
-    def get(self, name: str, rows: int, cols: int) -> npt.NDArray[np.float32]:
+    def get(self, name: str, rows: int, cols: int, dtype: type = np.float32) -> npt.NDArray[Any]:
         buf = self.bufs.get(name)
         if buf is None or buf.shape[0] < rows or buf.shape[1] != cols:
-            buf = np.empty((rows, cols), np.float32)
+            buf = np.empty((rows, cols), dtype)
             self.bufs[name] = buf
         return buf[:rows]
 
@@ -176,11 +176,18 @@ def _max_tilt(codes: npt.NDArray[Any]) -> float:
     """The largest tilt (radians) of stored texels (N, C), 0 for none.
 
     The tilt grows with ``(x^2 + y^2) / z^2`` while ``z > 0``, so one texel's arctangent is
-    taken, not N; texels with ``z <= 0`` (90 degrees and more) are measured directly.
+    taken, not N; texels with ``z <= 0`` (90 degrees and more) are measured directly. Integer
+    codes are measured exactly: ``M x = 2 c - M`` is an integer (``M`` the largest code), so
+    the ratio is a quotient of integers below 2^34, rounded once in float64 (the exact order
+    for 8 bit; for 16 bit, to float64's resolution of the angle).
     """
     if len(codes) == 0:
         return 0.0
-    c = _decoded(codes)
+    if np.issubdtype(codes.dtype, np.integer):
+        top = float(np.iinfo(codes.dtype).max)
+        c = codes[:, :3].astype(np.float64) * 2.0 - top  # M x, M y, M z: integers
+    else:
+        c = _decoded(codes).astype(np.float64)
     r2 = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1]
     z = c[:, 2]
     down = z <= 0
@@ -188,6 +195,34 @@ def _max_tilt(codes: npt.NDArray[Any]) -> float:
         return float(np.arctan2(np.sqrt(r2[down]), z[down]).max())
     i = int(np.argmax(r2 / (z * z)))
     return math.atan2(math.sqrt(float(r2[i])), float(z[i]))
+
+
+def _steepest_codes(out: npt.NDArray[np.uint8], scratch: _Scratch) -> npt.NDArray[np.uint8]:
+    """A steepest texel (1, C) of an 8-bit tile as written, found in place (no gather of the
+    tile): ``(M x)^2 + (M y)^2`` and ``(M z)^2`` are integers below 2^24, exact in float32,
+    and their quotient in float64 keeps their exact order (distinct quotients of such integers
+    differ by more than float64's rounding), so its largest is a steepest texel. Texels with
+    ``z <= 0`` are all handed to :func:`_max_tilt`, which measures them directly."""
+    n, w = out.shape[:2]
+    rows = out.reshape(-1, out.shape[2])  # the caller's tile is C-contiguous
+    if int(out[..., 2].min()) <= 127:  # some z <= 0: measured directly, not by the ratio
+        return rows[np.flatnonzero(out[..., 2] <= 127)]
+    sq = scratch.get("codes", n * w, 3)  # one contiguous pass per step, not three strided
+    np.multiply(rows[:, :3], np.float32(2), out=sq)
+    sq -= np.float32(255)
+    sq *= sq
+    r2 = scratch.get("r2", n * w, 1)[:, 0]
+    np.add(sq[:, 0], sq[:, 1], out=r2)
+    ratio = scratch.get("ratio", n * w, 1, np.float64)[:, 0]
+    np.divide(r2, sq[:, 2], out=ratio, dtype=np.float64)
+    i = int(np.argmax(ratio))
+    return rows[i:i + 1]
+
+
+MANY_STEEP = 1 / 8
+"""Above this share of a tile's texels as candidates for its steepest (a near-flat map, whose
+tilts are within rounding of each other), an 8-bit tile is measured in place
+(:func:`_steepest_codes`): cheaper than gathering most of it."""
 
 
 def written_tilt(pixels: npt.NDArray[Any], *, signed: bool = False) -> dict[str, float]:
@@ -344,9 +379,14 @@ class _Worker:
             max_tilt = top
         else:
             # A flat index into the rows is much cheaper than a boolean gather of (N, C).
-            idx = np.flatnonzero(steep)
             rows = out.reshape(-1, out.shape[2]) if out.flags.c_contiguous else None
-            max_tilt = _max_tilt(rows[idx] if rows is not None else out[steep])
+            if (rows is not None and out.dtype == np.uint8
+                    and np.count_nonzero(steep) > MANY_STEEP * len(rows)):
+                max_tilt = _max_tilt(_steepest_codes(out, self._scratch()))
+            elif rows is not None:
+                max_tilt = _max_tilt(rows[np.flatnonzero(steep)])
+            else:
+                max_tilt = _max_tilt(out[steep])
         return {"max_tilt": max_tilt, "tilt_sum": float(sample.sum()),
                 "tilt_count": sample.size}
 

@@ -361,6 +361,27 @@ def test_report_tilts_describe_the_map_as_written(bits, name):
     assert rep["mean_tilt_deg"] == pytest.approx(t[::4, ::4].mean(), abs=1e-3)
 
 
+def _exact_max_tilt(px, bits):
+    """The steepest written texel's tilt (degrees) from the integer codes: ``M n = 2 c - M``
+    (M the largest code) is an integer, and the tilt is scale-free, so no decoding rounds."""
+    m = 2**bits - 1
+    c = px[..., :3].reshape(-1, 3).astype(np.int64) * 2 - m
+    r2, z = c[:, 0] ** 2 + c[:, 1] ** 2, c[:, 2]
+    return float(np.degrees(np.arctan2(np.sqrt(r2.astype(np.float64)), z).max()))
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("strength", [0.002, 0.05, 1.0, 400.0])  # near-flat .. past 90 deg
+@pytest.mark.parametrize("many", [0.0, 2.0])  # every tile measured in place / by its candidates
+def test_max_tilt_is_the_steepest_written_texel_exactly(monkeypatch, bits, strength, many):
+    import nmbake.heightmap_strips as strips
+
+    monkeypatch.setattr(strips, "MANY_STEEP", many)
+    h, _, _, s = wave_field(96, seed=4)
+    px, rep = run(quantise(h, 8), bits=bits, strength=strength * s, strip_rows=16)
+    assert rep["max_tilt_deg"] == pytest.approx(_exact_max_tilt(px, bits), abs=1e-9)
+
+
 def test_min_z_report_gives_the_clamped_tilt_not_the_unclamped_one():
     # --min-z 0.3 clamps every tilt to acos(0.3) = 72.54 degrees (the old report said 90)
     h, _, _, s = wave_field(64, seed=1)
