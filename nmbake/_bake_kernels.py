@@ -18,6 +18,11 @@ from nmbake.jit import kernel
 AVERAGED, HARD, CAGE = 0, 1, 2
 """Ray modes of :func:`ray_inputs`."""
 
+HIT, SINGULAR = 1, 2
+"""A sample's code in the casting loops' ``out_hit`` (0: no hit): its ray hit; its ray hit
+where the low mesh's tangent frame is singular, so it records nothing (a zero tangent or
+normal, or a tangent along the normal: the file's frames of degenerate UVs)."""
+
 
 @kernel
 def _strip_extent(px: Any, py: Any, y0: Any, y1: Any, lo: Any, hi: Any) -> Any:
@@ -180,14 +185,14 @@ def ray_inputs(
 def _shade_one(table: Any, low_tri: Any, tri: Any, bary: Any, i: Any, high_n: Any,
                high_tri: Any, g: Any, b1: Any, b2: Any, tangent: Any) -> Any:
     """The high normal at barycentrics (b1, b2) of high triangle ``g``, in sample ``i``'s
-    shading frame (``tangent``) or object space."""
+    shading frame (``tangent``) or object space; and whether that frame is regular."""
     one = np.float32(1)
     tiny = np.float32(1e-30)
     h0, h1, h2 = high_tri[g, 0], high_tri[g, 1], high_tri[g, 2]
     hx, hy, hz = _lerp3(high_n, 0, (h0, h1, h2, one - b1 - b2, b1, b2))
     if not tangent:
         length = max(np.sqrt(hx * hx + hy * hy + hz * hz), tiny)
-        return hx / length, hy / length, hz / length
+        return hx / length, hy / length, hz / length, True
     k = table.shape[1] - 4
     s = _sample(low_tri, tri, bary, i)
     nx, ny, nz = _lerp3(table, 3, s)
@@ -202,19 +207,19 @@ def shade(
     v: Any, t: Any, tmax: Any, tangent: Any, out_vec: Any, out_hit: Any,
 ) -> Any:
     """Per sample: the high mesh's interpolated normal at the hit, in the low mesh's shading
-    frame (``tangent``) or object space, into ``out_vec[:, i]``; ``out_hit`` marks samples
-    whose ray hit within ``tmax``.
+    frame (``tangent``) or object space, into ``out_vec[:, i]``; ``out_hit`` codes whether
+    the ray hit within ``tmax`` (:data:`HIT`, :data:`SINGULAR`, 0).
 
     Tangent space is ``normalize(M^-1 n)`` with ``M = [T B N]`` interpolated and not
     renormalised (:func:`_to_tangent`): the exact inverse of a MikkTSpace shader's
     ``normalize(x T + y B + z N)``.
     """
     for i in range(tri.shape[0]):
-        hit = prim[i] >= 0 and t[i] <= tmax[i]
-        out_hit[i] = hit
-        if hit:
-            out_vec[0, i], out_vec[1, i], out_vec[2, i] = _shade_one(
+        out_hit[i] = 0
+        if prim[i] >= 0 and t[i] <= tmax[i]:
+            out_vec[0, i], out_vec[1, i], out_vec[2, i], ok = _shade_one(
                 table, low_tri, tri, bary, i, high_n, high_tri, prim[i], u[i], v[i], tangent)
+            out_hit[i] = HIT if ok else SINGULAR
 
 
 @kernel
@@ -273,12 +278,14 @@ def cast_shade(
             prim = p2
             rays += 1
             stepped += 1
-        hit = prim >= 0 and t <= tm
-        out_hit[i] = hit
-        if hit:
+        out_hit[i] = 0
+        if prim >= 0 and t <= tm:
             g = prim_map[prim] if prim_map.shape[0] else prim
-            x, y, z = _shade_one(table, low_tri, tri, bary, i, high_n, high_tri, g, u, v,
-                                 tangent)
+            x, y, z, ok = _shade_one(table, low_tri, tri, bary, i, high_n, high_tri, g, u, v,
+                                     tangent)
+            out_hit[i] = HIT if ok else SINGULAR
+            if not ok:
+                continue
             if acc.shape[0]:
                 r = texel[i]
                 acc[r, 0] += x
@@ -293,9 +300,9 @@ def cast_shade(
 def _to_tangent(
     hx: Any, hy: Any, hz: Any, tx: Any, ty: Any, tz: Any, w: Any, nx: Any, ny: Any, nz: Any,
 ) -> Any:
-    """``normalize(M^-1 h)`` for ``M = [T B N]``, ``B = sign(w) cross(N, T)`` (float32);
-    (0, 0, 1) where M is singular. Rows of ``M^-1`` times its determinant are ``B x N``,
-    ``N x T`` and ``T x B``."""
+    """``normalize(M^-1 h)`` for ``M = [T B N]``, ``B = sign(w) cross(N, T)`` (float32), and
+    whether M is regular ((0, 0, 1), False where it is singular). Rows of ``M^-1`` times its
+    determinant are ``B x N``, ``N x T`` and ``T x B``."""
     one = np.float32(1)
     s = -one if w < 0 else one
     bx, by, bz = s * (ny * tz - nz * ty), s * (nz * tx - nx * tz), s * (nx * ty - ny * tx)
@@ -304,24 +311,27 @@ def _to_tangent(
     r20, r21, r22 = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
     det = tx * r00 + ty * r01 + tz * r02
     if not abs(det) > np.float32(1e-20):
-        return np.float32(0), np.float32(0), one
+        return np.float32(0), np.float32(0), one, False
     # det = sign(w) |T x N|^2: dividing by |det| only rescales, the normalisation undoes it
     sd = one if det > 0 else -one
     x = (r00 * hx + r01 * hy + r02 * hz) * sd
     y = (r10 * hx + r11 * hy + r12 * hz) * sd
     z = (r20 * hx + r21 * hy + r22 * hz) * sd
     length = max(np.sqrt(x * x + y * y + z * z), np.float32(1e-30))
-    return x / length, y / length, z / length
+    return x / length, y / length, z / length, True
 
 
 @kernel
 def to_tangent(n: Any, t: Any, w: Any, nn: Any, out: Any) -> Any:
     """:func:`_to_tangent` per column of ``n``, ``t``, ``nn`` (3, N) and ``w`` (N,), into
-    ``out`` (3, N)."""
+    ``out`` (3, N); returns how many columns had a singular frame."""
+    singular = 0
     for i in range(n.shape[1]):
-        out[0, i], out[1, i], out[2, i] = _to_tangent(n[0, i], n[1, i], n[2, i], t[0, i],
-                                                      t[1, i], t[2, i], w[i], nn[0, i],
-                                                      nn[1, i], nn[2, i])
+        out[0, i], out[1, i], out[2, i], ok = _to_tangent(n[0, i], n[1, i], n[2, i], t[0, i],
+                                                          t[1, i], t[2, i], w[i], nn[0, i],
+                                                          nn[1, i], nn[2, i])
+        singular += not ok
+    return singular
 
 
 @kernel
@@ -339,9 +349,10 @@ def back_faces(prim: Any, t: Any, tmax: Any, ng: Any, drs: Any) -> Any:
 
 @kernel
 def splat(texel: Any, hit: Any, vec: Any, acc: Any) -> Any:
-    """Sum the hit samples' vectors ``vec`` (3, S) into their texels' rows of ``acc`` (T, 3)."""
+    """Sum the vectors ``vec`` (3, S) of the samples ``hit`` codes :data:`HIT` into their
+    texels' rows of ``acc`` (T, 3)."""
     for i in range(texel.shape[0]):
-        if hit[i]:
+        if hit[i] == HIT:
             r = texel[i]
             acc[r, 0] += vec[0, i]
             acc[r, 1] += vec[1, i]
@@ -488,12 +499,14 @@ def pad_chessboard(img: Any, covered: Any, padding: Any) -> Any:
 @kernel
 def mark_texels(texel: Any, hit: Any, group: Any, state: Any) -> Any:
     """Or into ``state`` (T,) uint8 per sample's texel: 1 covered, 2 a ray hit, 4 paired
-    (``group`` >= 0; ``group`` empty: every sample is)."""
+    (``group`` >= 0; ``group`` empty: every sample is), 8 a hit in a regular frame."""
     grouped = group.shape[0] > 0
     for i in range(texel.shape[0]):
         f = np.uint8(1)
         if hit[i]:
             f |= np.uint8(2)
+        if hit[i] == HIT:
+            f |= np.uint8(8)
         if not grouped or group[i] >= 0:
             f |= np.uint8(4)
         state[texel[i]] |= f
@@ -502,8 +515,9 @@ def mark_texels(texel: Any, hit: Any, group: Any, state: Any) -> Any:
 @kernel
 def texel_masks(state: Any, covered: Any, missed: Any, lonely: Any) -> Any:
     """From :func:`mark_texels`' ``state``: covered, missed (covered, paired, no hit) and
-    lonely (covered, never paired) per texel, in place; returns their counts."""
-    nc = nm = nl = 0
+    lonely (covered, never paired) per texel, in place; returns their counts, and that of
+    the texels hit only where the frame is singular (flat)."""
+    nc = nm = nl = ns = 0
     for r in range(state.shape[0]):
         s = state[r]
         c = (s & 1) != 0
@@ -513,7 +527,8 @@ def texel_masks(state: Any, covered: Any, missed: Any, lonely: Any) -> Any:
         nc += c
         nm += mi
         nl += lo
-    return nc, nm, nl
+        ns += c and not lo and (s & 10) == 2
+    return nc, nm, nl, ns
 
 
 @kernel

@@ -11,7 +11,8 @@ import numpy.typing as npt
 
 def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
                 pairing: dict[str, Any], phases: dict[str, float], *, covered: int, n: int,
-                n_missed: int, n_lonely: int, fraction: float) -> dict[str, Any]:
+                n_missed: int, n_lonely: int, n_singular: int, fraction: float
+                ) -> dict[str, Any]:
     """The report of a bake with options ``o`` of ``low`` (:class:`~nmbake.bake.LowSamples`)
     onto ``high`` (:class:`~nmbake._bake_rays.HighSurface`), with its warning lines."""
     warnings = []
@@ -19,6 +20,12 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
         warnings.append(f"{100 * fraction:.2g}% of the covered texels ({n_missed}) missed the "
                         f"high mesh and are flat in the map; see them with --miss-mask, and "
                         f"{_remedy(low)}")
+    if n_singular:
+        warnings.append(f"{n_singular} covered texels ({100 * n_singular / max(covered, 1):.2g}%) "
+                        "were hit only where the low mesh's tangent frame is singular (zero "
+                        "tangents or normals, or tangents along the normal, as tools write "
+                        "them for degenerate UVs) and are flat in the map; recompute the "
+                        "tangents (`nmbake tangents`) or fix those UVs")
     if pairing.get("unmatched_low_parts") or pairing.get("unmatched_high_parts"):
         warnings.append("--match name: parts without a partner: low "
                         f"{', '.join(pairing['unmatched_low_parts']) or '(none)'}; high "
@@ -32,6 +39,7 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
         "padding": o.padding, "match": o.match, **pairing,
         "texels_covered": covered, "texels_conservative": int(n - low.n_fine),
         "texels_missed": n_missed, "texels_unmatched": n_lonely,
+        "texels_singular_frame": n_singular,
         "missed_fraction": round(fraction, 6), "max_missed": o.max_missed,
         "uv_overlap_subsamples": low.uv_overlap, "rays": int(stats["rays"]),
         "backface_steps": int(stats["backface_steps"]), "threads": stats["threads"],

@@ -385,6 +385,21 @@ def _check_unpaired(n_lonely: int, n_covered: int, max_missed: float, pairing: d
         "low ones (crate_low with crate_high) or bake without --match name; no map written")
 
 
+def _check_singular(n_singular: int, n_missed: int, n_paired: int, max_missed: float,
+                    names: tuple[str | None, str | None]) -> None:
+    """Texels hit only where the low mesh's tangent frame is singular are flat, as misses
+    are: more than ``max_missed`` of the paired texels flat either way is a useless map."""
+    share = (n_singular + n_missed) / n_paired if n_paired else 0.0
+    if not n_singular or share <= max_missed:
+        return
+    raise StepError(
+        f"{names[0] or 'the low mesh'}: {100 * share:.0f}% of the {n_paired} covered texels "
+        f"would be flat (more than --max-missed {max_missed:g}): {n_singular} where the low "
+        f"mesh's tangent frame is singular (zero tangents or normals, or tangents along the "
+        f"normal, as tools write them for degenerate UVs) and {n_missed} missed; recompute "
+        "the tangents (`nmbake tangents LOW -o LOW.glb`) or fix those UVs; no map written")
+
+
 def bake_prepared(
     low: LowSamples,
     high: HighSurface,
@@ -419,13 +434,13 @@ def bake_prepared(
     for i, seg in enumerate(segs):
         job = _job(low, high, o, *seg, acc)
         n_i = len(seg[0])
-        hits.append(np.zeros(n_i, np.bool_))
+        hits.append(np.zeros(n_i, np.uint8))  # _bake_kernels.HIT, SINGULAR or 0
         tasks += [(job, hits[-1], span) for span in
                   spans_of(None if groups is None else groups[i], n_i, o.batch)]
     t0 = time.perf_counter()
     stats = cast_all(high, tasks, threads=o.threads, progress=progress)  # and splats
     t_cast = time.perf_counter() - t0
-    (covered, missed, lonely), (n_covered, n_missed, n_lonely) = _masks(
+    (covered, missed, lonely), (n_covered, n_missed, n_lonely, n_singular) = _masks(
         segs, hits, groups, W * H)
     n_paired = n_covered - n_lonely
     _check_unpaired(n_lonely, n_covered, o.max_missed, pairing, names)
@@ -433,6 +448,7 @@ def bake_prepared(
     if fraction > o.max_missed:
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
                                        names))
+    _check_singular(n_singular, n_missed, n_paired, o.max_missed, names)
     t1 = time.perf_counter()
     if o.space == "object":
         _fill_unhit(acc, segs, low, missed | lonely, W)
@@ -447,8 +463,8 @@ def bake_prepared(
     phases = {"rasterise": low.seconds, "bvh": high.seconds, "cast": t_cast, "shade": t2 - t1,
               "pad": t3 - t2}
     report = bake_report(o, low, high, stats, pairing, phases, covered=n_covered,
-                         n=n_samples, n_missed=n_missed,
-                         n_lonely=n_lonely, fraction=fraction)
+                         n=n_samples, n_missed=n_missed, n_lonely=n_lonely,
+                         n_singular=n_singular, fraction=fraction)
     return BakeResult(normals=img, covered=covered.reshape(H, W),
                       missed=missed.reshape(H, W), report=report)
 
@@ -504,18 +520,19 @@ def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[
 def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],
            groups: list[npt.NDArray[np.int64]] | None, size: int
            ) -> tuple[tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]],
-                      tuple[int, int, int]]:
+                      tuple[int, int, int, int]]:
     """Per texel: covered; missed (covered, paired, no ray hit); lonely (covered only by parts
-    without a partner, which cast nothing); and their counts. Two compiled passes (numpy's
-    scatters and boolean temporaries took 0.3 s at 4096 x 4096)."""
+    without a partner, which cast nothing); and their counts, and the count of texels hit
+    only where the low frame is singular. Two compiled passes (numpy's scatters and boolean
+    temporaries took 0.3 s at 4096 x 4096)."""
     from nmbake import _bake_kernels as k
 
     state = np.zeros(size, np.uint8)
     for i, (seg, hit) in enumerate(zip(segs, hits, strict=True)):
         k.mark_texels(seg[0], hit, _NONE if groups is None else groups[i], state)
     covered, missed, lonely = (np.empty(size, np.bool_) for _ in range(3))
-    nc, nm, nl = k.texel_masks(state, covered, missed, lonely)
-    return (covered, missed, lonely), (int(nc), int(nm), int(nl))
+    nc, nm, nl, ns = k.texel_masks(state, covered, missed, lonely)
+    return (covered, missed, lonely), (int(nc), int(nm), int(nl), int(ns))
 
 
 _NONE = np.zeros(0, np.int64)

@@ -846,3 +846,48 @@ def test_cli_a_low_side_error_does_not_wait_for_the_high_side(tmp_path, spheres,
     assert res.exit_code == 3 and "cover no texel" in res.output and "Traceback" not in res.output
     assert not out.exists() and not list(tmp_path.glob("*.png*"))
     assert done.wait(60) and state == {"cancelled": True}
+
+
+@pytest.fixture(scope="module")
+def sliver_low():
+    """A quad chart and a sliver chart thinner than a texel (near-degenerate UVs), z = 0 up;
+    the tangents as a tool wrote them that judged the sliver's UVs degenerate: zero there."""
+    quad = np.array([[0, 0.2, 0], [1, 0.2, 0], [1, 1, 0], [0, 1, 0]], np.float32)
+    quad_uv = np.array([[0.1, 0.05], [0.9, 0.05], [0.9, 0.45], [0.1, 0.45]], np.float32)
+    sliver = np.array([[0, 0, 0], [1, 0, 0], [0, 0.03, 0]], np.float32)
+    sliver_uv = np.array([[0.1, 0.52], [0.9, 0.525], [0.1, 0.53]], np.float32)
+    p = np.concatenate([quad, sliver])
+    tri = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    n = np.tile(np.float32([0, 0, 1]), (7, 1))
+    low, _ = mesh_with_tangents(make_mesh(p, tri, normals=n, uvs=np.concatenate(
+        [quad_uv, sliver_uv])))
+    tangents = low.tangents.copy()
+    tangents[low.triangles[2], :3] = 0
+    high_n = np.float32([0.3, 0, 1]) / np.linalg.norm([0.3, 0, 1])
+    high = make_mesh(np.array([[-1, -1, 0.01], [2, -1, 0.01], [2, 2, 0.01], [-1, 2, 0.01]],
+                              np.float32), np.array([[0, 1, 2], [0, 2, 3]]),
+                     normals=np.tile(high_n.astype(np.float32), (4, 1)))
+    return low, low.replace(tangents=tangents), high
+
+
+@pytest.mark.parametrize("samples", [1, 4])
+def test_texels_in_singular_frames_are_flat_counted_and_warned(sliver_low, samples):
+    own, zeroed, high = sliver_low
+    opts = BakeOptions(width=32, height=32, padding=0, samples=samples)
+    good = bake_normals(own, high, options=opts)
+    bad = bake_normals(zeroed, high, options=opts)
+    assert good.report["texels_singular_frame"] == 0 and good.report["warnings"] == []
+    assert good.report["texels_missed"] == bad.report["texels_missed"] == 0
+    n = bad.report["texels_singular_frame"]
+    # the sliver's texels (the top half of the map: v > 0.5) are flat and counted, the quad's
+    # keep the tilted high normal, unchanged
+    flat = bad.covered & (bad.normals == [0, 0, 1]).all(axis=2)
+    assert n == int(flat.sum()) == int(bad.covered[:16].sum()) >= 25
+    assert (good.normals[flat][:, 0] > 0.25).all()
+    assert np.array_equal(good.normals[16:], bad.normals[16:])
+    assert any("singular" in w and f"{n} covered texels" in w for w in bad.report["warnings"])
+    # flat for a singular frame counts towards --max-missed, as misses do
+    share = n / bad.report["texels_covered"]
+    with pytest.raises(StepError, match="singular") as exc:
+        bake_normals(zeroed, high, options=dataclasses.replace(opts, max_missed=share / 2))
+    assert "nmbake tangents" in str(exc.value)

@@ -223,6 +223,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
         click.echo(f"nmbake: warning: {low_name}: {line}", err=True)
     unmatched = (f", {rep['texels_unmatched']} unmatched (flat)" if rep["texels_unmatched"]
                  else "")
+    if rep["texels_singular_frame"]:
+        unmatched += f", {rep['texels_singular_frame']} in singular frames (flat)"
     say(f"bake: {high_path} -> {output} ({rep['size'][0]} x {rep['size'][1]}, {rep['space']}, "
         f"{rep['projection']}, {rep['samples']} sample(s)/texel): {rep['texels_covered']} "
         f"texels, {rep['texels_missed']} missed{unmatched}, {rep['rays']} rays "
