@@ -116,7 +116,7 @@ def normalise(v: npt.ArrayLike, *, inplace: bool = False) -> Array:
         out = np.array(v, dtype=np.float32, copy=True, ndmin=2)
     for rows in strips(out.shape[0], out[0].size):
         scale_to_unit(out[rows], length_squared(out[rows]))
-    return out.reshape(np.shape(v))
+    return out if out.shape == np.shape(v) else out.reshape(np.shape(v))
 
 
 STRIP_VALUES = 1 << 18

@@ -389,3 +389,65 @@ def test_cli_says_when_blocks_are_padded(tmp_path):
     assert res.exit_code == 0, res.output
     assert "blocks padded to 12 x 8" in res.output
     assert [lv.shape[:2] for lv in read_texture(tmp_path / "odd.dds")] == level_sizes(6, 10)
+
+
+def test_p99_is_numpys_percentile():
+    from nmbake.texture import percentile
+
+    rng = np.random.default_rng(7)
+    for values in (rng.exponential(size=300_000), np.round(rng.normal(size=200_000), 2),
+                   np.sort(rng.random(100_000)), np.full(70_000, 0.25), rng.random(1000)):
+        a = values.astype(np.float32)
+        for q in (99.0, 99.9, 50.0):
+            assert percentile(a, q) == pytest.approx(float(np.percentile(a, q)), rel=1e-6)
+
+
+def test_check_and_renormalise_in_one_pass_in_place():
+    from nmbake.texture import check_normals, checked_unit
+
+    v = unit_map(300) * np.float32(1.02)  # within the band: accepted, scaled in place
+    out = checked_unit(v, fmt="bc5", bound=0.0)
+    assert out is v
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1, atol=1e-6)
+    with pytest.raises(InputError, match="median length 0.50"):
+        checked_unit(unit_map(300) * np.float32(0.5), fmt="bc5", bound=0.0)
+    flipped = unit_map(300) * np.float32([1, 1, -1])
+    with pytest.raises(InputError, match="z < 0"):
+        check_normals(flipped, fmt="bc5", bound=0.0)
+    check_normals(flipped, fmt="bc7", bound=0.0)  # bc7 stores z
+
+
+def test_float_noise_around_zero_packs_as_zero_and_clips_at_one():
+    n = np.zeros((3, 4, 3), np.float32)
+    n[0, :, 0] = [-1e-7, -5e-7, 1e-7, 0.0]  # noise around 0: the flat code, 128
+    n[1, :, 0] = [1.5, -1.5, 1.0, -1.0]  # beyond +-1: clipped
+    n[2, :, 0] = [-2e-6, 0.5, -0.5, 2e-6]  # not noise: 127 (a real negative), 191, 64, 128
+    for convention in ("opengl", "directx"):
+        for fmt in ("bc5", "rg8", "rgba8"):
+            x = pack_normals(n, fmt=fmt, convention=convention)[..., 0]
+            assert x.tolist() == [[128] * 4, [255, 0, 255, 0], [127, 191, 64, 128]]
+    y = pack_normals(n[..., [1, 0, 2]], fmt="bc5", convention="directx")[..., 1]
+    assert y.tolist() == [[128] * 4, [0, 255, 0, 255], [128, 64, 191, 127]]
+
+
+@pytest.mark.parametrize("fmt", NORMAL_FORMATS)
+def test_level0_codes_are_the_texture_as_decoded(fmt):
+    # What the chain carries after a .dds/.ktx2 output, measured or not: level 0 as a shader
+    # decodes it, in 8-bit codes (one decode, no re-encoding of the source).
+    n = unit_map(40, width=24)
+    for measure in (True, False):
+        for convention in ("opengl", "directx"):
+            enc = encode_texture(n, options=TextureOptions(fmt=fmt, measure=measure,
+                                                           convention=convention))
+            level0 = read_texture_levels(enc.texture, convention)[0]
+            assert np.array_equal(enc.codes, encode_normals(level0, bits=8,
+                                                            convention=convention))
+            assert (enc.decoded is not None) == measure
+            if measure:
+                assert np.array_equal(enc.decoded, level0)
+
+
+def read_texture_levels(texture, convention):
+    from nmbake.texture import decode_texture
+
+    return decode_texture(texture, convention=convention)

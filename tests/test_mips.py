@@ -9,6 +9,7 @@ import pytest
 
 from nmbake.mips import (
     VARIANCE_LIMIT,
+    angles_deg,
     box_halve,
     level_sizes,
     mean_lengths,
@@ -128,3 +129,55 @@ def test_vmf_variance_falls_as_the_mean_lengthens():
 def test_roughness_of_another_size_is_refused():
     with pytest.raises(ValueError, match="normal map is 4 x 4"):
         roughness_mips(np.zeros((2, 2), np.float32), random_unit(4, 4))
+
+
+def test_angles_are_exact_from_tiny_to_opposite():
+    # Unit vectors a known angle apart, in a map taller than one strip (the loop's seams).
+    angles = np.float64([0.0, 1e-3, 0.05, 1.0, 45.0, 90.0, 119.0, 121.0, 150.0, 179.9, 180.0])
+    theta = np.radians(np.tile(angles, (700, 40, 1)))
+    tilt = np.radians(np.linspace(0, 80, 40))[None, :, None]
+    a = np.stack([np.sin(tilt) * np.ones_like(theta), np.zeros_like(theta),
+                  np.cos(tilt) * np.ones_like(theta)], axis=-1)
+    # b: a rotated by theta in the plane of a and +y (y is orthogonal to every a).
+    b = np.cos(theta)[..., None] * a + np.sin(theta)[..., None] * np.float64([0, 1, 0])
+    got = angles_deg(a.astype(np.float32), b.astype(np.float32), unit=True)
+    assert got.shape == theta.shape
+    # float32 inputs: 1e-7 of a radian at small angles, a little more near 180 degrees.
+    np.testing.assert_allclose(got, np.broadcast_to(angles, got.shape), atol=2e-4)
+
+
+def test_angles_broadcast_and_renormalise():
+    n = random_unit(5, 7, seed=4)
+    up = np.float32([0, 0, 3])
+    expected = np.degrees(np.arccos(np.clip(n[..., 2], -1, 1)))
+    np.testing.assert_allclose(angles_deg(n, up), expected, atol=1e-3)
+    assert float(angles_deg(np.float32([1, 0, 0]), np.float32([0, 2, 0]))) == 90.0
+
+
+def test_normalise_in_place_scales_the_given_array():
+    v = random_unit(600, 50, seed=5) * np.float32(3)
+    v[0, 0] = 0
+    out = normalise(v, inplace=True)
+    assert out is v
+    np.testing.assert_allclose(np.linalg.norm(v[1:], axis=-1), 1, atol=1e-6)
+    assert v[0, 0].tolist() == [0.0, 0.0, 1.0]
+    copy = random_unit(4, 4, seed=6) * np.float32(2)
+    before = copy.copy()
+    normalise(copy)
+    assert np.array_equal(copy, before)  # without inplace the input stays as it was
+
+
+@pytest.mark.parametrize("h, w", [(601, 300), (1201, 99), (2, 3000), (3, 1)])
+def test_box_halve_in_strips_is_the_footprint_mean(h, w):
+    a = np.random.default_rng(h).normal(size=(h, w, 3)).astype(np.float32)
+    got = box_halve(a)
+    hh, ww = max(1, h // 2), max(1, w // 2)
+    assert got.shape == (hh, ww, 3)
+    rows = [range(2 * r, 2 * r + 2) if r < hh - 1 or h % 2 == 0 else range(2 * r, h)
+            for r in range(hh)] if h > 1 else [range(1)]
+    cols = [range(2 * c, 2 * c + 2) if c < ww - 1 or w % 2 == 0 else range(2 * c, w)
+            for c in range(ww)] if w > 1 else [range(1)]
+    for r in (0, hh // 2, hh - 1):
+        for c in (0, ww // 2, ww - 1):
+            block = a[np.ix_(list(rows[r]), list(cols[c]))].reshape(-1, 3)
+            np.testing.assert_allclose(got[r, c], block.mean(axis=0), atol=1e-5)
