@@ -256,6 +256,7 @@ class _Worker:
         self.local = threading.local()
         self.lock = threading.Lock()
         self.stats = {"max_tilt": 0.0, "tilt_sum": 0.0, "tilt_count": 0, "clipped": 0}
+        self.columns: dict[tuple[int, int], Any] = {}
 
     def _scratch(self) -> _Scratch:
         scratch = getattr(self.local, "scratch", None)
@@ -275,15 +276,30 @@ class _Worker:
         if ca >= 0 and cb <= W:
             block[...] = self.src[rows, ca:cb]
         else:
-            inner = slice(max(ca, 0), min(cb, W))
-            lo, hi = inner.start - ca, inner.stop - ca
+            inner, lo, hi, where, cols = self._border_columns(ca, cb)
             block[:, lo:hi] = self.src[rows, inner]
-            # Border columns outside the image, from the edge rule (indices into the image).
-            outside = np.r_[np.arange(ca, inner.start), np.arange(inner.stop, cb)]
-            where = np.r_[np.arange(0, lo), np.arange(hi, cb - ca)]
-            if outside.size:
-                block[:, where] = self.src[rows][:, _edge_index(outside, W, self.plan.edges)]
+            if where.size:
+                block[:, where] = self.src[rows][:, cols]
         return block
+
+    def _border_columns(self, ca: int, cb: int) -> tuple[slice, int, int, npt.NDArray[np.intp],
+                                                         npt.NDArray[np.intp]]:
+        """For block columns ``ca .. cb - 1`` (some outside the image): the image's columns
+        inside, where they go in the block, and the block's border columns with the image
+        columns the edge rule takes for them (the same for every strip: worked out once)."""
+        known = self.columns.get((ca, cb))
+        if known is None:  # two threads may both work it out: the same values
+            known = self.columns[(ca, cb)] = self._columns(ca, cb)
+        return known
+
+    def _columns(self, ca: int, cb: int) -> tuple[slice, int, int, npt.NDArray[np.intp],
+                                                  npt.NDArray[np.intp]]:
+        W = self.width
+        inner = slice(max(ca, 0), min(cb, W))
+        lo, hi = inner.start - ca, inner.stop - ca
+        outside = np.r_[np.arange(ca, inner.start), np.arange(inner.stop, cb)]
+        where = np.r_[np.arange(0, lo), np.arange(hi, cb - ca)]
+        return inner, lo, hi, where, _edge_index(outside, W, self.plan.edges)
 
     def gradients(
         self, r0: int, r1: int, c0: int, c1: int
