@@ -13,17 +13,19 @@ import dataclasses
 import math
 import os
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.compat import PROFILES, CompatProfile
 from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
 from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, dtype_for_bits
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap_strips import StripPlan, run_strips
 from nmbake.heightmap_strips import written_tilt as written_tilt  # re-exported for callers
+
+if TYPE_CHECKING:
+    from nmbake.compat import CompatProfile
 
 EDGES = ("clamp", "wrap", "mirror")
 CHANNELS = ("auto", "r", "g", "b", "a", "luma")
@@ -112,9 +114,9 @@ class NormalOptions:
             raise OptionError(f"--convention {o.convention!r} is unknown; use opengl or directx")
         if o.bits not in (None, 8, 16, 32):
             raise OptionError(f"--bits {o.bits} is not supported; use 8, 16 or 32")
-        if o.compat is not None and o.compat not in PROFILES:
+        if o.compat is not None and o.compat not in _profiles():
             raise OptionError(f"--compat {o.compat!r} is unknown; use one of "
-                              f"{', '.join(PROFILES)}")
+                              f"{', '.join(_profiles())}")
         if (o.height_range is None) != (o.texture_size is None):
             raise OptionError("--height-range and --texture-size go together; give both or "
                               "neither")
@@ -229,9 +231,16 @@ class NormalPlan:
     size: tuple[int, int]  # (W, H)
 
 
+def _profiles() -> dict[str, CompatProfile]:
+    # Imported when --compat is given: a run without it never loads the other tools' rules.
+    from nmbake.compat import PROFILES
+
+    return PROFILES
+
+
 def compat_profile(options: NormalOptions) -> CompatProfile | None:
     """The tool ``options.compat`` reproduces, or None: every ``--compat`` rule starts here."""
-    return PROFILES[options.compat] if options.compat else None
+    return _profiles()[options.compat] if options.compat else None
 
 
 def fixed_bits(options: NormalOptions) -> int | None:
