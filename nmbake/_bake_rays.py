@@ -234,7 +234,7 @@ class RayJob:
 
 
 def _cast_batch(job: RayJob, high: HighSurface, span: tuple[int, int, int],
-                out_hit: npt.NDArray[np.bool_]
+                out_hit: npt.NDArray[np.uint8]
                 ) -> tuple[int, int, float, npt.NDArray[np.float32] | None]:
     """Bake samples ``a..b`` against scene ``g``: hits into ``out_hit``, normals into the map
     (``job.direct``) or into the batch's own vectors (3, b - a), returned for
@@ -301,7 +301,7 @@ def _embreex_cast(scene: Any, org: npt.NDArray[np.float32], drs: npt.NDArray[np.
 _NO_VEC = np.zeros((3, 0), np.float32)
 _NO_ACC = np.zeros((0, 3), np.float32)
 
-Task = tuple[RayJob, npt.NDArray[np.bool_], tuple[int, int, int]]
+Task = tuple[RayJob, npt.NDArray[np.uint8], tuple[int, int, int]]
 """A batch: its samples' job, their hits (the whole run's array), and the span
 ``(a, b, scene)``."""
 

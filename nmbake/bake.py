@@ -429,14 +429,7 @@ def bake_prepared(
             order = np.argsort(g, kind="stable")
             segs[i], groups[i] = (seg[0][order], seg[1][order], seg[2][order]), g[order]
     acc = np.zeros((W * H, 3), np.float32) if out is None else out
-    tasks: list[Task] = []
-    hits = []
-    for i, seg in enumerate(segs):
-        job = _job(low, high, o, *seg, acc)
-        n_i = len(seg[0])
-        hits.append(np.zeros(n_i, np.uint8))  # _bake_kernels.HIT, SINGULAR or 0
-        tasks += [(job, hits[-1], span) for span in
-                  spans_of(None if groups is None else groups[i], n_i, o.batch)]
+    tasks, hits = _tasks(low, high, o, segs, groups, acc)
     t0 = time.perf_counter()
     stats = cast_all(high, tasks, threads=o.threads, progress=progress)  # and splats
     t_cast = time.perf_counter() - t0
@@ -504,6 +497,21 @@ def _fill_unhit(acc: npt.NDArray[np.float32], segs: list[Segment], low: LowSampl
         k.fill_unhit(low.table, low.triangles, texel, tri, bary, unhit, width, acc)
 
 
+def _tasks(low: LowSamples, high: HighSurface, o: BakeOptions, segs: list[Segment],
+           groups: list[npt.NDArray[np.int64]] | None, acc: npt.NDArray[np.float32]
+           ) -> tuple[list[Task], list[npt.NDArray[np.uint8]]]:
+    """The batches of every segment, and per segment the samples' hit codes they fill
+    (:data:`~nmbake._bake_kernels.HIT`, ``SINGULAR`` or 0)."""
+    tasks: list[Task] = []
+    hits = []
+    for i, seg in enumerate(segs):
+        job = _job(low, high, o, *seg, acc)
+        hits.append(np.zeros(len(seg[0]), np.uint8))
+        tasks += [(job, hits[-1], span) for span in
+                  spans_of(None if groups is None else groups[i], len(seg[0]), o.batch)]
+    return tasks, hits
+
+
 def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[np.int64],
          tri: npt.NDArray[np.int64], bary: npt.NDArray[np.float32],
          acc: npt.NDArray[np.float32]) -> RayJob:
@@ -517,7 +525,7 @@ def _job(low: LowSamples, high: HighSurface, o: BakeOptions, texel: npt.NDArray[
                   direct=o.samples == 1 and all(hasattr(s, "intersect") for s in high.scenes))
 
 
-def _masks(segs: list[Segment], hits: list[npt.NDArray[np.bool_]],
+def _masks(segs: list[Segment], hits: list[npt.NDArray[np.uint8]],
            groups: list[npt.NDArray[np.int64]] | None, size: int
            ) -> tuple[tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]],
                       tuple[int, int, int, int]]:
