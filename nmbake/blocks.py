@@ -68,6 +68,15 @@ FORMATS: dict[str, TexelFormat] = {
 }
 BC7_PROFILE = "veryfast"
 """ispc-texcomp's BC7 preset: "basic" is 5x slower for 0.02 degrees (docs/engine-formats.md)."""
+BC3_LEVEL = 5
+"""quicktex's BC3 (bc3n) preset level: 10 takes 6x as long for 0.09 degrees at level 0."""
+FINE_TEXELS = 64 * 64
+"""Levels of at most this many texels are encoded with the best setting that pays
+(:data:`FINE_SETTINGS`): they cost next to nothing, and the middle of a mip chain (16² to 64²
+on a 2K map) is where the fast presets leave the conventions' 1-degree mip rule (BC7
+veryfast: 1.37 degrees, bc3n level 5: 1.02, measured; docs/engine-formats.md)."""
+FINE_SETTINGS = {"bc7": "basic", "bc3n": 10}
+"""BC7's "basic" and BC3's level 10 (both 0.98 degrees there; "slow" and level 18 gain no more)."""
 NORMAL_FORMATS = tuple(name for name, f in FORMATS.items() if f.normal)
 
 
@@ -149,8 +158,9 @@ def _pad4(texels: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
                                 else texels)
 
 
-def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str) -> bytes:
-    """One level of packed 8-bit texels (:func:`pack_normals`, or (h, w) for bc4/r8) as bytes."""
+def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str, fine: bool = False) -> bytes:
+    """One level of packed 8-bit texels (:func:`pack_normals`, or (h, w) for bc4/r8) as bytes;
+    ``fine`` takes the format's :data:`FINE_SETTINGS` (for small levels)."""
     info = FORMATS[fmt]
     if not info.compressed:
         return np.ascontiguousarray(texels).tobytes()
@@ -162,7 +172,8 @@ def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str) -> bytes:
         import ispc_texcomp
 
         surface = ispc_texcomp.RGBASurface(padded.tobytes(), pw, ph, pw * 4)
-        settings = ispc_texcomp.BC7EncSettings.from_profile(BC7_PROFILE)
+        profile = FINE_SETTINGS["bc7"] if fine else BC7_PROFILE
+        settings = ispc_texcomp.BC7EncSettings.from_profile(profile)
         return bytes(ispc_texcomp.compress_blocks_bc7(surface, settings))
     import quicktex
     from quicktex.s3tc.bc3 import BC3Encoder
@@ -170,7 +181,8 @@ def encode_texels(texels: npt.NDArray[np.uint8], *, fmt: str) -> bytes:
     from quicktex.s3tc.bc5 import BC5Encoder
 
     raw = quicktex.RawTexture.frombytes(memoryview(padded).cast("B"), pw, ph)
-    encoder: Any = {"bc5": lambda: BC5Encoder(0, 1), "bc3n": lambda: BC3Encoder(5),
+    level = FINE_SETTINGS["bc3n"] if fine else BC3_LEVEL
+    encoder: Any = {"bc5": lambda: BC5Encoder(0, 1), "bc3n": lambda: BC3Encoder(level),
                     "bc4": lambda: BC4Encoder(0)}[fmt]()
     return bytes(encoder.encode(raw).tobytes())
 
@@ -327,9 +339,10 @@ def shown_codes(texels: npt.NDArray[np.uint8], *, fmt: str, convention: str = "o
 
 def encode_normal_levels(levels: list[npt.NDArray[np.float32]], *, fmt: str,
                          convention: str = "opengl") -> list[bytes]:
-    """Every level of a chain of unit normals as ``fmt`` bytes, level 0 first."""
-    return [encode_texels(pack_normals(lv, fmt=fmt, convention=convention), fmt=fmt)
-            for lv in levels]
+    """Every level of a chain of unit normals as ``fmt`` bytes, level 0 first (levels of at
+    most :data:`FINE_TEXELS` texels with the format's :data:`FINE_SETTINGS`)."""
+    return [encode_texels(pack_normals(lv, fmt=fmt, convention=convention), fmt=fmt,
+                          fine=lv.shape[0] * lv.shape[1] <= FINE_TEXELS) for lv in levels]
 
 
 def decode_normal_levels(data: list[bytes], *, fmt: str, sizes: list[tuple[int, int]],
