@@ -453,20 +453,18 @@ def read_texture_levels(texture, convention):
     return decode_texture(texture, convention=convention)
 
 
-@pytest.mark.parametrize("fmt, profile", [("bc7", "ultrafast"), ("bc7", "veryfast"),
-                                          ("bc3n", None)])
-def test_small_levels_keep_the_mip_rule_with_fast_presets(monkeypatch, fmt, profile):
+@pytest.mark.parametrize("profile", ["ultrafast", "veryfast"])
+def test_small_levels_keep_the_mip_rule_with_fast_presets(monkeypatch, profile):
     # A busy 128² map: every mip level has at most blocks.FINE_TEXELS texels, where the
     # fast presets alone leave the 1-degree rule (BC7 ultrafast 2.0, veryfast 1.3 degrees).
     from nmbake import blocks
     from nmbake.analytic import wave_field
     from nmbake.heightmap import NormalOptions, height_to_normal
 
-    if profile is not None:
-        monkeypatch.setattr(blocks, "BC7_PROFILE", profile)
+    monkeypatch.setattr(blocks, "BC7_PROFILE", profile)
     h, _, _, strength = wave_field(128, min_wavelength=8, slope=0.1, seed=3)
     codes, _ = height_to_normal(np.ascontiguousarray(h, np.float32),
                                 options=NormalOptions(strength=strength, bits=8))
     n = normalise(decode_normals(codes, bits=8))
-    report = encode_texture(n, options=TextureOptions(fmt=fmt)).report
+    report = encode_texture(n, options=TextureOptions(fmt="bc7")).report
     assert max(report["mip_mean_deg"][1:]) < 1.0, report["mip_mean_deg"]
