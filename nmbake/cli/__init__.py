@@ -65,12 +65,10 @@ def progress(label: str, total: int) -> Iterator[Callable[[int], None] | None]:
         yield bar.update
 
 
-def input_mesh(asset: Any, path: Any, command: str, usage: str | None = None
-               ) -> tuple[Any, Any]:
+def input_mesh(asset: Any, path: Any, command: str) -> tuple[Any, Any]:
     """The mesh a command works on: read from ``path``, else the chain's; and its name.
 
-    With neither, the error is :func:`no_input`'s (``usage`` is not used: the hint is
-    :data:`CHAIN_IO`'s; it stays for callers that still pass one).
+    With neither, the error is :func:`no_input`'s (the hint is :data:`CHAIN_IO`'s).
     """
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
@@ -419,6 +417,8 @@ def _exit_without_teardown(code: int | str | None) -> None:
         print(code, file=sys.stderr)
         code = 1
     for stream in (sys.stdout, sys.stderr):
+        if stream is None:  # a closed standard stream (started with 1>&-)
+            continue
         try:
             stream.flush()
         except (OSError, ValueError):  # closed or broken pipe: nothing more can be written

@@ -160,7 +160,7 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
     pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
     high_job = pool.submit(_load_high, high_path, options.match, cancel)
     try:
-        low, low_name = input_mesh(asset, low_path, "bake", "--low LOW")
+        low, low_name = input_mesh(asset, low_path, "bake")
         low_name = str(low_name or "the chain's mesh")
         if low.uvs is None:
             raise InputError(f"{low_name}: the low mesh has no UVs; run `nmbake unwrap "
