@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.derivatives import FILTERS, KERNELS, Kernel, gaussian_derivative
-from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, dtype_for_bits
+from nmbake.encoding import CONVENTIONS, DEFAULT_CONVENTION, dtype_for_bits, first_nonfinite
 from nmbake.errors import InputError, OptionError
 from nmbake.heightmap_strips import StripPlan, run_strips
 from nmbake.heightmap_strips import written_tilt as written_tilt  # re-exported for callers
@@ -288,13 +288,11 @@ def _heights(height: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], int]:
     if in_bits == 32:
         if not np.issubdtype(h.dtype, np.floating):
             h = h.astype(np.float32)
-        bad = ~np.isfinite(h)
-        nbad = int(bad.sum())
-        if nbad:
-            r, c = np.argwhere(bad)[0]
+        nbad, first = first_nonfinite(h)
+        if first is not None:
             raise InputError(
-                f"height map has {nbad} NaN/Inf texel(s), the first at row {r}, column {c}; "
-                "replace them in the source (e.g. with the nearest valid height)"
+                f"height map has {nbad} NaN/Inf texel(s), the first at row {first[0]}, column "
+                f"{first[1]}; replace them in the source (e.g. with the nearest valid height)"
             )
         if h.dtype != np.float32:
             h = h.astype(np.float32)
