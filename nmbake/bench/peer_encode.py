@@ -9,9 +9,16 @@ texels: steep and busy, a hard case for BC5). For each map, in one run, interlea
 times:
 
 - ``nvcompress -bc5 -normal IN.png OUT.dds`` (NVIDIA Texture Tools 2, full mip chain), wall time;
-- ``nmbake -q encode IN.png -o OUT.dds --no-measure`` in a fresh process, wall time;
+- ``nmbake -q --json encode IN.png -o OUT.dds --no-measure`` in a fresh process, wall time, and
+  the same with the default measurement (decode and score every level);
+- the floor any Python tool pays, each in a fresh process: ``python -c pass`` (interpreter and
+  site), the imports ``encode`` needs, and those imports plus the PNG read (OpenImageIO);
 - in this process: nmbake's core alone (the mip chain, packing and BC5 encoding of every level,
   no file reading or writing).
+
+The phases of the command come from its own ``--json`` report (read, mips, encoding, the
+measurement, the write); what the report does not cover (start-up, imports, the chain's
+set-up, exit) is the process time less those.
 
 Both outputs are then read back by nmbake's DDS reader (NVTT writes the legacy ``ATI2`` fourCC)
 and scored the same way: level 0 against the source (the decoded PNG, renormalised), and every
@@ -26,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -94,6 +102,26 @@ def score(path: Path, source: np.ndarray) -> dict[str, Any]:
             "mip_mean_deg": [round(m, 3) for m in mips], "worst_mip": max(mips[1:])}
 
 
+FLOOR_IMPORTS = ("import numpy, click, OpenImageIO, quicktex, texture2ddecoder, nmbake.cli, "
+                 "nmbake.cli.encode, nmbake.cli.output, nmbake.texture, nmbake.io.textures")
+"""What ``nmbake encode`` imports to read a PNG and write a BC5 DDS."""
+PHASES = ("seconds_read", "seconds_mips", "seconds_encode", "seconds_measure", "seconds_write")
+
+
+def timed_json(cmd: list[str]) -> tuple[float, dict[str, Any]]:
+    """Wall time of a ``--json`` command and its first step's report."""
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return time.perf_counter() - t0, json.loads(out)["steps"][0]
+
+
+def floor_commands(png: Path) -> dict[str, list[str]]:
+    py = sys.executable
+    return {"start": [py, "-c", "pass"], "imports": [py, "-c", FLOOR_IMPORTS],
+            "read": [py, "-c", FLOOR_IMPORTS + "; from nmbake.io.images import read_image; "
+                     f"read_image({str(png)!r})"]}
+
+
 def bench_map(name: str, png: Path, folder: Path, repeat: int) -> dict[str, Any]:
     from nmbake.encoding import decode_normals
     from nmbake.io.images import read_image
@@ -102,17 +130,27 @@ def bench_map(name: str, png: Path, folder: Path, repeat: int) -> dict[str, Any]
     source = normalise(decode_normals(read_image(png)[0], bits=8))
     nv_out, nm_out = folder / f"{name}_nvtt.dds", folder / f"{name}_nmbake.dds"
     nv = ["nvcompress", "-bc5", "-normal", str(png), str(nv_out)]
-    nm = [sys.executable, "-m", "nmbake", "-q", "encode", str(png), "-o", str(nm_out),
-          "--no-measure"]
-    times: dict[str, list[float]] = {"nvtt": [], "nmbake_cli": [], "nmbake_core": []}
+    nm = [sys.executable, "-m", "nmbake", "-q", "--json", "encode", str(png), "-o", str(nm_out)]
+    floors = floor_commands(png)
+    times: dict[str, list[float]] = {k: [] for k in ("nvtt", "nmbake_cli", "nmbake_measured",
+                                                     "nmbake_core", *floors)}
+    phases: dict[str, list[dict[str, Any]]] = {"nmbake_cli": [], "nmbake_measured": []}
     for _ in range(repeat):
         times["nvtt"].append(timed(nv))
-        times["nmbake_cli"].append(timed(nm))
+        for key, cmd in (("nmbake_cli", [*nm, "--no-measure"]), ("nmbake_measured", nm)):
+            secs, report = timed_json(cmd)
+            times[key].append(secs)
+            phases[key].append(report)
         times["nmbake_core"].append(core_seconds(source))
+        for key, cmd in floors.items():
+            times[key].append(timed(cmd))
     result: dict[str, Any] = {"map": name, "size": list(source.shape[:2])}
     for key, values in times.items():
         result[f"{key}_s"] = round(statistics.median(values), 3)
         result[f"{key}_min_s"] = round(min(values), 3)
+    for key, reports in phases.items():
+        result[f"{key}_phases"] = {p: round(statistics.median(r.get(p, 0.0) for r in reports), 4)
+                                   for p in PHASES}
     result["nvtt"] = score(nv_out, source)
     result["nmbake"] = score(nm_out, source)
     return result
@@ -123,12 +161,32 @@ def table(results: list[dict[str, Any]]) -> str:
             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
     for r in results:
         for who, key in (("nvcompress -bc5 -normal", "nvtt"),
-                         ("nmbake encode (process)", "nmbake_cli"),
+                         ("nmbake encode --no-measure (process)", "nmbake_cli"),
+                         ("nmbake encode, measured (process)", "nmbake_measured"),
                          ("nmbake core (in process)", "nmbake_core")):
             s = r["nvtt"] if key == "nvtt" else r["nmbake"]
             rows.append(f"| {r['map']} | {who} | {r[key + '_s']:.3f} s ({r[key + '_min_s']:.3f})"
                         f" | {s['mean']:.3f}° | {s['p99']:.3f}° | {s['max']:.2f}° |"
                         f" {s['worst_mip']:.3f}° |")
+    return "\n".join(rows)
+
+
+def phase_table(results: list[dict[str, Any]]) -> str:
+    """Where the command's time goes (medians), and the floor a fresh Python process pays."""
+    rows = ["| map | run | process | start-up + imports + chain, exit | read | mips | encode "
+            "| measure | write | against nvcompress |",
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in results:
+        for label, key in (("--no-measure", "nmbake_cli"), ("measured", "nmbake_measured")):
+            ph, total = r[f"{key}_phases"], r[f"{key}_s"]
+            rest = total - sum(ph.values())
+            rows.append(f"| {r['map']} | {label} | {total:.3f} s | {rest:.3f} s | "
+                        + " | ".join(f"{ph[p]:.3f} s" for p in PHASES)
+                        + f" | {total / r['nvtt_s']:.2f}x |")
+        start, imports, read = r["start_s"], r["imports_s"], r["read_s"]
+        rows.append(f"| {r['map']} | floor: `python -c pass` {start:.3f} s, + imports "
+                    f"{imports:.3f} s, + PNG read {read:.3f} s | {read:.3f} s | | | | | | | "
+                    f"{read / r['nvtt_s']:.2f}x |")
     return "\n".join(rows)
 
 
@@ -174,12 +232,17 @@ def main() -> None:
         results = [bench_map(name, png, folder, args.repeat) for name, png in maps.items()]
         png_rows = png_bench(maps["rock"], folder, args.repeat) if args.png else []
     print(table(results))
+    print()
+    print(phase_table(results))
     if png_rows:
         print("\n".join(["", *png_rows]))
     for r in results:
-        print(f"{r['map']}: core/nvtt {r['nmbake_core_s'] / r['nvtt_s']:.2f}, "
-              f"process/nvtt {r['nmbake_cli_s'] / r['nvtt_s']:.2f}; mips nvtt "
-              f"{r['nvtt']['mip_mean_deg']}, nmbake {r['nmbake']['mip_mean_deg']}")
+        print(f"{r['map']}: core/nvtt {r['nmbake_core_s'] / r['nvtt_s']:.2f}, process/nvtt "
+              f"{r['nmbake_cli_s'] / r['nvtt_s']:.2f} (--no-measure), "
+              f"{r['nmbake_measured_s'] / r['nvtt_s']:.2f} (measured), floor/nvtt "
+              f"{r['read_s'] / r['nvtt_s']:.2f}; mips nvtt {r['nvtt']['mip_mean_deg']}, "
+              f"nmbake {r['nmbake']['mip_mean_deg']}")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} cores")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
 

@@ -14,6 +14,7 @@ Light at import (click only): the commands import it for :func:`engine_options`.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -151,11 +152,13 @@ def _write_texture(target: MapTarget, *, pixels: Any, normals: Any, convention: 
         except InputError as exc:
             raise InputError(f"{target.path}: {exc}") from None
     encoded = encode_texture(normals, options=options)
+    t0 = time.perf_counter()
     write_texture_file(target.path, encoded.texture, inputs=inputs, zstd_level=target.zstd)
+    write_s = time.perf_counter() - t0
     nm = NormalMap(pixels=encoded.codes, bits=8, convention=convention, path=target.path,
                    space=space)
     texture = {**encoded.report, "container": target.path.suffix.lower()[1:],
-               "zstd": target.zstd}
+               "zstd": target.zstd, "seconds_write": round(write_s, 4)}
     return nm, {"output": target.path, "bits": 8, "convention": convention, "texture": texture}
 
 
