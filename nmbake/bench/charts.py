@@ -367,7 +367,14 @@ def figure_encode(res: dict[str, Any]) -> Any:
                              [positive(peer["mean_deg"], 1e-4)], point_labels=["NVTT bc5"],
                              peer=True))
         notes.append("nvcompress is timed as a whole command (start-up, PNG read, DDS write); "
-                     "nmbake in process.")
+                     "nmbake in process, and as a whole command (squares).")
+    process = res.get("process") or []
+    if process:
+        series.append(Series("nmbake encode bc5, whole command", [r["seconds"] for r in process],
+                             [positive(r["mean_deg"], 1e-4) for r in process],
+                             point_labels=["measured" if "no-measure" not in r["setting"]
+                                           else "--no-measure" for r in process],
+                             marker="s", color="C0"))
     notes.append(f"{res['map']}; full mip chains. bc7 runs through ispc-texcomp's presets "
                  "(* the default).")
     return figure("encode: speed against accuracy",

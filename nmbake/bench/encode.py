@@ -130,6 +130,38 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
             "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)}
 
 
+def process_rows(source: npt.NDArray[np.float32], repeats: int) -> list[dict[str, Any]]:
+    """``nmbake encode n.png -o n.dds`` (BC5, full mips) as a whole command, the way
+    nvcompress is timed: a fresh process, the same 8-bit PNG; default and ``--no-measure``."""
+    import sys
+
+    from nmbake.bench import best_time
+    from nmbake.encoding import encode_normals
+    from nmbake.io.images import write_image
+    from nmbake.io.textures import read_texture
+    from nmbake.mips import mip_chain
+    from nmbake.texture import compression_report
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        png = write_image(Path(tmp) / "n.png", encode_normals(source, bits=8))
+        dds = Path(tmp) / "n.dds"
+        base = [sys.executable, "-m", "nmbake", "-q", "encode", str(png), "-o", str(dds)]
+        for label, extra in (("nmbake encode (whole command)", []),
+                             ("nmbake encode --no-measure (whole command)", ["--no-measure"])):
+            cmd = [*base, *extra]
+            secs = best_time(lambda c=cmd: subprocess.run(c, check=True, capture_output=True),
+                             repeats)
+            levels = read_texture(dds)
+            rep = compression_report(source, mip_chain(source, levels=len(levels), unit=True),
+                                     levels)
+            rows.append({"format": "bc5", "setting": label, "seconds": secs,
+                         "levels": len(levels), "mean_deg": rep["error_deg"]["mean"],
+                         "p99_deg": rep["error_deg"]["p99"],
+                         "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)})
+    return rows
+
+
 def measure_encode(*, quick: bool = False, size: int | None = None,
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every format/setting and the peer on one map (2048²; 256² with ``quick``)."""
@@ -143,7 +175,9 @@ def measure_encode(*, quick: bool = False, size: int | None = None,
         rows.append(encode_row(source, fmt, setting, repeats))
     say("encode peer: nvcompress")
     peer = nvcompress_row(source, repeats)
-    return {"size": side, "map": what, "repeats": repeats, "rows": rows,
+    say("encode: nmbake encode as a whole command")
+    process = process_rows(source, repeats)
+    return {"size": side, "map": what, "repeats": repeats, "rows": rows, "process": process,
             "peers": {"nvcompress": peer}}
 
 
@@ -170,4 +204,14 @@ def markdown_encode(res: dict[str, Any]) -> str:
     else:
         lines += ["", "nvcompress is timed as a whole command (start-up, PNG read, DDS write "
                   "included); its DDS is read back with nmbake's reader and scored the same way."]
+    if res.get("process"):
+        lines += ["", "The whole job, as nvcompress is timed (a fresh process, the same 8-bit "
+                  f"PNG in, the DDS out; best of {res['repeats']}):", "",
+                  "| command | seconds | mean deg | p99 deg | worst mip deg | against "
+                  "nvcompress's time |", "| --- | ---: | ---: | ---: | ---: | --- |"]
+        for r in res["process"]:
+            vs = as_fast(r["seconds"], peer["seconds"], "nvcompress") if peer.get(
+                "seconds") else "-"
+            lines.append(f"| {r['setting']} | {r['seconds']:.4f} | {r['mean_deg']:.4f} | "
+                         f"{r['p99_deg']:.4f} | {r['worst_mip_deg']:.4f} | {vs} |")
     return "\n".join(lines) + "\n"
