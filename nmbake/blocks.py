@@ -254,19 +254,20 @@ def warm_up(fmt: str, convention: str, *, vectors: bool = True) -> None:
 
 
 def decode_level(data: bytes, *, fmt: str, width: int, height: int, convention: str = "opengl",
-                 vectors: bool = True) -> tuple[npt.NDArray[np.uint8],
-                                                npt.NDArray[np.float32] | None]:
+                 vectors: bool = True, codes: bool = True
+                 ) -> tuple[npt.NDArray[np.uint8] | None, npt.NDArray[np.float32] | None]:
     """One level as a shader decodes it: its 8-bit RGB codes (green in ``convention``,
-    :func:`shown_codes`) and, with ``vectors``, its unit vectors (:func:`unpack_normals`)."""
+    :func:`shown_codes`) and its unit vectors (:func:`unpack_normals`), each when asked."""
     if FORMATS[fmt].z_rebuilt:  # straight from the decoder's x and y: no RGBA copy
         raw = _decoded(data, fmt=fmt, width=width, height=height)
         x, y = (raw[..., 0], raw[..., 1]) if fmt == "rg8" else (
             raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1])
-        codes = _lookup(_pair_codes(convention), x, y)
-        return codes, _lookup(_pair_table(convention), x, y) if vectors else None
+        return (_lookup(_pair_codes(convention), x, y) if codes else None,
+                _lookup(_pair_table(convention), x, y) if vectors else None)
     texels = decode_texels(data, fmt=fmt, width=width, height=height)
     n = unpack_normals(texels, fmt=fmt, convention=convention)
-    return encode_normals(n, bits=8, convention=convention), n if vectors else None
+    return (encode_normals(n, bits=8, convention=convention) if codes else None,
+            n if vectors else None)
 
 
 CODE_TO_UNIT = np.arange(256, dtype=np.float32) * np.float32(2 / 255) - np.float32(1)
@@ -366,7 +367,7 @@ def decode_normal_levels(data: list[bytes], *, fmt: str, sizes: list[tuple[int, 
     """The inverse of :func:`encode_normal_levels`; ``sizes`` holds (height, width) per level."""
     out = []
     for d, (h, w) in zip(data, sizes, strict=True):
-        n = decode_level(d, fmt=fmt, width=w, height=h, convention=convention)[1]
+        n = decode_level(d, fmt=fmt, width=w, height=h, convention=convention, codes=False)[1]
         assert n is not None
         out.append(n)
     return out

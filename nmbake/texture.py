@@ -153,6 +153,7 @@ def encode_texture(unit_normals: npt.ArrayLike, *, options: TextureOptions,
         report["padded_to"] = [-(-w // 4) * 4, -(-h // 4) * 4]
     codes, decoded = decode_level(data[0], fmt=options.fmt, width=w, height=h,
                                   convention=options.convention, vectors=options.measure)
+    assert codes is not None
     if decoded is not None:
         levels = [decoded]
         levels += decode_normal_levels(list(data[1:]), fmt=options.fmt,
