@@ -44,24 +44,24 @@ def _unit(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
 
 def to_tangent_space(n: npt.NDArray[np.float32], t: npt.NDArray[np.float32],
                      w: npt.NDArray[np.float32], nn: npt.NDArray[np.float32]
-                     ) -> npt.NDArray[np.float32]:
+                     ) -> tuple[npt.NDArray[np.float32], int]:
     """Normals in the frame a MikkTSpace shader builds from interpolated ``t``, ``w``, ``nn``.
 
     All (3, N) (``w``: (N,)), float32. ``B = sign(w) cross(nn, t)`` and ``M = [t B nn]``
     (interpolated, not renormalised); the result ``normalize(M^-1 n)`` is the exact inverse of
     the shader's ``normalize(x t + y B + z nn)``. Columns whose frame is singular get
-    (0, 0, 1).
+    (0, 0, 1); the second value counts them (flat texels a report must own up to).
 
     >>> e = np.eye(3, dtype=np.float32)
-    >>> r = to_tangent_space(np.array([[0.0], [0.6], [0.8]], np.float32), e[:, :1],
-    ...                      np.ones(1, np.float32), e[:, 2:])
-    >>> [round(float(x), 6) for x in r[:, 0]]
-    [0.0, 0.6, 0.8]
+    >>> r, singular = to_tangent_space(np.array([[0.0], [0.6], [0.8]], np.float32), e[:, :1],
+    ...                                np.ones(1, np.float32), e[:, 2:])
+    >>> [round(float(x), 6) for x in r[:, 0]], singular
+    ([0.0, 0.6, 0.8], 0)
     """
     from nmbake import _bake_kernels as k
 
     f32 = np.float32
     out = np.empty((3, n.shape[1]), f32)
-    k.to_tangent(np.asarray(n, f32), np.asarray(t, f32), np.asarray(w, f32),
-                 np.asarray(nn, f32), out)
-    return out
+    singular = k.to_tangent(np.asarray(n, f32), np.asarray(t, f32), np.asarray(w, f32),
+                            np.asarray(nn, f32), out)
+    return out, int(singular)

@@ -94,8 +94,9 @@ def displacement_normals(
     nd *= np.where((nd * nhat).sum(1) < 0, -1.0, 1.0)[:, None]  # mirrored UVs flip the cross
     bad = ~ok[tri] | ~np.isfinite(nd).all(axis=1)
     nd[bad] = nhat[bad]
-    vec = to_tangent_space(nd.T.astype(np.float32), vals[3:6].astype(np.float32),
-                           vals[6].astype(np.float32), vals[0:3].astype(np.float32))
+    vec, singular = to_tangent_space(nd.T.astype(np.float32), vals[3:6].astype(np.float32),
+                                     vals[6].astype(np.float32),
+                                     vals[0:3].astype(np.float32))
     img = np.zeros((W * H, 3), np.float32)
     img[:, 2] = 1
     img[texel] = vec.T
@@ -105,7 +106,8 @@ def displacement_normals(
     if padding:
         out = _pad(out, covered.reshape(H, W), padding)
     report = {"size": [W, H], "texels_covered": int(covered.sum()),
-              "degenerate_uv_texels": int(bad.sum()), "height_range": height_range,
+              "degenerate_uv_texels": int(bad.sum()), "texels_singular_frame": singular,
+              "height_range": height_range,
               "padding": padding}
     return BakeResult(normals=out, covered=covered.reshape(H, W),
                       missed=np.zeros((H, W), bool), report=report)

@@ -891,3 +891,17 @@ def test_texels_in_singular_frames_are_flat_counted_and_warned(sliver_low, sampl
     with pytest.raises(StepError, match="singular") as exc:
         bake_normals(zeroed, high, options=dataclasses.replace(opts, max_missed=share / 2))
     assert "nmbake tangents" in str(exc.value)
+
+
+def test_displacement_counts_texels_in_singular_frames(sliver_low):
+    # height2normal --mesh goes through the same frames: texels where the file's tangents are
+    # zero come out flat, and the report owns up to them, as bake's does
+    from nmbake.displacement import displacement_normals
+
+    own, zeroed, _ = sliver_low
+    g = np.zeros((32, 32), np.float32)
+    good = displacement_normals((g, g), g, own, height_range=0.1, padding=0)
+    bad = displacement_normals((g, g), g, zeroed, height_range=0.1, padding=0)
+    assert good.report["texels_singular_frame"] == 0
+    assert bad.report["texels_singular_frame"] == int(bad.covered[:16].sum()) > 0
+    assert np.array_equal(good.covered, bad.covered)

@@ -293,6 +293,11 @@ def run_displacement(
     convention = resolved_convention(options)
     nm, written = write_map(target, normals=result.normals, convention=convention,
                             inputs=[height_path, mesh_path], compression=compression)
+    if result.report["texels_singular_frame"]:
+        click.echo(f"nmbake: warning: {mesh_path}: {result.report['texels_singular_frame']} "
+                   "covered texels lie where the mesh's tangent frame is singular (zero "
+                   "tangents or normals, or tangents along the normal) and are flat in the "
+                   "map; recompute the tangents (`nmbake tangents`) or fix those UVs", err=True)
     report = {"step": "height2normal", "mode": "displacement", "input": height_path,
               "mesh": mesh_path, "output": output, "filter": rep["filter"],
               "edges": rep["edges"], "convention": convention, "bits": written["bits"],
