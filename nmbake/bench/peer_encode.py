@@ -135,9 +135,10 @@ def bench_map(name: str, png: Path, folder: Path, repeat: int) -> dict[str, Any]
     times: dict[str, list[float]] = {k: [] for k in ("nvtt", "nmbake_cli", "nmbake_measured",
                                                      "nmbake_core", *floors)}
     phases: dict[str, list[dict[str, Any]]] = {"nmbake_cli": [], "nmbake_measured": []}
-    for _ in range(repeat):
+    runs = [("nmbake_cli", [*nm, "--no-measure"]), ("nmbake_measured", nm)]
+    for i in range(repeat):
         times["nvtt"].append(timed(nv))
-        for key, cmd in (("nmbake_cli", [*nm, "--no-measure"]), ("nmbake_measured", nm)):
+        for key, cmd in runs if i % 2 == 0 else runs[::-1]:  # alternate: no order bias
             secs, report = timed_json(cmd)
             times[key].append(secs)
             phases[key].append(report)
