@@ -237,22 +237,6 @@ def _stored_table() -> npt.NDArray[np.float32]:
     return table
 
 
-def warm_up(fmt: str, convention: str, *, vectors: bool = True) -> None:
-    """Import ``fmt``'s encoder and decoder and make its lookup tables now (a caller that
-    waits on I/O in another thread can have that done meanwhile)."""
-    if fmt == "bc7":
-        import ispc_texcomp  # noqa: F401
-    elif FORMATS[fmt].compressed:
-        import quicktex.s3tc.bc3
-        import quicktex.s3tc.bc5  # noqa: F401
-    if FORMATS[fmt].compressed:
-        import texture2ddecoder  # noqa: F401
-    if FORMATS[fmt].z_rebuilt:
-        _pair_codes(convention)
-        if vectors:
-            _pair_table(convention)
-
-
 def decode_level(data: bytes, *, fmt: str, width: int, height: int, convention: str = "opengl",
                  vectors: bool = True, codes: bool = True
                  ) -> tuple[npt.NDArray[np.uint8] | None, npt.NDArray[np.float32] | None]:

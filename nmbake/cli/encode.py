@@ -133,51 +133,10 @@ def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
     return n, conv, nm.path, time.perf_counter() - t0
 
 
-class _Reading:
-    """:func:`_source_normals` of a file in a thread, started first: the PNG decode releases
-    the GIL, so the step's imports and checks run meanwhile (about 25 ms at 2048²). The
-    chain's map is taken when asked for. :meth:`result` re-raises what the read raised."""
-
-    def __init__(self, asset: Asset, map_path: Path | None, convention: str | None) -> None:
-        self._args = (asset, map_path, convention)
-        self._out: Any = None
-        self._error: BaseException | None = None
-        self._thread = None
-        if map_path is not None:
-            import threading
-
-            # What the read imports, imported here first: two threads importing modules that
-            # import each other can deadlock, and these are needed before the read anyway.
-            import nmbake.encoding
-            import nmbake.errors
-            import nmbake.io.images
-            import nmbake.io.textures  # noqa: F401
-
-            self._thread = threading.Thread(target=self._run, name="nmbake-encode-read",
-                                            daemon=True)
-            self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            self._out = _source_normals(*self._args)
-        except BaseException as exc:  # handed to the step's thread by result()
-            self._error = exc
-
-    def result(self) -> Any:
-        if self._thread is None:
-            return _source_normals(*self._args)
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._out
-
-
 def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> Asset:
     """Read the map (or take the chain's), check it, encode it, write the output(s).
 
     The map goes out through :func:`nmbake.cli.output.write_map`, as every command's does."""
-    t0 = time.perf_counter()
-    reading = _Reading(asset, map_path, kw["input_convention"])  # meanwhile: imports, checks
     from nmbake.cli.output import map_target, write_map
     from nmbake.encoding import quantisation_bound
     from nmbake.errors import InputError, OptionError
@@ -186,6 +145,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
     from nmbake.mips import level_sizes
     from nmbake.texture import checked_unit
 
+    t0 = time.perf_counter()
     kind, fmt, target = _settle(output, kw)
     if (kw["roughness_path"] is None) != (kw["roughness_out"] is None):
         raise OptionError("--roughness and --roughness-out go together; give both or neither")
@@ -201,13 +161,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         engine = {"fmt": fmt, "mips": kw["mips"], "zstd": kw["zstd"],
                   "measure": not kw["no_measure"]}
     dest = map_target(output, bits=8, source_bits=8, engine=engine)
-    if kind == "texture" and map_path is not None:
-        from nmbake.blocks import warm_up
-
-        warm_up(fmt, kw["convention"] or (target.convention if target is not None else
-                                          kw["input_convention"] or "opengl"),
-                vectors=not kw["no_measure"])
-    n, in_conv, src, read_s = reading.result()
+    n, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
     inputs = [src, kw["roughness_path"]]
     check_output_path(output, inputs=inputs)
     if kw["roughness_out"] is not None:
