@@ -114,7 +114,7 @@ def normalise(v: npt.ArrayLike, *, inplace: bool = False) -> Array:
         out = v
     else:
         out = np.array(v, dtype=np.float32, copy=True, ndmin=2)
-    for rows in strips(out.shape[0], out[0].size):
+    for rows in strips(out.shape[0], out.size // max(1, out.shape[0])):
         scale_to_unit(out[rows], length_squared(out[rows]))
     return out if out.shape == np.shape(v) else out.reshape(np.shape(v))
 
@@ -257,7 +257,7 @@ def angles_deg(a: npt.ArrayLike, b: npt.ArrayLike, *, unit: bool = False) -> Arr
     if a.ndim == 1:
         return _half_angles(a[None], b[None]).reshape(())
     out = np.empty(a.shape[:-1], dtype=np.float32)
-    for rows in strips(a.shape[0], a[0].size):
+    for rows in strips(a.shape[0], a.size // max(1, a.shape[0])):
         out[rows] = _half_angles(a[rows], b[rows])
     return out
 

@@ -82,7 +82,8 @@ def checked_unit(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float,
     length2 = np.empty(vectors.shape[:-1], dtype=np.float32)
     low, high = (1 - LENGTH_TOLERANCE - bound) ** 2, (1 + LENGTH_TOLERANCE + bound) ** 2
     inside = below = 0
-    rows = strips(vectors.shape[0], vectors[0].size) if vectors.ndim == 3 else [slice(None)]
+    rows = (strips(vectors.shape[0], vectors.size // max(1, vectors.shape[0]))
+            if vectors.ndim == 3 else [slice(None)])
     for r in rows:
         v, l2 = vectors[r], length2[r]
         length_squared(v, out=l2)
