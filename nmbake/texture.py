@@ -71,21 +71,31 @@ def check_normals(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float) -
     checked_unit(np.asarray(vectors, dtype=np.float32), fmt=fmt, bound=bound, scale=False)
 
 
-def checked_unit(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float,
-                 scale: bool = True) -> npt.NDArray[np.float32]:
-    """:func:`check_normals` and :func:`nmbake.mips.normalise` in one pass, in place.
+def checked_unit(vectors: npt.NDArray[Any], *, fmt: str, bound: float, scale: bool = True,
+                 bits: int = 32, convention: str = "opengl") -> npt.NDArray[np.float32]:
+    """:func:`check_normals` and :func:`nmbake.mips.normalise` in one pass.
 
-    ``vectors`` (H, W, 3) float32, decoded and not renormalised, are scaled to unit length
-    in place (``scale``) once the squared lengths the check needs are computed, strip by
-    strip, and returned. Raises :class:`InputError` as :func:`check_normals` does.
+    ``vectors`` (H, W, 3) float32, decoded and not renormalised, are scaled to unit length in
+    place (``scale``) once the squared lengths the check needs are computed, strip by strip,
+    and returned. Given ``bits`` 8 or 16, ``vectors`` are an image's integer codes (the first
+    three channels are read): they are decoded as :func:`nmbake.encoding.decode_normals` does
+    (green in ``convention``), strip by strip into one new array, and that is returned.
+    Raises :class:`InputError` as :func:`check_normals` does.
     """
-    length2 = np.empty(vectors.shape[:-1], dtype=np.float32)
+    codes = bits in (8, 16)
+    out = np.empty((*vectors.shape[:2], 3), np.float32) if codes else vectors
+    length2 = np.empty(out.shape[:-1], dtype=np.float32)
     low, high = (1 - LENGTH_TOLERANCE - bound) ** 2, (1 + LENGTH_TOLERANCE + bound) ** 2
     inside = below = 0
-    rows = (strips(vectors.shape[0], vectors.size // max(1, vectors.shape[0]))
-            if vectors.ndim == 3 else [slice(None)])
+    rows = (strips(out.shape[0], out.size // max(1, out.shape[0]))
+            if out.ndim == 3 else [slice(None)])
     for r in rows:
-        v, l2 = vectors[r], length2[r]
+        v, l2 = out[r], length2[r]
+        if codes:  # decode_normals' arithmetic, in float32: the same values
+            np.multiply(vectors[r, :, :3], np.float32(2 / (2**bits - 1)), out=v)
+            v -= np.float32(1)
+            if convention == "directx":
+                v[..., 1] *= -1
         length_squared(v, out=l2)
         # Squared lengths against the squared band: no square roots.
         inside += int(np.count_nonzero((l2 >= low) & (l2 <= high)))
@@ -93,8 +103,8 @@ def checked_unit(vectors: npt.NDArray[np.float32], *, fmt: str, bound: float,
     _raise_unless_normals(length2, inside, below, fmt=fmt)
     if scale:
         for r in rows:
-            scale_to_unit(vectors[r], length2[r])
-    return vectors
+            scale_to_unit(out[r], length2[r])
+    return out
 
 
 def _raise_unless_normals(length2: npt.NDArray[np.float32], inside: int, below: int, *,

@@ -468,3 +468,21 @@ def test_small_levels_keep_the_mip_rule_with_fast_presets(monkeypatch, profile):
     n = normalise(decode_normals(codes, bits=8))
     report = encode_texture(n, options=TextureOptions(fmt="bc7")).report
     assert max(report["mip_mean_deg"][1:]) < 1.0, report["mip_mean_deg"]
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("convention", ["opengl", "directx"])
+def test_codes_checked_and_renormalised_as_decoded(bits, convention):
+    # encode decodes an integer image inside the check, strip by strip: the same vectors as
+    # decode_normals then normalise, in a map taller than one strip.
+    from nmbake.encoding import quantisation_bound
+    from nmbake.texture import checked_unit
+
+    n = unit_map(700, width=90)
+    codes = encode_normals(n, bits=bits, convention=convention)
+    expected = normalise(decode_normals(codes, bits=bits, convention=convention))
+    got = checked_unit(codes, fmt="bc5", bound=quantisation_bound(bits), bits=bits,
+                       convention=convention)
+    assert got.dtype == np.float32 and np.array_equal(got, expected)
+    with pytest.raises(InputError, match="not a normal map"):
+        checked_unit(codes // 2, fmt="bc5", bound=quantisation_bound(bits), bits=bits)

@@ -111,26 +111,41 @@ NOT_RGB = ("not a normal map ({channels} channel(s), a normal map has x, y, z in
 
 
 def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
-                    ) -> tuple[Any, str, Path | None, float]:
-    """Unit normals (opengl axes, not renormalised) of the input, its convention, its path and
-    the seconds reading took."""
+                    ) -> tuple[Any, int, str, Path | None, float]:
+    """The input as read: an integer image's codes and their depth, or vectors (opengl axes,
+    not renormalised; depth 32) of a texture, a float image or a float chain map; then its
+    convention, its path and the seconds reading took. Codes are decoded by
+    :func:`nmbake.texture.checked_unit`, strip by strip, with the check."""
+    import numpy as np
+
     from nmbake.encoding import decode_normals
     from nmbake.errors import InputError
+    from nmbake.io.images import read_image
+    from nmbake.io.textures import is_texture_path
 
     t0 = time.perf_counter()
     if map_path is not None:
         conv = convention or "opengl"
-        n = read_normals(map_path, convention=conv, not_rgb=NOT_RGB)
-        return n, conv, map_path, time.perf_counter() - t0
-    nm = asset.normal_map
-    if nm is None:
-        raise InputError("encode: no normal map; give one (nmbake encode MAP -o OUT.dds) or put "
-                         "a command that makes one before it")
-    if nm.pixels.shape[2] < 3:
-        raise InputError(f"{nm.path}: " + NOT_RGB.format(channels=nm.pixels.shape[2]))
-    conv = convention or nm.convention
-    n = decode_normals(nm.pixels, bits=nm.bits, convention=conv, signed=nm.signed)
-    return n, conv, nm.path, time.perf_counter() - t0
+        if is_texture_path(map_path):
+            n = read_normals(map_path, convention=conv, not_rgb=NOT_RGB)
+            return n, 32, conv, map_path, time.perf_counter() - t0
+        pixels, info = read_image(map_path)
+        path, bits, signed = map_path, 32 if info.is_float else info.bits, None
+    else:
+        nm = asset.normal_map
+        if nm is None:
+            raise InputError("encode: no normal map; give one (nmbake encode MAP -o OUT.dds) or "
+                             "put a command that makes one before it")
+        pixels, path, bits, signed = nm.pixels, nm.path, nm.bits, nm.signed
+        conv = convention or nm.convention
+    if pixels.shape[2] < 3:
+        raise InputError(f"{path}: " + NOT_RGB.format(channels=pixels.shape[2]))
+    if np.issubdtype(pixels.dtype, np.integer) and bits in (8, 16) and not signed:
+        return pixels, bits, conv, path, time.perf_counter() - t0
+    if signed is None:  # a float file: signed when it holds negatives
+        signed = bool(np.nanmin(pixels[..., :3]) < 0)
+    n = decode_normals(pixels, bits=bits, convention=conv, signed=signed)
+    return n, 32, conv, path, time.perf_counter() - t0
 
 
 def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> Asset:
@@ -161,14 +176,15 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         engine = {"fmt": fmt, "mips": kw["mips"], "zstd": kw["zstd"],
                   "measure": not kw["no_measure"]}
     dest = map_target(output, bits=8, source_bits=8, engine=engine)
-    n, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
+    n, bits, in_conv, src, read_s = _source_normals(asset, map_path, kw["input_convention"])
     inputs = [src, kw["roughness_path"]]
     check_output_path(output, inputs=inputs)
     if kw["roughness_out"] is not None:
         check_output_path(kw["roughness_out"], inputs=[*inputs, output])
     conv = kw["convention"] or (target.convention if target is not None else in_conv)
-    try:  # n is this step's own array: renormalised in place, once, for every output
-        unit = checked_unit(n, fmt=fmt or "rgba8", bound=quantisation_bound(8))
+    try:  # codes decoded here, or vectors that are this step's own: renormalised once, in place
+        unit = checked_unit(n, fmt=fmt or "rgba8", bound=quantisation_bound(8), bits=bits,
+                            convention=in_conv)
     except InputError as exc:
         raise InputError(f"{src or 'the chain normal map'}: {exc}") from None
     if kind == "image":
