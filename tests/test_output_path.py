@@ -164,9 +164,9 @@ def test_validate_and_preview_read_the_same_map_from_a_file_and_from_the_chain(
     px, _ = read_image(exr)
     nm = NormalMap(pixels=px.astype(np.float16), bits=16, path=exr)
     from_chain = input_map(Asset(normal_map=nm), None, convention=None, signed=False,
-                           space=None, command="validate", usage="-")
+                           space=None, command="validate")
     from_file = input_map(Asset(), exr, convention=None, signed=False, space=None,
-                          command="validate", usage="-")
+                          command="validate")
     assert (from_chain.bits, from_chain.is_float) == (from_file.bits, from_file.is_float) \
         == (16, True)
     assert np.array_equal(np.asarray(from_chain.pixels, np.float32),

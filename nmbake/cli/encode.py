@@ -134,8 +134,9 @@ def _source_normals(asset: Asset, map_path: Path | None, convention: str | None
     else:
         nm = asset.normal_map
         if nm is None:
-            raise InputError("encode: no normal map; give one (nmbake encode MAP -o OUT.dds) or "
-                             "put a command that makes one before it")
+            from nmbake.cli import no_input
+
+            raise no_input("encode", "map")
         pixels, path, bits, signed = nm.pixels, nm.path, nm.bits, nm.signed
         conv = convention or nm.convention
     if pixels.shape[2] < 3:

@@ -181,16 +181,15 @@ class InputMap:
 
 
 def input_map(asset: Any, path: Path | None, *, convention: str | None, signed: bool,
-              space: str | None, command: str, usage: str) -> InputMap:
+              space: str | None, command: str) -> InputMap:
     """The normal map a command works on: read from ``path``, else the chain's.
 
     The flags (``convention``, ``signed``, ``space``) win; for the chain's map, what it was
-    written with fills in the rest. ``usage`` completes the error when there is neither
-    (``nmbake validate MAP.png``).
+    written with fills in the rest. With neither, the error is :func:`nmbake.cli.no_input`'s.
     """
     import numpy as np
 
-    from nmbake.errors import InputError
+    from nmbake.cli import no_input
     from nmbake.io.images import read_image
 
     if path is not None:
@@ -198,8 +197,7 @@ def input_map(asset: Any, path: Path | None, *, convention: str | None, signed: 
         return InputMap(pixels, info.bits, info.is_float, path, convention, signed, space)
     nm = asset.normal_map
     if nm is None:
-        raise InputError(f"{command}: no normal map; give one ({usage}) or put a command that "
-                         "writes one before it")
+        raise no_input(command, "map")
     pixels = nm.pixels
     bits = 16 if pixels.dtype == np.float16 else nm.bits
     return InputMap(pixels, bits, bool(np.issubdtype(pixels.dtype, np.floating)), nm.path,

@@ -109,7 +109,7 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
     t0 = time.perf_counter()
     check_image_output(output, 8)
     m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
-                  command="preview", usage="nmbake preview MAP.png -o OUT.png")
+                  command="preview")
     n, conv, space = _unit_normals(m)
     albedo = None
     if albedo_path is not None:

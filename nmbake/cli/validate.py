@@ -154,7 +154,7 @@ def run_validate(
     if heatmap_path is not None:
         check_image_output(heatmap_path, 8)
     m = input_map(asset, map_path, convention=convention, signed=signed, space=space,
-                  command="validate", usage="nmbake validate MAP.png")
+                  command="validate")
     pixels, bits, is_float, source = m.pixels, m.bits, m.is_float, m.source
     mesh, mesh_source, read = optional_mesh(asset, mesh_path)
     if mesh is not None:

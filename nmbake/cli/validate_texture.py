@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from nmbake.cli import say
+from nmbake.cli import optional_mesh, say
 from nmbake.pipeline import Asset
 
 
@@ -52,7 +52,6 @@ def run_texture_validate(asset: Asset, path: Path, mesh_path: Path | None, *,
     from nmbake.encoding import encode_normals
     from nmbake.errors import InputError
     from nmbake.io.images import check_image_output, write_image
-    from nmbake.io.meshes import read_mesh, read_report
     from nmbake.io.textures import read_texture_file
     from nmbake.mesh import to_world
     from nmbake.texture import decode_texture
@@ -75,12 +74,7 @@ def run_texture_validate(asset: Asset, path: Path, mesh_path: Path | None, *,
     source = None
     if against is not None:
         source = read_against(against, convention=conv, size=(texture.width, texture.height))
-    mesh, mesh_source, read = None, None, None
-    if mesh_path is not None:
-        mesh = read_mesh(mesh_path)
-        mesh_source, read = mesh_path, read_report(mesh)
-    elif asset.mesh is not None:
-        mesh, mesh_source = asset.mesh, asset.mesh_path
+    mesh, mesh_source, read = optional_mesh(asset, mesh_path)
     options = dataclasses.replace(ValidateOptions(), convention=conv, space=space or "tangent",
                                   strict=strict, **thresholds)
     result = validate_texture(texture, levels, options=options, source=source,
