@@ -17,12 +17,15 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.errors import InputError, OutputError
-from nmbake.io.dds import Texture, dds_bytes, parse_dds
 from nmbake.io.files import atomic_output
-from nmbake.io.ktx2 import ktx2_bytes, parse_ktx2
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
+    from nmbake.io.dds import Texture
     from nmbake.texture import TextureOptions
+
+# The containers (and the block codecs they name formats from) load when a texture is read or
+# written: every command that writes a normal map imports this module to tell .dds/.ktx2
+# outputs apart, and a PNG output should not pay for them (about 10 ms, measured).
 
 TEXTURE_EXTENSIONS = (".dds", ".ktx2")
 
@@ -49,6 +52,9 @@ def check_texture_output(path: str | Path, *, zstd_level: int | None = None) -> 
 def write_texture_file(path: str | Path, texture: Texture, *, inputs: Iterable[Path | None] = (),
                        zstd_level: int | None = None) -> Path:
     """Write ``texture`` atomically as DDS or KTX2 (by extension), never over one of ``inputs``."""
+    from nmbake.io.dds import dds_bytes
+    from nmbake.io.ktx2 import ktx2_bytes
+
     p = Path(path)
     check_texture_output(p, zstd_level=zstd_level)
     if p.suffix.lower() == ".dds":
@@ -82,6 +88,9 @@ def write_texture(path: str | Path, unit_normals: npt.ArrayLike, *, options: Tex
 
 def read_texture_file(path: str | Path) -> tuple[Texture, float]:
     """The stored texture of a .dds or .ktx2 file, and the seconds reading took."""
+    from nmbake.io.dds import parse_dds
+    from nmbake.io.ktx2 import parse_ktx2
+
     t0 = time.perf_counter()
     p = Path(path)
     if not p.is_file():
