@@ -8,10 +8,11 @@ from typing import Any
 
 import click
 
+from nmbake.blocks import FORMATS as TEXEL_FORMATS  # light: format tables, no encoder
+from nmbake.blocks import NORMAL_FORMATS as FORMATS
 from nmbake.cli import cli, say
 from nmbake.pipeline import Asset, Step
 
-FORMATS = ("bc5", "bc7", "bc3n", "rgba8", "rg8")
 CONVENTIONS = ("opengl", "directx")
 
 
@@ -217,7 +218,6 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
 
 
 def _roughness(path: Path, n: Any, levels: int, fmt: str) -> tuple[Any, dict[str, Any]]:
-    from nmbake.blocks import FORMATS as TEXEL_FORMATS
     from nmbake.encoding import to_depth
     from nmbake.errors import InputError
     from nmbake.io.images import read_image
