@@ -3,41 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import click
 
-
-def _import_numpy_without_blas_threads() -> None:
-    """Import numpy with OpenBLAS on one thread, unless numpy is loaded or the user chose.
-
-    OpenBLAS starts a worker per core when numpy loads, and the idle worker spins for about
-    50 ms of a core: on 2 cores that is 30-40 ms of this command's wall time (2048² end to end,
-    measured), and height2normal calls no BLAS. The variable is read once, as the library
-    loads, so it is restored at once: later commands' children see the environment as given.
-    """
-    if "numpy" in sys.modules or "OPENBLAS_NUM_THREADS" in os.environ:
-        return
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    try:
-        import numpy  # noqa: F401
-    finally:
-        del os.environ["OPENBLAS_NUM_THREADS"]
-
-
-_import_numpy_without_blas_threads()
-
-from nmbake.cli import cli, progress, say  # noqa: E402
-from nmbake.cli.output import ENGINE_FLAGS, engine_options, map_target, write_map  # noqa: E402
-from nmbake.pipeline import Asset, Step  # noqa: E402
+from nmbake.cli import cli, progress, say
+from nmbake.cli.output import ENGINE_FLAGS, engine_options, map_target, write_map
+from nmbake.pipeline import Asset, Step
 
 # Imported for their defaults and choices only (light modules: no numpy work at import).
-from nmbake.heightmap import CHANNELS, EDGES, NormalOptions  # noqa: E402  isort: skip
-from nmbake.derivatives import FILTERS  # noqa: E402  isort: skip
+from nmbake.heightmap import CHANNELS, EDGES, NormalOptions  # isort: skip
+from nmbake.derivatives import FILTERS  # isort: skip
 
 DEFAULTS = NormalOptions()
 ALPHA = ("keep", "height", "none")

@@ -1,4 +1,4 @@
-"""height2normal's start-up: what loading the command costs a process (issue 14)."""
+"""Start-up: what loading a command costs a process (issue 14)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+LOAD = "import os, nmbake.cli; nmbake.cli.cli.get_command(None, {name!r})"  # as the CLI does
 THREADS = ("import os, sys; {imp}; "
            "print(len(os.listdir('/proc/self/task')), 'OPENBLAS_NUM_THREADS' in os.environ)")
 
@@ -23,18 +24,19 @@ def threads_after(imp: str) -> tuple[int, bool]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
-def test_loading_the_command_starts_no_blas_threads_and_leaves_the_environment():
+@pytest.mark.parametrize("name", ["height2normal", "encode", "bake", "validate"])
+def test_loading_a_command_starts_no_blas_threads_and_leaves_the_environment(name):
     plain, _ = threads_after("import numpy")
     if plain < 2:
         pytest.skip("this numpy starts no BLAS worker threads here (one core, or no OpenBLAS)")
-    count, seen = threads_after("import nmbake.cli.height2normal")
+    count, seen = threads_after(LOAD.format(name=name))
     assert count == 1  # the main thread only: no spinning BLAS workers
     assert not seen  # OPENBLAS_NUM_THREADS was restored (children see the environment given)
 
 
 def test_a_users_blas_setting_is_kept():
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
-    code = "import os, nmbake.cli.height2normal; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    code = LOAD.format(name="encode") + "; print(os.environ['OPENBLAS_NUM_THREADS'])"
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
                          text=True, check=True, timeout=120)
     assert out.stdout.strip() == "2"
