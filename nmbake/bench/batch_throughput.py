@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,58 @@ def direct_job_seconds(folder: Path, sample: int, threads: int) -> float:
     return (time.perf_counter() - t0) / len(paths)
 
 
+def _local_cases(results: dict, best: Callable[..., dict]) -> None:
+    """``--jobs`` 1 (one thread, all threads) and 2, and the machine's own 2-over-1 ceiling."""
+    cases = {
+        "jobs1_serial": ("--jobs", "1", "--threads-per-job", "1"),
+        "jobs1": ("--jobs", "1"),
+        "jobs2": ("--jobs", "2"),
+    }
+    ceilings = [machine_ceiling()]
+    for name, extra in cases.items():
+        results[name] = best(*extra)
+        print(f"{name:14} {results[name]}", flush=True)
+    ceilings.append(machine_ceiling())
+    results["machine_ceiling_2_over_1"] = [round(c, 3) for c in ceilings]
+    print(f"machine ceiling (2 plain CPU loops / 1), before and after: "
+          f"{results['machine_ceiling_2_over_1']}", flush=True)
+    results["speedup_jobs2_vs_jobs1"] = round(
+        results["jobs1"]["batch_s"] / results["jobs2"]["batch_s"], 3)
+    results["speedup_jobs2_vs_serial"] = round(
+        results["jobs1_serial"]["batch_s"] / results["jobs2"]["batch_s"], 3)
+
+
+def _overheads(results: dict, best: Callable[..., dict], big: Path, tiny: Path,
+               count: int) -> None:
+    """What batch adds per job: against the job run directly, and on tiny maps."""
+    direct = direct_job_seconds(big, min(20, count), threads=1)
+    per_job = results["jobs1_serial"]["batch_s"] / count
+    results["direct_job_s"] = round(direct, 4)
+    results["overhead_per_job_s"] = round(per_job - direct, 4)
+    results["tiny_jobs1"] = best("--jobs", "1", "--threads-per-job", "1", folder=tiny)
+    results["tiny_per_job_s"] = round(results["tiny_jobs1"]["batch_s"] / count, 4)
+    print(f"direct job {direct:.4f} s; batch per job {per_job:.4f} s; overhead "
+          f"{results['overhead_per_job_s']:.4f} s; tiny-map batch per job "
+          f"{results['tiny_per_job_s']:.4f} s", flush=True)
+
+
+def _dask_case(results: dict, best: Callable[..., dict], big: Path) -> None:
+    """Two Dask workers of one thread each, on this machine, against ``--jobs 2``."""
+    try:
+        from distributed import LocalCluster
+    except ImportError:
+        print("dask is not installed: skipping the LocalCluster case")
+        return
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      host="127.0.0.1", dashboard_address=None) as cluster:
+        addr = cluster.scheduler_address
+        run_batch_cli(big, "--scheduler", addr)  # warm: workers start their children
+        results["dask2"] = best("--scheduler", addr)
+    results["dask2_vs_jobs2"] = round(
+        results["jobs2"]["batch_s"] / results["dask2"]["batch_s"], 3)
+    print(f"{'dask2':14} {results['dask2']}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=200)
@@ -127,47 +180,9 @@ def main() -> None:
             runs = [run_batch_cli(folder, *extra) for _ in range(args.repeat)]
             return min(runs, key=lambda r: r["batch_s"])
 
-        cases = {
-            "jobs1_serial": ("--jobs", "1", "--threads-per-job", "1"),
-            "jobs1": ("--jobs", "1"),
-            "jobs2": ("--jobs", "2"),
-        }
-        ceilings = [machine_ceiling()]
-        for name, extra in cases.items():
-            results[name] = best(*extra)
-            print(f"{name:14} {results[name]}", flush=True)
-        ceilings.append(machine_ceiling())
-        results["machine_ceiling_2_over_1"] = [round(c, 3) for c in ceilings]
-        print(f"machine ceiling (2 plain CPU loops / 1), before and after: "
-              f"{results['machine_ceiling_2_over_1']}", flush=True)
-        results["speedup_jobs2_vs_jobs1"] = round(
-            results["jobs1"]["batch_s"] / results["jobs2"]["batch_s"], 3)
-        results["speedup_jobs2_vs_serial"] = round(
-            results["jobs1_serial"]["batch_s"] / results["jobs2"]["batch_s"], 3)
-
-        direct = direct_job_seconds(big, min(20, args.count), threads=1)
-        per_job = results["jobs1_serial"]["batch_s"] / args.count
-        results["direct_job_s"] = round(direct, 4)
-        results["overhead_per_job_s"] = round(per_job - direct, 4)
-        results["tiny_jobs1"] = best("--jobs", "1", "--threads-per-job", "1", folder=tiny)
-        results["tiny_per_job_s"] = round(results["tiny_jobs1"]["batch_s"] / args.count, 4)
-        print(f"direct job {direct:.4f} s; batch per job {per_job:.4f} s; overhead "
-              f"{results['overhead_per_job_s']:.4f} s; tiny-map batch per job "
-              f"{results['tiny_per_job_s']:.4f} s", flush=True)
-
-        try:
-            from distributed import LocalCluster
-        except ImportError:
-            print("dask is not installed: skipping the LocalCluster case")
-        else:
-            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                              host="127.0.0.1", dashboard_address=None) as cluster:
-                addr = cluster.scheduler_address
-                run_batch_cli(big, "--scheduler", addr)  # warm: workers start their children
-                results["dask2"] = best("--scheduler", addr)
-            results["dask2_vs_jobs2"] = round(
-                results["jobs2"]["batch_s"] / results["dask2"]["batch_s"], 3)
-            print(f"{'dask2':14} {results['dask2']}", flush=True)
+        _local_cases(results, best)
+        _overheads(results, best, big, tiny, args.count)
+        _dask_case(results, best, big)
         print(f"speedup --jobs 2 / --jobs 1: {results['speedup_jobs2_vs_jobs1']}x "
               f"(vs serial: {results['speedup_jobs2_vs_serial']}x)")
         if args.json_out:
