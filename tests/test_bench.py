@@ -270,3 +270,44 @@ def test_a_peer_that_fails_is_named_not_fatal(monkeypatch):
     assert res["rows"] == [] and "failed here" in res["absent"]
     res = bench_peers.nvtt_accuracy(size=16, wavelengths=(8,))
     assert res["rows"] == [] and res["absent"].startswith("nvcompress (failed here")
+
+
+def test_peer_encode_many_maps_chain_writes_every_map_as_alone(tmp_path):
+    """The many-maps rows' chain and batch jobs: every map once per turn, each to its own file,
+    parsed by the command line's own parser, and the chain's files byte for byte what each map
+    encoded alone gives (the benchmark compares like with like)."""
+    from nmbake.bench.peer_encode import batch_manifest, cycled, encode_chain
+    from nmbake.cli.batch import ClickChain
+    from nmbake.encoding import encode_normals
+    from nmbake.io.images import write_image
+    from nmbake.mips import normalise
+
+    rows, cols = np.mgrid[0:16, 0:16].astype(np.float32)
+    maps = {}
+    for i, name in enumerate(("a", "b")):
+        gx = 0.2 * np.cos(2 * np.pi * (cols + 4 * i) / 16)
+        gy = 0.1 * (i + 1) * np.sin(2 * np.pi * rows / 16)
+        n = normalise(np.stack([-gx, gy, np.ones_like(gx)], axis=-1))
+        maps[name] = write_image(tmp_path / f"{name}.png", encode_normals(n, bits=8))
+    triples = cycled(maps, 5, tmp_path, "many")
+    assert [t[0] for t in triples] == ["a", "b", "a", "b", "a"]
+    assert all(src == maps[name] for name, src, _ in triples)
+    assert len({out for _, _, out in triples}) == 5
+    pairs = [(src, out) for _, src, out in triples]
+    words = encode_chain(pairs)
+    inputs, outputs = ClickChain().paths(words, str(tmp_path))
+    assert inputs == [str(maps["a"]), str(maps["b"])]
+    assert outputs == [str(out) for _, out in pairs]
+    jobs = batch_manifest(pairs)["jobs"]
+    assert [ClickChain().paths(job["chain"], str(tmp_path)) for job in jobs] == \
+        [([str(src)], [str(out)]) for src, out in pairs]
+    res = CliRunner().invoke(cli, ["-q", *words], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    for name, png in maps.items():
+        alone = tmp_path / f"{name}_alone.dds"
+        res = CliRunner().invoke(cli, ["-q", *encode_chain([(png, alone)])],
+                                 catch_exceptions=False)
+        assert res.exit_code == 0, res.output
+        assert all(out.read_bytes() == alone.read_bytes() for n, _, out in triples if n == name)
+    # the two maps' textures differ, so byte equality tells them apart
+    assert (tmp_path / "a_alone.dds").read_bytes() != (tmp_path / "b_alone.dds").read_bytes()

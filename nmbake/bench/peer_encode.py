@@ -1,12 +1,15 @@
 """Benchmark ``nmbake encode`` (BC5, full mips) against ``nvcompress -bc5 -normal``.
 
-Usage: ``python -m nmbake.bench.peer_encode [--size 2048] [--repeat 5] [--json out.json] [--png]``
+Usage: ``python -m nmbake.bench.peer_encode [--size 2048] [--repeat 5] [--many 8]
+[--high H.ply --low L.obj] [--json out.json] [--png]``
 
-Two 2048² maps, both ``nmbake height2normal`` output (8-bit PNG): ``rock`` is
+Three 2048² maps (8-bit PNG). Two are ``nmbake height2normal`` output: ``rock`` is
 samples/rock_height.png upscaled 4x (OpenImageIO's default filter) at strength 60 (tilts up to
 about 32 degrees), ``waves`` is nmbake.analytic's wave field (RMS slope 0.5, wavelengths from 16
-texels: steep and busy, a hard case for BC5). For each map, in one run, interleaved ``--repeat``
-times:
+texels: steep and busy, a hard case for BC5). The third, ``baked``, is the issue's kind: a
+``nmbake bake --size 2048 --bits 8`` of ``--high`` onto ``--low`` (default samples/crate_high.ply
+onto samples/crate_low.obj; a Blender sculpt is the realistic case). For each map, in one run,
+interleaved ``--repeat`` times:
 
 - ``nvcompress -bc5 -normal IN.png OUT.dds`` (NVIDIA Texture Tools 2, full mip chain), wall time;
 - ``nmbake -q --json encode IN.png -o OUT.dds --no-measure`` in a fresh process, wall time, and
@@ -25,6 +28,13 @@ and scored the same way: level 0 against the source (the decoded PNG, renormalis
 further level against the renormalised average of the source (``nmbake.mips.mip_chain``), z
 rebuilt as a shader does. Times are the median of the runs (min in brackets).
 
+``--many K`` (default 8; 0 skips it) times K maps (the three cycled, each to its own output),
+interleaved ``--repeat`` times: one ``nmbake encode a -o a.dds encode b -o b.dds ...`` chain
+(one process, ``--no-measure``) and K ``nmbake encode`` processes, against K ``nvcompress``
+processes one after another; and on two cores ``nmbake batch --jobs 2`` (one job per map)
+against ``xargs -P 2 nvcompress``. Every output must be byte-identical to the single-map run's
+output of the same tool for that map (the same work); the command exits 1 if one is not.
+
 ``--png`` also times writing the rock map as 8- and 16-bit PNG with nmbake's OpenImageIO writer
 against the fast writer (``nmbake.io.png``), and checks that libpng reads it back bit for bit.
 """
@@ -40,6 +50,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +59,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 
 
-def make_maps(folder: Path, size: int) -> dict[str, Path]:
-    """The two source normal maps, written by ``nmbake height2normal``."""
+def make_maps(folder: Path, size: int, bake: tuple[Path, Path]) -> dict[str, Path]:
+    """The source normal maps: two written by ``nmbake height2normal``, one by ``nmbake bake``
+    of ``bake`` (high, low)."""
     import OpenImageIO as oiio
 
     from nmbake.analytic import wave_field
@@ -69,6 +81,11 @@ def make_maps(folder: Path, size: int) -> dict[str, Path]:
         subprocess.run([sys.executable, "-m", "nmbake", "-q", "height2normal", str(height), "-o",
                         str(target), "--bits", "8", "--strength", f"{s:g}"], check=True)
         out[name] = target
+    baked = folder / "baked_n.png"
+    subprocess.run([sys.executable, "-m", "nmbake", "-q", "bake", "--high", str(bake[0]), "--low",
+                    str(bake[1]), "-o", str(baked), "--size", str(size), "--bits", "8"],
+                   check=True)
+    out["baked"] = baked
     return out
 
 
@@ -191,6 +208,106 @@ def phase_table(results: list[dict[str, Any]]) -> str:
     return "\n".join(rows)
 
 
+Triple = tuple[str, Path, Path]
+"""(map name, source, output)."""
+
+
+def cycled(maps: dict[str, Path], k: int, folder: Path, tag: str) -> list[Triple]:
+    """K (map name, source, output) triples: the maps in turn, each to its own ``.dds``."""
+    names = list(maps)
+    picks = [names[i % len(names)] for i in range(k)]
+    return [(n, maps[n], folder / f"{tag}{i:02d}_{n}.dds") for i, n in enumerate(picks)]
+
+
+def encode_chain(pairs: list[tuple[Path, Path]]) -> list[str]:
+    """One ``nmbake`` chain's words encoding every (source, output) pair, without measuring."""
+    words: list[str] = []
+    for src, out in pairs:
+        words += ["encode", str(src), "-o", str(out), "--no-measure"]
+    return words
+
+
+def batch_manifest(pairs: list[tuple[Path, Path]]) -> dict[str, Any]:
+    """An ``nmbake batch`` manifest with one job per pair (the same words as the chain's)."""
+    return {"jobs": [{"name": out.stem, "chain": encode_chain([(src, out)])}
+                     for src, out in pairs]}
+
+
+def many_runs(maps: dict[str, Path], folder: Path, k: int
+              ) -> tuple[dict[str, tuple[str, Callable[[], float]]], dict[str, list[Triple]]]:
+    """The many-maps runs, key -> (tool, a function that does the run and returns its time),
+    and each run's (map, source, output) triples."""
+    py, nv = sys.executable, ["nvcompress", "-bc5", "-normal"]
+    jobs = {key: cycled(maps, k, folder, key) for key in
+            ("nv_serial", "nm_chain", "nm_serial", "nv_xargs", "nm_batch")}
+    pairs = {key: [(src, out) for _, src, out in triples] for key, triples in jobs.items()}
+    manifest = folder / "jobs.json"
+    manifest.write_text(json.dumps(batch_manifest(pairs["nm_batch"])))
+    feed = "\n".join(str(p) for pair in pairs["nv_xargs"] for p in pair)
+
+    def xargs() -> float:
+        t0 = time.perf_counter()
+        subprocess.run(["xargs", "-d", "\n", "-P", "2", "-n", "2", *nv], input=feed, text=True,
+                       check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+    return {
+        "nv_serial": ("nvtt", lambda: sum(timed([*nv, str(s), str(o)])
+                                          for s, o in pairs["nv_serial"])),
+        "nm_chain": ("nmbake", lambda: timed([py, "-m", "nmbake", "-q",
+                                              *encode_chain(pairs["nm_chain"])])),
+        "nm_serial": ("nmbake", lambda: sum(timed([py, "-m", "nmbake", "-q",
+                                                   *encode_chain([pair])])
+                                            for pair in pairs["nm_serial"])),
+        "nv_xargs": ("nvtt", xargs),
+        "nm_batch": ("nmbake", lambda: timed([py, "-m", "nmbake", "-q", "batch", str(manifest),
+                                              "--jobs", "2", "--force"])),
+    }, jobs
+
+
+def bench_many(maps: dict[str, Path], folder: Path, k: int, repeat: int) -> dict[str, Any]:
+    """Time the many-maps runs, interleaved, and check every output against the single-map
+    run's output of the same tool for that map (``{name}_nvtt.dds`` / ``{name}_nmbake.dds``)."""
+    runs, jobs = many_runs(maps, folder, k)
+    times: dict[str, list[float]] = {key: [] for key in runs}
+    order = list(runs)
+    for i in range(repeat):
+        for key in order if i % 2 == 0 else order[::-1]:  # alternate: no order bias
+            times[key].append(runs[key][1]())
+    result: dict[str, Any] = {"k": k, "maps": [n for n, _, _ in jobs["nm_chain"]]}
+    for key, values in times.items():
+        tool = "nvtt" if runs[key][0] == "nvtt" else "nmbake"
+        same = sum((folder / f"{n}_{tool}.dds").read_bytes() == out.read_bytes()
+                   for n, _, out in jobs[key])
+        result[key] = {"s": round(statistics.median(values), 3), "min_s": round(min(values), 3),
+                       "per_map_s": round(statistics.median(values) / k, 3), "identical": same}
+    return result
+
+
+MANY_ROWS = (("nv_serial", "{k} x `nvcompress -bc5 -normal`, one after another", "nv_serial"),
+             ("nm_chain", "`nmbake -q encode a -o a.dds --no-measure encode b ...`: {k} maps, "
+              "one process", "nv_serial"),
+             ("nm_serial", "{k} x `nmbake -q encode --no-measure`, one after another",
+              "nv_serial"),
+             ("nv_xargs", "`xargs -P 2`: {k} x `nvcompress -bc5 -normal`, 2 at a time",
+              "nv_xargs"),
+             ("nm_batch", "`nmbake -q batch --jobs 2 --force`: {k} jobs, 2 workers", "nv_xargs"))
+"""(key, label, the nvcompress run it is compared with)."""
+
+
+def many_table(many: dict[str, Any]) -> str:
+    k = many["k"]
+    rows = [f"| {k} maps ({', '.join(many['maps'])}) | total (median, min) | per map "
+            "| against nvcompress | outputs identical to the single-map run |",
+            "| --- | ---: | ---: | ---: | ---: |"]
+    for key, label, peer in MANY_ROWS:
+        r = many[key]
+        rows.append(f"| {label.format(k=k)} | {r['s']:.3f} s ({r['min_s']:.3f}) | "
+                    f"{r['per_map_s']:.3f} s | {r['s'] / many[peer]['s']:.2f}x | "
+                    f"{r['identical']}/{k} |")
+    return "\n".join(rows)
+
+
 def png_bench(png: Path, folder: Path, repeat: int) -> list[str]:
     """Time writing one map with libpng (OpenImageIO, zlib level 1, "up" filter) against
     ``nmbake.io.images.write_image`` (nmbake.io.png, ISA-L level 1), 8 and 16 bit."""
@@ -223,18 +340,29 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=2048)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--many", type=int, default=8, help="maps in the many-maps rows (0: none)")
+    parser.add_argument("--high", type=Path, default=REPO / "samples" / "crate_high.ply",
+                        help="high mesh of the baked map")
+    parser.add_argument("--low", type=Path, default=REPO / "samples" / "crate_low.obj",
+                        help="low mesh of the baked map")
     parser.add_argument("--png", action="store_true", help="also time the fast PNG writer")
     args = parser.parse_args()
     if shutil.which("nvcompress") is None:
         sys.exit("nvcompress is not installed (apt-get install libnvtt-bin)")
+    print(f"load average {os.getloadavg()[0]:.2f} at the start; baked map: {args.high} onto "
+          f"{args.low}; PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        maps = make_maps(folder, args.size)
+        maps = make_maps(folder, args.size, (args.high, args.low))
         results = [bench_map(name, png, folder, args.repeat) for name, png in maps.items()]
+        many = bench_many(maps, folder, args.many, args.repeat) if args.many > 0 else None
         png_rows = png_bench(maps["rock"], folder, args.repeat) if args.png else []
     print(table(results))
     print()
     print(phase_table(results))
+    if many is not None:
+        print()
+        print(many_table(many))
     if png_rows:
         print("\n".join(["", *png_rows]))
     for r in results:
@@ -245,7 +373,9 @@ def main() -> None:
               f"nmbake {r['nmbake']['mip_mean_deg']}")
     print(f"load average {os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} cores")
     if args.json is not None:
-        args.json.write_text(json.dumps(results, indent=2))
+        args.json.write_text(json.dumps({"maps": results, "many": many}, indent=2))
+    if many is not None and any(many[key]["identical"] != many["k"] for key, _, _ in MANY_ROWS):
+        sys.exit("some many-maps outputs differ from the single-map run's (see the last column)")
 
 
 if __name__ == "__main__":
