@@ -16,7 +16,9 @@ THREADS = ("import os, sys; {imp}; "
 
 
 def threads_after(imp: str) -> tuple[int, bool]:
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    # as a shell would start it (Dask, imported by other tests, sets OMP_NUM_THREADS here)
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
     out = subprocess.run([sys.executable, "-c", THREADS.format(imp=imp)], cwd=REPO, env=env,
                          capture_output=True, text=True, check=True, timeout=120)
     count, seen = out.stdout.split()

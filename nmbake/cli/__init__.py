@@ -391,8 +391,8 @@ def import_numpy_without_blas_threads() -> None:
     """
     import os
 
-    if "numpy" in sys.modules or "OPENBLAS_NUM_THREADS" in os.environ:
-        return
+    if "numpy" in sys.modules or {"OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"} & set(os.environ):
+        return  # loaded, or the user chose (OpenBLAS reads OMP_NUM_THREADS too)
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
     try:
         import numpy  # noqa: F401
