@@ -404,3 +404,30 @@ def test_a_closed_standard_stream_is_one_line_exit_3(tmp_path, height_png, args,
     assert res.stderr.strip().splitlines() == [res.stderr.strip()]
     assert f"{stream} is closed" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "n.png").exists()
+
+
+def test_binary_output_to_a_terminal_is_refused_before_any_work(tmp_path):
+    # -o - with standard output on a terminal: one line, exit 2, nothing read or written
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("pty")
+    primary, secondary = os.openpty()
+    h = tmp_path / "h.png"
+    write_image(h, np.full((8, 8, 1), 128, np.uint8))
+    try:
+        done = subprocess.run([sys.executable, "-m", "nmbake", "height2normal", str(h), "-o",
+                               "-"], stdout=secondary, stderr=subprocess.PIPE, timeout=120)
+        os.set_blocking(primary, False)
+        try:
+            shown = os.read(primary, 4096)
+        except BlockingIOError:
+            shown = b""
+    finally:
+        os.close(primary)
+        os.close(secondary)
+    assert done.returncode == 2 and shown == b""
+    lines = done.stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "terminal" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.png"]

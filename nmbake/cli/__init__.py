@@ -327,6 +327,11 @@ def run_steps(ctx: click.Context, steps: list[Any], **_: Any) -> None:
         click.echo("nmbake: error: --json and -o - both write to standard output; drop one, "
                    "or write the output to a file", err=True)
         ctx.exit(EXIT_USAGE)
+    if s.stdout_taken and sys.stdout is not None and sys.stdout.isatty():
+        # A map's bytes on a terminal are noise and can leave it in a bad state (as gzip does).
+        click.echo("nmbake: error: -o - writes binary to standard output, which is a terminal; "
+                   "pipe or redirect it (-o - | ..., -o - > FILE), or give a file name", err=True)
+        ctx.exit(EXIT_USAGE)
     try:
         asset = run_chain(list(steps))
     except ChainError as exc:
