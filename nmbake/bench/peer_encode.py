@@ -234,9 +234,10 @@ def batch_manifest(pairs: list[tuple[Path, Path]]) -> dict[str, Any]:
 
 
 def many_runs(maps: dict[str, Path], folder: Path, k: int
-              ) -> tuple[dict[str, tuple[str, Callable[[], float]]], dict[str, list[Triple]]]:
+              ) -> tuple[dict[str, tuple[str, Callable[[], float]]], dict[str, list[Triple]],
+                         list[float]]:
     """The many-maps runs, key -> (tool, a function that does the run and returns its time),
-    and each run's (map, source, output) triples."""
+    each run's (map, source, output) triples, and the list the chain's in-step seconds go to."""
     py, nv = sys.executable, ["nvcompress", "-bc5", "-normal"]
     jobs = {key: cycled(maps, k, folder, key) for key in
             ("nv_serial", "nm_chain", "nm_serial", "nv_xargs", "nm_batch")}
@@ -244,6 +245,16 @@ def many_runs(maps: dict[str, Path], folder: Path, k: int
     manifest = folder / "jobs.json"
     manifest.write_text(json.dumps(batch_manifest(pairs["nm_batch"])))
     feed = "\n".join(str(p) for pair in pairs["nv_xargs"] for p in pair)
+    steps: list[float] = []  # the chain's steps' own seconds, each run (the rest is start-up)
+
+    def chain() -> float:
+        t0 = time.perf_counter()
+        out = subprocess.run([py, "-m", "nmbake", "-q", "--json",
+                              *encode_chain(pairs["nm_chain"])],
+                             check=True, capture_output=True, text=True).stdout
+        secs = time.perf_counter() - t0
+        steps.append(sum(step["seconds"] for step in json.loads(out)["steps"]))
+        return secs
 
     def xargs() -> float:
         t0 = time.perf_counter()
@@ -254,21 +265,20 @@ def many_runs(maps: dict[str, Path], folder: Path, k: int
     return {
         "nv_serial": ("nvtt", lambda: sum(timed([*nv, str(s), str(o)])
                                           for s, o in pairs["nv_serial"])),
-        "nm_chain": ("nmbake", lambda: timed([py, "-m", "nmbake", "-q",
-                                              *encode_chain(pairs["nm_chain"])])),
+        "nm_chain": ("nmbake", chain),
         "nm_serial": ("nmbake", lambda: sum(timed([py, "-m", "nmbake", "-q",
                                                    *encode_chain([pair])])
                                             for pair in pairs["nm_serial"])),
         "nv_xargs": ("nvtt", xargs),
         "nm_batch": ("nmbake", lambda: timed([py, "-m", "nmbake", "-q", "batch", str(manifest),
                                               "--jobs", "2", "--force"])),
-    }, jobs
+    }, jobs, steps
 
 
 def bench_many(maps: dict[str, Path], folder: Path, k: int, repeat: int) -> dict[str, Any]:
     """Time the many-maps runs, interleaved, and check every output against the single-map
     run's output of the same tool for that map (``{name}_nvtt.dds`` / ``{name}_nmbake.dds``)."""
-    runs, jobs = many_runs(maps, folder, k)
+    runs, jobs, steps = many_runs(maps, folder, k)
     times: dict[str, list[float]] = {key: [] for key in runs}
     order = list(runs)
     for i in range(repeat):
@@ -281,6 +291,7 @@ def bench_many(maps: dict[str, Path], folder: Path, k: int, repeat: int) -> dict
                    for n, _, out in jobs[key])
         result[key] = {"s": round(statistics.median(values), 3), "min_s": round(min(values), 3),
                        "per_map_s": round(statistics.median(values) / k, 3), "identical": same}
+    result["nm_chain"]["steps_s"] = round(statistics.median(steps), 3)
     return result
 
 
@@ -305,6 +316,10 @@ def many_table(many: dict[str, Any]) -> str:
         rows.append(f"| {label.format(k=k)} | {r['s']:.3f} s ({r['min_s']:.3f}) | "
                     f"{r['per_map_s']:.3f} s | {r['s'] / many[peer]['s']:.2f}x | "
                     f"{r['identical']}/{k} |")
+    c = many["nm_chain"]
+    rows += ["", f"The chain's {k} steps took {c['steps_s']:.3f} s in all ({c['steps_s'] / k:.3f} s"
+             f" a map; their --json report); start-up, imports and exit {c['s'] - c['steps_s']:.3f}"
+             " s once."]
     return "\n".join(rows)
 
 
