@@ -21,7 +21,7 @@ from typing import Any
 
 import click
 
-from nmbake.cli.encode import FORMATS
+from nmbake.blocks import NORMAL_FORMATS as FORMATS  # light: format tables, no encoder
 
 ENGINE_FLAGS = ("fmt", "mips", "zstd")
 """The parameters :func:`engine_options` adds, which apply to .dds/.ktx2 outputs only."""
