@@ -68,7 +68,7 @@ def check_empty(m: MapData, o: ValidateOptions) -> Check:
 
 def check_decode(m: MapData, o: ValidateOptions) -> Check:
     """Median ``| |n| - 1 |``: near 0 for any map written by a normal-map tool."""
-    med = float(np.median(m.dev))
+    med = m.median_dev
     msg = "median ||n| - 1| (a wrong decode is off by 0.2-0.3)"
     srgb = None
     if med > o.max_decode and not (m.is_float and o.signed):
@@ -110,13 +110,17 @@ def check_rounding(m: MapData, o: ValidateOptions) -> Check:
     mx = 2**m.bits - 1
     near = m.dev <= 3 * bound
     half = mx // 2
-    codes = m.rgb[m.valid][:, :2]
-    lo_flat = int(((codes[:, 0] == half) & (codes[:, 1] == half)).sum())
-    hi_flat = int(((codes[:, 0] == half + 1) & (codes[:, 1] == half + 1)).sum())
+    r, g = m.codes[:, 0], m.codes[:, 1]
+    lo_flat = int(((r == half) & (g == half)).sum())
+    hi_flat = int(((r == half + 1) & (g == half + 1)).sum())
     score = 0.0
-    if near.sum() >= 64:
-        s = m.v[near].sum(axis=1)
-        score = float(-(m.length[near] - 1.0).mean() * mx / max(float(s.mean()), 1e-3))
+    n_near = int(near.sum())
+    if n_near >= 64:
+        # Every texel is near on a sound map: index (copy) only when some are not.
+        s, length = m.v.sum(axis=1), m.length
+        if n_near < m.count:
+            s, length = s[near], length[near]
+        score = float(-(length - 1.0).mean() * mx / max(float(s.mean()), 1e-3))
     flat_trunc = lo_flat >= max(16, 0.01 * m.count) and lo_flat > 4 * hi_flat
     if flat_trunc:
         score = max(score, 1.0)
@@ -125,19 +129,34 @@ def check_rounding(m: MapData, o: ValidateOptions) -> Check:
                  + (f"; {lo_flat} flat texels at {half} instead of {half + 1}"
                     if flat_trunc else ""),
                  flat_at_half_minus=lo_flat, flat_at_half_plus=hi_flat,
-                 texels=int(near.sum()))
+                 texels=n_near)
+
+
+def _other_reading(raw: npt.NDArray[Any], *, signed: bool) -> tuple[int, npt.NDArray[np.float32]]:
+    """How many texels have a negative channel, and ``| |n| - 1 |`` of the other float
+    reading (0..1 if ``signed``, else -1..1), in cache-sized strips (no full-size copies)."""
+    from nmbake.mips import strips
+
+    out = np.empty(len(raw), np.float32)
+    negative = 0
+    for rows in strips(len(raw), 3):
+        r = raw[rows].astype(np.float32, copy=False)
+        negative += int(np.count_nonzero((r < -1e-4).any(axis=1)))
+        other = r * 2 - 1 if signed else (r + 1) / 2
+        sq = np.einsum("ij,ij->i", other, other)
+        d = np.sqrt(sq, out=sq) - 1.0
+        out[rows] = np.abs(d, out=d)
+    return negative, out
 
 
 def check_float_encoding(m: MapData, o: ValidateOptions) -> Check:
     """Signed or 0..1 float storage: try both readings, keep the one with unit vectors."""
     if not m.is_float:
         return info("float_encoding", None, "integer map")
-    raw = m.rgb[m.valid].astype(np.float32)
-    neg_share = _share((raw < -1e-4).any(axis=1), m.count)
-    other = raw * 2 - 1 if o.signed else (raw + 1) / 2
-    other_len = np.sqrt(np.einsum("ij,ij->i", other, other))
-    fit_declared = float(np.median(m.dev))
-    fit_other = float(np.median(np.abs(other_len - 1.0)))
+    negative, other_dev = _other_reading(m.codes, signed=o.signed)
+    neg_share = _r(negative / m.count) if m.count else 0.0
+    fit_declared = m.median_dev
+    fit_other = float(np.median(other_dev))
     bound = length_bound(m.bits, True)
     wrong = (neg_share > 0.001 and not o.signed) or (
         fit_other < 0.01 and fit_declared > 10 * max(fit_other, bound))
@@ -271,7 +290,11 @@ def check_format(px: npt.NDArray[Any], is_float: bool) -> tuple[Check, npt.NDArr
     if C < 3:
         return verdict("format", C, 3, False, f"{C} channel(s): a normal map needs RGB"), \
             np.zeros((H, W), bool)
-    bad, first = first_nonfinite(px[..., :3]) if is_float else (0, None)
+    bad, first = 0, None
+    # One float64 sum is finite exactly when every value is (but for an overflow, which
+    # the full count then settles): the count and its full-size masks only when it is not.
+    if is_float and not np.isfinite(px[..., :3].sum(dtype=np.float64)):
+        bad, first = first_nonfinite(px[..., :3])
     msg = "RGB" + ("A" if C > 3 else "")
     detail: dict[str, Any] = {"nonfinite": bad}
     if first is None:
@@ -288,13 +311,17 @@ def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
               is_float: bool, convention: str, o: ValidateOptions, mesh: Any) -> MapData:
     H, W, C = px.shape
     rgb = np.where(finite[..., None], px[..., :3], 0) if not finite.all() else px[..., :3]
-    if is_float:
+    if is_float and o.signed and convention == "opengl" and rgb.dtype == np.float32:
+        n = rgb  # the decode would be a copy of the same values (the checks never write n)
+    elif is_float:
         n = decode_normals(rgb, bits=32, convention=convention, signed=o.signed)
     else:
         n = decode_normals(rgb, bits=bits, convention=convention)
-    empty = (px[..., 3] == 0) if C > 3 else np.zeros((H, W), bool)
-    empty |= (rgb == 0).all(axis=2)
-    empty |= ~finite
+    empty = ~rgb.any(axis=2)
+    if C > 3:
+        empty |= px[..., 3] == 0
+    if not finite.all():
+        empty |= ~finite
     raster = None
     region = np.ones((H, W), bool)
     if mesh is not None and getattr(mesh, "uvs", None) is not None:

@@ -38,16 +38,18 @@ def _erode(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
 def curl_tiles(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, tile: int = 128,
                budget: int = CURL_TEXELS) -> tuple[npt.NDArray[np.float32],
                                                    npt.NDArray[np.bool_]]:
-    """The whole map as one tile, or up to ``budget`` texels of evenly spread tiles."""
+    """The whole map as one tile, or up to ``budget`` texels of evenly spread tiles, with
+    the invalid texels' vectors zeroed (only in the tiles: no full-size copy of the map)."""
     H, W = valid.shape
     if H * W <= budget or H < tile + 2 or W < tile + 2:
-        return n[None], valid[None]
+        return np.where(valid[..., None], n, 0)[None], valid[None]
     count = max(1, budget // (tile + 2) ** 2)
     side = max(1, int(math.sqrt(count)))
     r0 = np.linspace(0, H - tile - 2, side).astype(np.intp)
     c0 = np.linspace(0, W - tile - 2, side).astype(np.intp)
     nt = np.stack([n[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
     vt = np.stack([valid[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
+    nt[~vt] = 0
     return nt, vt
 
 
@@ -103,9 +105,8 @@ def find_convention(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
     dict
         ``found``, ``confidence``, ``rg_swapped``, ``texels`` and ``scores``.
     """
-    nfull = np.where(valid[..., None], n, 0)
     noise = 2.0 / (2**bits - 1) if not is_float else 2e-4
-    curl = curl_scores(*curl_tiles(nfull, valid), noise=noise)
+    curl = curl_scores(*curl_tiles(n, valid), noise=noise)
     scores = curl["scores"]
     out: dict[str, Any] = {"found": "undetermined", "confidence": 0.0, "rg_swapped": False,
                            "texels": curl["texels"], "scores": scores}

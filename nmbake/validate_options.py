@@ -171,16 +171,32 @@ class MapData:
     convention_found: dict[str, Any] | None = None  # the curl test's answer, once computed
 
     @functools.cached_property
+    def all_valid(self) -> bool:
+        return bool(self.valid.all())
+
+    @functools.cached_property
     def v(self) -> npt.NDArray[np.float32]:
-        return self.n[self.valid]
+        # Every texel valid (no mesh, nothing empty): a view, not a full-size copy.
+        return self.n.reshape(-1, 3) if self.all_valid else self.n[self.valid]
+
+    @functools.cached_property
+    def codes(self) -> npt.NDArray[Any]:
+        """The stored RGB of the valid texels, (count, 3), in the order of :attr:`v`."""
+        return self.rgb.reshape(-1, 3) if self.all_valid else self.rgb[self.valid]
 
     @functools.cached_property
     def length(self) -> npt.NDArray[np.float32]:
-        return np.sqrt(np.einsum("ij,ij->i", self.v, self.v))
+        sq = np.einsum("ij,ij->i", self.v, self.v)
+        return np.sqrt(sq, out=sq)
 
     @functools.cached_property
     def dev(self) -> npt.NDArray[np.float32]:
-        return np.abs(self.length - np.float32(1.0))
+        d = self.length - np.float32(1.0)
+        return np.abs(d, out=d)
+
+    @functools.cached_property
+    def median_dev(self) -> float:
+        return float(np.median(self.dev))
 
     @functools.cached_property
     def means(self) -> list[float]:
@@ -193,7 +209,10 @@ class MapData:
     def mark(self, bad: npt.NDArray[np.bool_], bit: int) -> None:
         """Set ``bit`` on the valid texels where ``bad`` (over :attr:`v`) is True."""
         flat = self.failures.reshape(-1)
-        flat[np.flatnonzero(self.valid)[bad]] |= bit
+        if self.all_valid:
+            np.bitwise_or(flat, np.uint8(bit), out=flat, where=bad)
+        else:
+            flat[np.flatnonzero(self.valid)[bad]] |= bit
 
 
 MapCheck = Callable[[MapData, ValidateOptions], Check]
