@@ -87,7 +87,7 @@ def check_decode(m: MapData, o: ValidateOptions) -> Check:
 def check_unit_length(m: MapData, o: ValidateOptions) -> Check:
     bound = length_bound(m.bits, m.is_float)
     limit = o.length_tolerance * bound * 1.001 + 1e-7
-    p99 = float(np.percentile(m.dev, 99))
+    p99 = m.p99_dev
     m.mark(m.dev > limit, FAIL_LENGTH)
     return grade("unit_length", p99, warn=_r(limit, 7), fail=None, strict=o.strict, nd=7,
                  message="99th percentile of ||n| - 1| against the quantisation bound "
@@ -117,7 +117,8 @@ def check_rounding(m: MapData, o: ValidateOptions) -> Check:
     n_near = int(near.sum())
     if n_near >= 64:
         # Every texel is near on a sound map: index (copy) only when some are not.
-        s, length = m.v.sum(axis=1), m.length
+        v = m.v
+        s, length = v[:, 0] + v[:, 1] + v[:, 2], m.length  # = v.sum(axis=1), in 3 passes
         if n_near < m.count:
             s, length = s[near], length[near]
         score = float(-(length - 1.0).mean() * mx / max(float(s.mean()), 1e-3))
@@ -156,7 +157,7 @@ def check_float_encoding(m: MapData, o: ValidateOptions) -> Check:
     negative, other_dev = _other_reading(m.codes, signed=o.signed)
     neg_share = _r(negative / m.count) if m.count else 0.0
     fit_declared = m.median_dev
-    fit_other = float(np.median(other_dev))
+    fit_other = float(np.median(other_dev, overwrite_input=True))  # a temporary
     bound = length_bound(m.bits, True)
     wrong = (neg_share > 0.001 and not o.signed) or (
         fit_other < 0.01 and fit_declared > 10 * max(fit_other, bound))
@@ -317,7 +318,10 @@ def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
         n = decode_normals(rgb, bits=32, convention=convention, signed=o.signed)
     else:
         n = decode_normals(rgb, bits=bits, convention=convention)
-    empty = ~rgb.any(axis=2)
+    if np.issubdtype(rgb.dtype, np.integer):  # three cheap passes, no (H, W, 3) temporaries
+        empty = (rgb[..., 0] | rgb[..., 1] | rgb[..., 2]) == 0
+    else:
+        empty = ~rgb.any(axis=2)
     if C > 3:
         empty |= px[..., 3] == 0
     if not finite.all():

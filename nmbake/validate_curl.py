@@ -14,17 +14,22 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from nmbake.mips import strips
+
 CURL_TEXELS = 1 << 20
 """Maps larger than this are sampled for the curl test in 128 x 128 tiles spread evenly."""
 
 
-def _sobel(f: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """d/dcol and d/drow (unit gain, smoothed across), on the interior (..., H-2, W-2)."""
+def _dcol(f: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """d/dcol (unit gain, smoothed across the rows), on the interior (..., H-2, W-2)."""
     dc = f[..., :, 2:] - f[..., :, :-2]
+    return (dc[..., :-2, :] + 2 * dc[..., 1:-1, :] + dc[..., 2:, :]) * np.float32(1 / 8)
+
+
+def _drow(f: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """d/drow (unit gain, smoothed across the columns), on the interior (..., H-2, W-2)."""
     dr = f[..., 2:, :] - f[..., :-2, :]
-    dcol = (dc[..., :-2, :] + 2 * dc[..., 1:-1, :] + dc[..., 2:, :]) * np.float32(1 / 8)
-    drow = (dr[..., :-2] + 2 * dr[..., 1:-1] + dr[..., 2:]) * np.float32(1 / 8)
-    return dcol, drow
+    return (dr[..., :-2] + 2 * dr[..., 1:-1] + dr[..., 2:]) * np.float32(1 / 8)
 
 
 def _erode(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
@@ -67,28 +72,40 @@ def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
         ``scores`` per reading (``opengl``, ``directx``, ``swapped_opengl``,
         ``swapped_directx``) and ``texels`` (how many texels were used).
     """
+    parts = [_tile_curls(n[t], valid[t]) for t in strips(len(n), valid[0].size)]
+    curls = {k: np.concatenate([c[k] for c in parts]) for k in READINGS}
+    out: dict[str, Any] = {"texels": 0, "scores": {}}
+    if not len(curls["opengl"]):
+        return out
+    biggest = np.maximum.reduce(list(curls.values()))
+    use = biggest > 3 * noise
+    count = int(use.sum())
+    out["texels"] = count
+    if count:  # v[use] is a copy: the median may reorder it
+        out["scores"] = {k: float(np.median(v[use], overwrite_input=True))
+                         for k, v in curls.items()}
+    return out
+
+
+READINGS = ("opengl", "directx", "swapped_opengl", "swapped_directx")
+
+
+def _tile_curls(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]
+                ) -> dict[str, npt.NDArray[np.float32]]:
+    """``|curl|`` of each reading at the eroded valid texels of a stack of tiles (a few at a
+    time, so that the temporaries stay small and reused)."""
     x, y, z = n[..., 0], n[..., 1], n[..., 2]
     ok = valid & (z > 0.2)
     inv = np.where(ok, 1.0 / np.where(ok, z, 1), 0).astype(np.float32)
     p, q = -x * inv, y * inv
     ps, qs = -y * inv, x * inv  # red and green swapped
     inner = _erode(ok)
-    out: dict[str, Any] = {"texels": 0, "scores": {}}
-    if inner.size == 0 or not inner.any():
-        return out
     curls = {}
     for name, (a, b) in {"": (p, q), "swapped_": (ps, qs)}.items():
-        _, da_drow = _sobel(a)
-        db_dcol, _ = _sobel(b)
+        da_drow, db_dcol = _drow(a), _dcol(b)  # the curl needs only these two
         curls[name + "opengl"] = np.abs(da_drow - db_dcol)[inner]
         curls[name + "directx"] = np.abs(da_drow + db_dcol)[inner]
-    biggest = np.maximum.reduce(list(curls.values()))
-    use = biggest > 3 * noise
-    count = int(use.sum())
-    out["texels"] = count
-    if count:
-        out["scores"] = {k: float(np.median(v[use])) for k, v in curls.items()}
-    return out
+    return curls
 
 
 def find_convention(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, bits: int,

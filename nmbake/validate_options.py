@@ -195,8 +195,18 @@ class MapData:
         return np.abs(d, out=d)
 
     @functools.cached_property
+    def _dev_ranked(self) -> npt.NDArray[np.float32]:
+        # One scratch copy that the order statistics partition in place (each partition
+        # leaves it a permutation of dev: the same median and percentiles).
+        return self.dev.copy()
+
+    @functools.cached_property
     def median_dev(self) -> float:
-        return float(np.median(self.dev))
+        return float(np.median(self._dev_ranked, overwrite_input=True))
+
+    @functools.cached_property
+    def p99_dev(self) -> float:
+        return float(np.percentile(self._dev_ranked, 99, overwrite_input=True))
 
     @functools.cached_property
     def means(self) -> list[float]:

@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from nmbake.blocks import FORMATS, decode_texels, stored_xy
 from nmbake.io.dds import Texture
-from nmbake.mips import angles_deg, box_halve, mip_chain, normalise
+from nmbake.mips import angles_deg, box_halve, mip_chain, normalise, strips
 from nmbake.validate import ValidateOptions, validate_map
 from nmbake.validate_report import Check, Report, _r, grade, info
 
@@ -95,8 +95,10 @@ def channel_chain(reference: npt.NDArray[np.float32], levels: int
     xy, out = reference[..., :2], [reference]
     for _ in range(levels - 1):
         xy = box_halve(xy)
-        z = np.sqrt(np.maximum(np.float32(0), 1 - xy[..., 0] ** 2 - xy[..., 1] ** 2))
-        out.append(normalise(np.concatenate([xy, z[..., None]], axis=-1)))
+        level = np.empty((*xy.shape[:2], 3), np.float32)
+        level[..., :2] = xy
+        level[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - xy[..., 0] ** 2 - xy[..., 1] ** 2))
+        out.append(normalise(level, inplace=True))
     return out
 
 
@@ -113,11 +115,14 @@ def channel_average_fit(levels: list[npt.NDArray[np.float32]],
     num = den = resid = 0.0
     count = 0
     for d, r, w in zip(levels[1:], right[1:], wrong[1:], strict=True):
-        diff, dev = (w - r).astype(np.float64), (d - r).astype(np.float64)
-        num += float(np.vdot(dev, diff))
-        den += float(np.vdot(diff, diff))
-        resid += float(np.vdot(dev, dev))
-        count += dev.size
+        count += d.size
+        # In strips: float64 sums without full-size float64 copies of the levels.
+        for rows in strips(d.shape[0], d[0].size):
+            diff = (w[rows] - r[rows]).astype(np.float64).ravel()
+            dev = (d[rows] - r[rows]).astype(np.float64).ravel()
+            num += float(np.dot(dev, diff))
+            den += float(np.dot(diff, diff))
+            resid += float(np.dot(dev, dev))
     if den <= 0 or count == 0:
         return None, float("inf")
     return num / den, float(np.sqrt(resid / count / den))
@@ -134,8 +139,9 @@ def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.
     if len(levels) < 2:
         return info("mips", None, "one level: no mip chain to check")
     chain = mip_chain(reference, levels=len(levels), unit=True)
-    means = [float(angles_deg(d, c, unit=True).mean()) for d, c in zip(levels, chain,
-                                                                        strict=True)]
+    # Level 0 against itself (no source) is 0 exactly: no full-size pass for it.
+    means = [0.0 if d is c else float(angles_deg(d, c, unit=True).mean())
+             for d, c in zip(levels, chain, strict=True)]
     worst = 1 + int(np.argmax(means[1:]))
     fit, error, gap = None, float("inf"), 0.0
     if rule_test:
