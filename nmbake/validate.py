@@ -54,6 +54,7 @@ from nmbake.validate_report import (  # noqa: F401 - re-exported: the module's p
     info,
     verdict,
 )
+from nmbake.validate_stats import median
 
 
 def check_empty(m: MapData, o: ValidateOptions) -> Check:
@@ -157,7 +158,7 @@ def check_float_encoding(m: MapData, o: ValidateOptions) -> Check:
     negative, other_dev = _other_reading(m.codes, signed=o.signed)
     neg_share = _r(negative / m.count) if m.count else 0.0
     fit_declared = m.median_dev
-    fit_other = float(np.median(other_dev, overwrite_input=True))  # a temporary
+    fit_other = median(other_dev)
     bound = length_bound(m.bits, True)
     wrong = (neg_share > 0.001 and not o.signed) or (
         fit_other < 0.01 and fit_declared > 10 * max(fit_other, bound))

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.mips import strips
+from nmbake.validate_stats import median
 
 CURL_TEXELS = 1 << 20
 """Maps larger than this are sampled for the curl test in 128 x 128 tiles spread evenly."""
@@ -81,9 +82,8 @@ def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
     use = biggest > 3 * noise
     count = int(use.sum())
     out["texels"] = count
-    if count:  # v[use] is a copy: the median may reorder it
-        out["scores"] = {k: float(np.median(v[use], overwrite_input=True))
-                         for k, v in curls.items()}
+    if count:
+        out["scores"] = {k: median(v if count == len(v) else v[use]) for k, v in curls.items()}
     return out
 
 

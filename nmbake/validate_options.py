@@ -17,6 +17,7 @@ import numpy.typing as npt
 
 from nmbake.encoding import quantisation_bound
 from nmbake.validate_report import Check
+from nmbake.validate_stats import median, percentile
 
 SPACES = ("tangent", "object")
 
@@ -195,18 +196,12 @@ class MapData:
         return np.abs(d, out=d)
 
     @functools.cached_property
-    def _dev_ranked(self) -> npt.NDArray[np.float32]:
-        # One scratch copy that the order statistics partition in place (each partition
-        # leaves it a permutation of dev: the same median and percentiles).
-        return self.dev.copy()
-
-    @functools.cached_property
     def median_dev(self) -> float:
-        return float(np.median(self._dev_ranked, overwrite_input=True))
+        return median(self.dev)
 
     @functools.cached_property
     def p99_dev(self) -> float:
-        return float(np.percentile(self._dev_ranked, 99, overwrite_input=True))
+        return percentile(self.dev, 99)
 
     @functools.cached_property
     def means(self) -> list[float]:

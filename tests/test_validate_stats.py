@@ -1,0 +1,39 @@
+"""validate_stats: the bracketed medians and percentiles are numpy's, to the bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nmbake.validate_stats import SMALL, median, percentile
+
+
+def arrays():
+    rng = np.random.default_rng(7)
+    n = SMALL * 3 + 1
+    yield "uniform", rng.random(n, dtype=np.float32)
+    yield "even", rng.random(n + 1, dtype=np.float32)
+    yield "ties", (rng.integers(0, 300, n) / 7).astype(np.float32)
+    yield "heavy tail", np.abs(rng.standard_normal(n)).astype(np.float32) ** 3
+    inf = rng.random(n, dtype=np.float32)
+    inf[rng.integers(0, n, 50)] = np.inf
+    yield "inf", inf
+    flat = np.full(n, 0.25, np.float32)
+    flat[:10] = 0
+    yield "one value", flat
+    yield "float64", rng.random(n)
+    yield "small", rng.random(1000, dtype=np.float32)
+
+
+@pytest.mark.parametrize("name,x", list(arrays()), ids=lambda v: v if isinstance(v, str) else "")
+def test_median_and_percentiles_are_numpys(name, x):
+    assert median(x) == float(np.median(x))
+    # (q = 100 of an array holding inf is numpy's inf - inf: NaN, with a warning.)
+    for q in (99, 50, 1, 99.9, 0.01, 0) + (() if name == "inf" else (100,)):
+        assert percentile(x, q) == float(np.percentile(x, q)), q
+
+
+def test_nan_gives_nan_as_numpy_does():
+    x = np.random.default_rng(1).random(SMALL * 2, dtype=np.float32)
+    x[12345] = np.nan
+    assert np.isnan(median(x)) and np.isnan(percentile(x, 99))
