@@ -54,7 +54,7 @@ from nmbake.validate_report import (  # noqa: F401 - re-exported: the module's p
     info,
     verdict,
 )
-from nmbake.validate_stats import median
+from nmbake.validate_stats import median, std
 
 
 def check_empty(m: MapData, o: ValidateOptions) -> Check:
@@ -143,7 +143,8 @@ def _other_reading(raw: npt.NDArray[Any], *, signed: bool) -> tuple[int, npt.NDA
     negative = 0
     for rows in strips(len(raw), 3):
         r = raw[rows].astype(np.float32, copy=False)
-        negative += int(np.count_nonzero((r < -1e-4).any(axis=1)))
+        neg = r < -1e-4
+        negative += int(np.count_nonzero(neg[:, 0] | neg[:, 1] | neg[:, 2]))
         other = r * 2 - 1 if signed else (r + 1) / 2
         sq = np.einsum("ij,ij->i", other, other)
         d = np.sqrt(sq, out=sq) - 1.0
@@ -254,12 +255,13 @@ def check_tangent_space(m: MapData, o: ValidateOptions) -> Check:
     v = m.v
     mean_z = m.means[2]
     blue_top = _share((v[:, 2] >= v[:, 0]) & (v[:, 2] >= v[:, 1]), m.count)
+    scratch = np.empty(m.count, np.float32)
     return Check("tangent_space", _r(mean_z, 4), {"min": o.min_mean_z},
                  "pass" if mean_z >= o.min_mean_z else "fail",
                  "mean z (an object- or world-space map averages near 0; "
                  "give --space object for one)",
                  {"mean_xyz": [_r(x, 4) for x in m.means],
-                  "std_xyz": [_r(v[:, k].std(), 4) for k in range(3)],
+                  "std_xyz": [_r(std(v[:, k], m.means[k], scratch), 4) for k in range(3)],
                   "blue_dominant_share": blue_top})
 
 
@@ -319,10 +321,10 @@ def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
         n = decode_normals(rgb, bits=32, convention=convention, signed=o.signed)
     else:
         n = decode_normals(rgb, bits=bits, convention=convention)
-    if np.issubdtype(rgb.dtype, np.integer):  # three cheap passes, no (H, W, 3) temporaries
-        empty = (rgb[..., 0] | rgb[..., 1] | rgb[..., 2]) == 0
-    else:
-        empty = ~rgb.any(axis=2)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    # = (rgb == 0).all(axis=2) (-0.0 counts as 0, NaN does not), in a few plane-wise passes.
+    empty = (r | g | b) == 0 if np.issubdtype(rgb.dtype, np.integer) else (
+        (r == 0) & (g == 0) & (b == 0))
     if C > 3:
         empty |= px[..., 3] == 0
     if not finite.all():

@@ -76,3 +76,12 @@ def percentile(x: npt.NDArray[np.floating], q: int | float) -> float:
     a, b, t = pair[0], pair[1], float(virtual - prev)
     d = b - a
     return float(b - d * (1 - t)) if t >= 0.5 else float(a + d * t)
+
+
+def std(x: npt.NDArray[np.float32], mean: float, scratch: npt.NDArray[np.float32]) -> float:
+    """``float(x.std())`` of a 1-D float32 array (a column may be strided) whose
+    ``float(x.mean())`` is ``mean``: numpy's steps (deviations squared, summed, divided in
+    float64 and cast back) in ``scratch`` (float32, ``len(x)``) instead of a fresh array."""
+    np.subtract(x, np.float32(mean), out=scratch)
+    np.square(scratch, out=scratch)
+    return float(np.sqrt(np.float32(np.float64(np.add.reduce(scratch)) / len(x))))

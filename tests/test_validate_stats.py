@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nmbake.validate_stats import SMALL, median, percentile
+from nmbake.validate_stats import SMALL, median, percentile, std
 
 
 def arrays():
@@ -37,3 +37,10 @@ def test_nan_gives_nan_as_numpy_does():
     x = np.random.default_rng(1).random(SMALL * 2, dtype=np.float32)
     x[12345] = np.nan
     assert np.isnan(median(x)) and np.isnan(percentile(x, 99))
+
+
+def test_std_is_numpys_on_strided_float32_columns():
+    v = np.random.default_rng(3).standard_normal((SMALL + 5, 3)).astype(np.float32) * 0.3 + 0.5
+    scratch = np.empty(len(v), np.float32)
+    for k in range(3):
+        assert std(v[:, k], float(v[:, k].mean()), scratch) == float(v[:, k].std())
