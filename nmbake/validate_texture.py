@@ -88,13 +88,14 @@ RULE_MIN_GAP_DEG = 0.25
 there, and a bias of the encoder, not the rule, would decide the fit."""
 
 
-def channel_chain(reference: npt.NDArray[np.float32], levels: int
-                  ) -> list[npt.NDArray[np.float32]]:
+def channel_chain(reference: npt.NDArray[np.float32], levels: int, *,
+                  xy1: npt.NDArray[np.float32] | None = None) -> list[npt.NDArray[np.float32]]:
     """The mips of the wrong rule: x and y box-averaged level by level, z rebuilt, as a tool
-    that averages a two-channel texture's codes makes them."""
+    that averages a two-channel texture's codes makes them. ``xy1``: level 1's box-averaged
+    x and y when the caller has them (they are the renormalised chain's, before renormalising)."""
     xy, out = reference[..., :2], [reference]
-    for _ in range(levels - 1):
-        xy = box_halve(xy)
+    for i in range(levels - 1):
+        xy = xy1 if i == 0 and xy1 is not None else box_halve(xy)
         level = np.empty((*xy.shape[:2], 3), np.float32)
         level[..., :2] = xy
         level[..., 2] = np.sqrt(np.maximum(np.float32(0), 1 - xy[..., 0] ** 2 - xy[..., 1] ** 2))
@@ -128,6 +129,19 @@ def channel_average_fit(levels: list[npt.NDArray[np.float32]],
     return num / den, float(np.sqrt(resid / count / den))
 
 
+def _rule_chains(reference: npt.NDArray[np.float32], levels: int, *, rule_test: bool
+                 ) -> tuple[list[npt.NDArray[np.float32]], list[npt.NDArray[np.float32]] | None]:
+    """The renormalised chain of ``reference`` (unit vectors, :func:`~nmbake.mips.mip_chain`)
+    and, with ``rule_test``, the channel-average one; level 1's 2x2 means are computed once
+    for both (the largest halving of the two chains)."""
+    means = box_halve(reference)
+    xy1 = means[..., :2].copy() if rule_test else None
+    chain = [reference, *mip_chain(normalise(means, inplace=True), levels=levels - 1,
+                                   unit=True)]
+    wrong = channel_chain(reference, levels, xy1=xy1) if rule_test else None
+    return chain, wrong
+
+
 def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.float32],
                o: ValidateOptions, *, of: str, rule_test: bool) -> Check:
     """Each level's mean angle to the renormalised average of ``reference`` (level 0 size).
@@ -138,14 +152,13 @@ def check_mips(levels: list[npt.NDArray[np.float32]], reference: npt.NDArray[np.
     """
     if len(levels) < 2:
         return info("mips", None, "one level: no mip chain to check")
-    chain = mip_chain(reference, levels=len(levels), unit=True)
+    chain, wrong = _rule_chains(reference, len(levels), rule_test=rule_test)
     # Level 0 against itself (no source) is 0 exactly: no full-size pass for it.
     means = [0.0 if d is c else float(angles_deg(d, c, unit=True).mean())
              for d, c in zip(levels, chain, strict=True)]
     worst = 1 + int(np.argmax(means[1:]))
     fit, error, gap = None, float("inf"), 0.0
-    if rule_test:
-        wrong = channel_chain(reference, len(levels))
+    if wrong is not None:
         fit, error = channel_average_fit(levels, chain, wrong)
         gap = max(float(angles_deg(r, w, unit=True).mean())
                   for r, w in zip(chain[1:], wrong[1:], strict=True))
