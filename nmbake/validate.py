@@ -19,6 +19,7 @@ otherwise), so a correct tangent-space map decodes to unit vectors with ``z > 0`
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -98,6 +99,22 @@ def check_unit_length(m: MapData, o: ValidateOptions) -> Check:
                  mean_length=_r(m.length.mean()))
 
 
+def _flat_counts(codes: npt.NDArray[Any], half: int) -> tuple[int, int]:
+    """How many texels hold ``half`` in red and green, and how many ``half + 1``."""
+    k = codes.dtype.itemsize
+    if k <= 2 and codes.dtype.byteorder != ">" and sys.byteorder == "little":
+        try:  # red and green side by side read as one integer (red + green << bits), in place
+            pairs = codes[:, :2].view(f"<u{2 * k}")[:, 0]
+        except ValueError:  # channels not adjacent: the plain compares below
+            pairs = None
+        if pairs is not None:
+            bits = 8 * k
+            return (int(np.count_nonzero(pairs == half + (half << bits))),
+                    int(np.count_nonzero(pairs == half + 1 + ((half + 1) << bits))))
+    r, g = codes[:, 0], codes[:, 1]
+    return int(((r == half) & (g == half)).sum()), int(((r == half + 1) & (g == half + 1)).sum())
+
+
 def check_rounding(m: MapData, o: ValidateOptions) -> Check:
     """Truncation: ``floor(x * M)`` biases every component down by half a step on average.
 
@@ -111,9 +128,7 @@ def check_rounding(m: MapData, o: ValidateOptions) -> Check:
     mx = 2**m.bits - 1
     near = m.dev <= 3 * bound
     half = mx // 2
-    r, g = m.codes[:, 0], m.codes[:, 1]
-    lo_flat = int(((r == half) & (g == half)).sum())
-    hi_flat = int(((r == half + 1) & (g == half + 1)).sum())
+    lo_flat, hi_flat = _flat_counts(m.codes, half)
     score = 0.0
     n_near = int(near.sum())
     if n_near >= 64:

@@ -9,6 +9,7 @@ height varies along both axes; red and green swapped gives a Laplacian instead.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -41,27 +42,33 @@ def _erode(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
     return m
 
 
+Tiles = Iterator[tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]]
+
+
 def curl_tiles(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *, tile: int = 128,
-               budget: int = CURL_TEXELS) -> tuple[npt.NDArray[np.float32],
-                                                   npt.NDArray[np.bool_]]:
+               budget: int = CURL_TEXELS) -> Tiles:
     """The whole map as one tile, or up to ``budget`` texels of evenly spread tiles, with
-    the invalid texels' vectors zeroed (only in the tiles: no full-size copy of the map)."""
+    the invalid texels' vectors zeroed; stacks of a few tiles at a time (small temporaries
+    in the curl, reused, and no full-size copy of the map)."""
     H, W = valid.shape
     if H * W <= budget or H < tile + 2 or W < tile + 2:
-        return np.where(valid[..., None], n, 0)[None], valid[None]
+        yield np.where(valid[..., None], n, 0)[None], valid[None]
+        return
     count = max(1, budget // (tile + 2) ** 2)
     side = max(1, int(math.sqrt(count)))
     r0 = np.linspace(0, H - tile - 2, side).astype(np.intp)
     c0 = np.linspace(0, W - tile - 2, side).astype(np.intp)
-    nt = np.stack([n[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
-    vt = np.stack([valid[r:r + tile + 2, c:c + tile + 2] for r in r0 for c in c0])
-    nt[~vt] = 0
-    return nt, vt
+    origins = [(r, c) for r in r0 for c in c0]
+    for batch in strips(len(origins), (tile + 2) ** 2):
+        nt = np.stack([n[r:r + tile + 2, c:c + tile + 2] for r, c in origins[batch]])
+        vt = np.stack([valid[r:r + tile + 2, c:c + tile + 2] for r, c in origins[batch]])
+        nt[~vt] = 0
+        yield nt, vt
 
 
-def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
-                noise: float) -> dict[str, Any]:
-    """How far the slope field of ``n`` is from a gradient, for four channel readings.
+def curl_scores(tiles: Tiles, *, noise: float) -> dict[str, Any]:
+    """How far the slope field of the ``tiles`` (:func:`curl_tiles`) is from a gradient, for
+    four channel readings.
 
     The derivatives are Sobel-like with the smoothing crossed, so that a field made with any
     separable kernel has exactly zero curl. Scores are medians of ``|curl|`` over texels
@@ -73,17 +80,20 @@ def curl_scores(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
         ``scores`` per reading (``opengl``, ``directx``, ``swapped_opengl``,
         ``swapped_directx``) and ``texels`` (how many texels were used).
     """
-    parts = [_tile_curls(n[t], valid[t]) for t in strips(len(n), valid[0].size)]
-    curls = {k: np.concatenate([c[k] for c in parts]) for k in READINGS}
-    out: dict[str, Any] = {"texels": 0, "scores": {}}
-    if not len(curls["opengl"]):
-        return out
-    biggest = np.maximum.reduce(list(curls.values()))
-    use = biggest > 3 * noise
-    count = int(use.sum())
-    out["texels"] = count
+    kept: dict[str, list[npt.NDArray[np.float32]]] = {k: [] for k in READINGS}
+    for nt, vt in tiles:
+        curls = _tile_curls(nt, vt)
+        biggest = np.maximum(curls[READINGS[0]], curls[READINGS[1]])
+        for k in READINGS[2:]:
+            np.maximum(biggest, curls[k], out=biggest)
+        use = biggest > 3 * noise
+        for k in READINGS:
+            kept[k].append(curls[k][use])
+    used = {k: np.concatenate(v) for k, v in kept.items()}
+    count = len(used[READINGS[0]])
+    out: dict[str, Any] = {"texels": count, "scores": {}}
     if count:
-        out["scores"] = {k: median(v if count == len(v) else v[use]) for k, v in curls.items()}
+        out["scores"] = {k: median(v) for k, v in used.items()}
     return out
 
 
@@ -96,15 +106,16 @@ def _tile_curls(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]
     time, so that the temporaries stay small and reused)."""
     x, y, z = n[..., 0], n[..., 1], n[..., 2]
     ok = valid & (z > 0.2)
-    inv = np.where(ok, 1.0 / np.where(ok, z, 1), 0).astype(np.float32)
+    inv = np.where(ok, 1.0 / np.where(ok, z, 1), 0).astype(np.float32, copy=False)
     p, q = -x * inv, y * inv
     ps, qs = -y * inv, x * inv  # red and green swapped
     inner = _erode(ok)
     curls = {}
     for name, (a, b) in {"": (p, q), "swapped_": (ps, qs)}.items():
-        da_drow, db_dcol = _drow(a), _dcol(b)  # the curl needs only these two
-        curls[name + "opengl"] = np.abs(da_drow - db_dcol)[inner]
-        curls[name + "directx"] = np.abs(da_drow + db_dcol)[inner]
+        # The curl needs only these two derivatives, and only at the inner texels.
+        da_drow, db_dcol = _drow(a)[inner], _dcol(b)[inner]
+        curls[name + "opengl"] = np.abs(da_drow - db_dcol)
+        curls[name + "directx"] = np.abs(np.add(da_drow, db_dcol, out=da_drow), out=da_drow)
     return curls
 
 
@@ -123,7 +134,7 @@ def find_convention(n: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], *,
         ``found``, ``confidence``, ``rg_swapped``, ``texels`` and ``scores``.
     """
     noise = 2.0 / (2**bits - 1) if not is_float else 2e-4
-    curl = curl_scores(*curl_tiles(n, valid), noise=noise)
+    curl = curl_scores(curl_tiles(n, valid), noise=noise)
     scores = curl["scores"]
     out: dict[str, Any] = {"found": "undetermined", "confidence": 0.0, "rg_swapped": False,
                            "texels": curl["texels"], "scores": scores}

@@ -44,3 +44,17 @@ def test_std_is_numpys_on_strided_float32_columns():
     scratch = np.empty(len(v), np.float32)
     for k in range(3):
         assert std(v[:, k], float(v[:, k].mean()), scratch) == float(v[:, k].std())
+
+
+@pytest.mark.parametrize("dtype,half", [(np.uint8, 127), (np.uint16, 32767)])
+def test_flat_counts_read_in_place_count_what_the_plain_compares_count(dtype, half):
+    from nmbake.validate import _flat_counts
+
+    rgba = np.random.default_rng(5).integers(half - 1, half + 3, (5000, 4)).astype(dtype)
+    rgba[:50, :2] = half  # some of each for sure
+    rgba[50:90, :2] = half + 1
+    for codes in (rgba[:, :3], np.ascontiguousarray(rgba[:, :3]), rgba[:, 1:]):
+        r, g = codes[:, 0].astype(int), codes[:, 1].astype(int)
+        lo = int(np.count_nonzero((r == half) & (g == half)))
+        hi = int(np.count_nonzero((r == half + 1) & (g == half + 1)))
+        assert _flat_counts(codes, half) == (lo, hi)
