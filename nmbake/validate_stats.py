@@ -36,11 +36,14 @@ def _ranked(x: npt.NDArray[np.floating], lo_rank: int, hi_rank: int
     hi = sample[min(m - 1, hi_rank * m // n + margin)]
     if not (np.isfinite(lo) and np.isfinite(hi)):
         return None
-    below = int(np.count_nonzero(x < lo))
-    above = int(np.count_nonzero(x > hi))
-    inside = x[(x >= lo) & (x <= hi)]
-    # NaNs fall in none of the three counts: the sum then misses n.
-    if below + len(inside) + above != n or not below <= lo_rank <= hi_rank < below + len(inside):
+    ge, le = x >= lo, x <= hi
+    n_ge, n_le = int(np.count_nonzero(ge)), int(np.count_nonzero(le))
+    ge &= le
+    inside = x[ge]
+    below = n - n_ge
+    # Every value but NaN is >= lo or <= hi (lo <= hi): the two counts less the values in both
+    # miss n exactly by the NaNs.
+    if n_ge + n_le - len(inside) != n or not below <= lo_rank <= hi_rank < below + len(inside):
         return None
     ranks = list(range(lo_rank - below, hi_rank - below + 1))
     inside.partition(ranks)
