@@ -90,12 +90,13 @@ def check_unit_length(m: MapData, o: ValidateOptions) -> Check:
     bound = length_bound(m.bits, m.is_float)
     limit = o.length_tolerance * bound * 1.001 + 1e-7
     p99 = m.p99_dev
-    m.mark(m.dev > limit, FAIL_LENGTH)
+    over = m.dev > limit
+    m.mark(over, FAIL_LENGTH)
     return grade("unit_length", p99, warn=_r(limit, 7), fail=None, strict=o.strict, nd=7,
                  message="99th percentile of ||n| - 1| against the quantisation bound "
                          "(shaders renormalise)",
                  mean=_r(m.dev.mean(), 7), p99=_r(p99, 7), max=_r(m.dev.max(), 7),
-                 bound=_r(bound, 7), share_over=_share(m.dev > limit, m.count),
+                 bound=_r(bound, 7), share_over=_share(over, m.count),
                  mean_length=_r(m.length.mean()))
 
 
@@ -205,9 +206,14 @@ def check_low_z(m: MapData, o: ValidateOptions) -> Check:
 
 def check_flat(m: MapData, o: ValidateOptions) -> Check:
     step = 1.0 / (2**m.bits - 1) if not m.is_float else 5e-4
-    v = m.v
-    flat = (np.abs(v[:, 0]) <= 2.5 * step) & (np.abs(v[:, 1]) <= 2.5 * step) & (v[:, 2] > 0)
-    share = _share(flat, m.count)
+    v, near = m.v, 2.5 * step
+    flat_x = np.abs(v[:, 0]) <= near
+    if np.count_nonzero(flat_x) * 8 < m.count:  # few: y and z tested on those texels only
+        rows = np.flatnonzero(flat_x)
+        flat_x = (np.abs(v[rows, 1]) <= near) & (v[rows, 2] > 0)
+    else:
+        flat_x &= (np.abs(v[:, 1]) <= near) & (v[:, 2] > 0)
+    share = _share(flat_x, m.count)
     if o.max_flat is None:
         return info("flat", share, "share of flat texels (reported only)")
     return grade("flat", share, warn=None, fail=o.max_flat, strict=False,
@@ -337,9 +343,10 @@ def _map_data(px: npt.NDArray[Any], finite: npt.NDArray[np.bool_], *, bits: int,
     else:
         n = decode_normals(rgb, bits=bits, convention=convention)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    # = (rgb == 0).all(axis=2) (-0.0 counts as 0, NaN does not), in a few plane-wise passes.
-    empty = (r | g | b) == 0 if np.issubdtype(rgb.dtype, np.integer) else (
-        (r == 0) & (g == 0) & (b == 0))
+    # = (rgb == 0).all(axis=2) (-0.0 counts as 0, NaN does not), in plane-wise passes.
+    empty = b == 0  # rare in a normal map: red and green looked at only when it happens
+    if empty.any():
+        empty &= (r == 0) & (g == 0)
     if C > 3:
         empty |= px[..., 3] == 0
     if not finite.all():
