@@ -227,11 +227,6 @@ def _z_channel(m: MapData) -> int | None:
     return top if top != 2 and means[top] > 0.5 and means[2] < 0.5 else None
 
 
-def _rg_swapped(m: MapData, o: ValidateOptions) -> bool:
-    c = _convention(m, o)
-    return bool(c["rg_swapped"])
-
-
 def check_channel_order(m: MapData, o: ValidateOptions) -> Check:
     """z dominates a tangent-space map; if another channel does, the channels moved."""
     top = _z_channel(m)
@@ -239,7 +234,7 @@ def check_channel_order(m: MapData, o: ValidateOptions) -> Check:
     if top is not None:
         msg = f"z is in {'RGB'[top]}: channels swapped (e.g. BGR read as RGB)"
         order = "".join({top: "z", 2: "xyz"[top]}.get(k, "xyz"[k]) for k in range(3))
-    elif _rg_swapped(m, o):
+    elif _convention(m, o)["rg_swapped"]:
         msg = "red and green swapped (the slopes integrate only with x and y exchanged)"
         order = "yxz"
     return verdict("channel_order", order, "xyz", order == "xyz", msg + " (what R, G, B hold)",
@@ -425,11 +420,10 @@ def validate_map(
         checks += [check_empty(m, o), verdict("texels", 0, 1, False, "no texel holds a value")]
         return Report(checks, m.failures, covered, info_)
     checks += [run(m, o) for run in MAP_CHECKS[o.space]]
-    if o.space == "tangent":
-        conv = _convention(m, o)
-        applies = m.means[2] >= o.min_mean_z and _z_channel(m) is None
-        info_["convention_found"] = conv["found"] if applies else "undetermined"
-        info_["convention_confidence"] = _r(conv["confidence"] if applies else 0.0, 4)
+    if o.space == "tangent":  # the row already holds both, "undetermined" where it does not apply
+        green = next(c for c in checks if c.name == "green_convention")
+        info_["convention_found"] = green.value
+        info_["convention_confidence"] = green.detail["confidence"]
     if mesh is not None:
         from nmbake.validate_mesh import mesh_checks
 

@@ -232,6 +232,16 @@ def test_green_flipped_names_the_convention_found(gl8):
     assert rep.info["convention_found"] == "opengl"
 
 
+def test_report_info_states_the_green_convention_row(gl8):
+    # The summary fields repeat the row, including "undetermined" where the test does not
+    # apply (BGR: z is not in blue).
+    for rep in (check(gl8), check(gl8, convention="directx"), check(gl8[..., ::-1])):
+        row = rep.check("green_convention")
+        assert rep.info["convention_found"] == row.value
+        assert rep.info["convention_confidence"] == row.detail["confidence"]
+    assert check(gl8[..., ::-1]).info["convention_found"] == "undetermined"
+
+
 def test_heatmap_marks_the_failing_texels(truth):
     n = truth.copy()
     n[10:40, 20:60, 2] *= -1
