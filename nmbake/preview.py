@@ -19,8 +19,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nmbake.encoding import first_nonfinite as first_nonfinite  # re-exported: cli/preview
-
 DEFAULT_LIGHT = (-1.0, 1.0, 1.0)
 """From the upper left, 45 degrees up (tangent space; for meshes, view space)."""
 DEFAULT_ALBEDO = 0.75

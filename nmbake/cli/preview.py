@@ -146,15 +146,14 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
 def _unit_normals(m: Any) -> tuple[Any, str, str]:
     """The decoded vectors of an :class:`~nmbake.cli.output.InputMap`, its convention and
     space (the defaults filled in); a map preview cannot light is refused."""
-    from nmbake import preview as pv
-    from nmbake.encoding import DEFAULT_CONVENTION, decode_normals
+    from nmbake.encoding import DEFAULT_CONVENTION, decode_normals, first_nonfinite
     from nmbake.errors import InputError
 
     pixels = m.pixels
     name = m.source if m.source is not None else "the chain's normal map"
     if pixels.shape[2] < 3:
         raise InputError(f"{name}: {pixels.shape[2]} channel(s); a normal map needs RGB")
-    count, first = pv.first_nonfinite(pixels[..., :3])
+    count, first = first_nonfinite(pixels[..., :3])
     if first is not None:
         raise InputError(f"{name}: {count} texel(s) NaN or infinite, the first at row "
                          f"{first[0]}, column {first[1]}; replace them in the source (e.g. "
