@@ -35,6 +35,7 @@ from nmbake.mips import (
     scale_to_unit,
     strips,
 )
+from nmbake.validate_stats import percentile
 
 MIPS = ("full", "none")
 
@@ -245,38 +246,11 @@ def compression_report(source: npt.ArrayLike, chain: list[npt.NDArray[np.float32
     mean0 = round(float(a0.mean()), 4)
     return {
         "error_deg": {"mean": mean0,
-                      "p99": round(float(percentile(a0, 99)), 4),
+                      "p99": round(percentile(a0.reshape(-1), 99), 4),
                       "max": round(float(a0.max()), 4)},
         "mip_mean_deg": [mean0] + [round(float(angles_deg(d, c, unit=True).mean()), 4)
                                    for d, c in zip(decoded[1:], chain[1:], strict=True)],
     }
-
-
-def percentile(values: npt.NDArray[np.float32], q: float) -> float:
-    """``np.percentile(values, q)`` (linear interpolation) of a high ``q``, without sorting
-    most of the array: the values above a threshold guessed from a strided sample are
-    partitioned alone (numpy copies and partitions all of them). Falls back to numpy when
-    the guess leaves the rank out, and for NaNs."""
-    flat = values.reshape(-1)
-    n = flat.size
-    rank = q / 100 * (n - 1)
-    lo = int(np.floor(rank))
-    if n < 1 << 16 or q < 90:
-        return float(np.percentile(flat, q))
-    sample = np.sort(flat[:: max(1, n // 4096)])
-    # A margin of 4 standard errors of the sample's rank keeps the guess below the rank.
-    share = 1 - q / 100
-    margin = 4 * np.sqrt(share * (1 - share) / sample.size)
-    guess = sample[max(0, int(np.floor((1 - share - margin) * (sample.size - 1))))]
-    top = flat[flat >= guess]
-    skip = n - top.size
-    if lo < skip or lo + 1 >= n or np.isnan(top).any():
-        return float(np.percentile(flat, q))
-    top.partition([lo - skip, lo + 1 - skip])
-    a, b = float(top[lo - skip]), float(top[lo + 1 - skip])
-    gamma = rank - lo
-    # numpy's _lerp: a + (b - a) * g, from the upper end where g >= 0.5.
-    return b - (b - a) * (1 - gamma) if gamma >= 0.5 else a + (b - a) * gamma
 
 
 def decode_texture(texture: Texture, *, convention: str = "opengl"

@@ -392,14 +392,16 @@ def test_cli_says_when_blocks_are_padded(tmp_path):
 
 
 def test_p99_is_numpys_percentile():
-    from nmbake.texture import percentile
+    # The report's p99 is validate_stats' bracketed percentile: numpy's to the bit.
+    from nmbake.texture import compression_report
 
     rng = np.random.default_rng(7)
-    for values in (rng.exponential(size=300_000), np.round(rng.normal(size=200_000), 2),
-                   np.sort(rng.random(100_000)), np.full(70_000, 0.25), rng.random(1000)):
-        a = values.astype(np.float32)
-        for q in (99.0, 99.9, 50.0):
-            assert percentile(a, q) == pytest.approx(float(np.percentile(a, q)), rel=1e-6)
+    source = unit_map(300)
+    noisy = normalise(source + rng.normal(0, 0.02, source.shape).astype(np.float32))
+    report = compression_report(source, [source], [noisy])
+    angles = angles_deg(noisy, source, unit=True)
+    assert report["error_deg"]["p99"] == round(float(np.percentile(angles, 99)), 4)
+    assert report["error_deg"]["mean"] == round(float(angles.mean()), 4)
 
 
 def test_check_and_renormalise_in_one_pass_in_place():
