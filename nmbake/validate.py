@@ -31,7 +31,6 @@ from nmbake.validate_options import (  # noqa: F401 - re-exported: the module's 
     MapCheck,
     MapData,
     ValidateOptions,
-    _linear_to_srgb,
     length_bound,
 )
 from nmbake.validate_report import (  # noqa: F401 - re-exported: the module's public names
@@ -66,6 +65,11 @@ def check_empty(m: MapData, o: ValidateOptions) -> Check:
     if c.status == "fail":
         m.failures[m.empty & m.region] |= FAIL_EMPTY
     return c
+
+
+def _linear_to_srgb(c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    c = np.clip(c, 0, 1)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
 def check_decode(m: MapData, o: ValidateOptions) -> Check:

@@ -145,11 +145,6 @@ def length_bound(bits: int, is_float: bool = False) -> float:
     return quantisation_bound(bits)
 
 
-def _linear_to_srgb(c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    c = np.clip(c, 0, 1)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
 @dataclasses.dataclass
 class MapData:
     """A map decoded once for every check: what the check functions take.
