@@ -28,6 +28,7 @@ from nmbake.io.dds import Texture
 from nmbake.mips import angles_deg, box_halve, mip_chain, normalise, strips
 from nmbake.validate import ValidateOptions, validate_map
 from nmbake.validate_report import Check, Report, _r, grade, info
+from nmbake.validate_stats import percentile
 
 
 def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
@@ -46,7 +47,9 @@ def level0_pixels(texture: Texture) -> tuple[npt.NDArray[Any], int, bool]:
 
 
 def _error_stats(a: npt.NDArray[np.float32]) -> dict[str, float]:
-    return {"mean": _r(a.mean(), 4), "p99": _r(np.percentile(a, 99), 4), "max": _r(a.max(), 4)}
+    # validate_stats' percentile: numpy's figure, without partitioning all of a full map's angles.
+    return {"mean": _r(a.mean(), 4), "p99": _r(percentile(a.reshape(-1), 99), 4),
+            "max": _r(a.max(), 4)}
 
 
 def _against_source(level0: npt.NDArray[np.float32], source: npt.NDArray[np.float32],

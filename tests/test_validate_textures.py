@@ -214,3 +214,15 @@ def test_against_usage_and_size_errors(tmp_path, source):
     small = write_image(tmp_path / "small.png", wave_normal_map(64))
     res = invoke("validate", out, "--against", small)
     assert res.exit_code == 3 and "64 x 64" in res.output and "128 x 128" in res.output
+
+
+def test_compression_p99_is_numpys_percentile():
+    # validate_stats' bracketed percentile stands in for np.percentile: the same figure.
+    from nmbake.mips import angles_deg, normalise
+    from nmbake.validate_texture import _error_stats
+
+    rng = np.random.default_rng(3)
+    a = normalise(rng.normal(0, 1, (300, 300, 3)).astype(np.float32))
+    b = normalise(a + rng.normal(0, 0.05, a.shape).astype(np.float32))
+    angles = angles_deg(a, b, unit=True)
+    assert _error_stats(angles)["p99"] == round(float(np.percentile(angles, 99)), 4)
