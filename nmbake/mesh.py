@@ -435,24 +435,25 @@ def to_world(mesh: Mesh) -> Mesh:
 
 
 def join_parts(parts: list[Mesh], *, like: Mesh) -> Mesh:
-    """Concatenate ``parts`` into one mesh with ``parts`` set; other fields from ``like``."""
-    if len(parts) == 1:
-        # the scene's fields come from ``like`` (a part from split_parts has none of them)
-        return parts[0].replace(parts=like.parts and ((parts[0].n_vertices,
-                                                       parts[0].n_triangles),),
-                                source=like.source, normals_generated=like.normals_generated,
-                                part_names=like.part_names, part_materials=like.part_materials,
-                                material_colors=like.material_colors,
-                                instances=like.instances)
+    """Concatenate ``parts`` into one mesh with ``parts`` set; other fields from ``like``
+    (a part from :func:`split_parts` has no scene: names, materials, instances are the
+    whole mesh's). One part keeps its arrays as they are, and ``parts`` empty if ``like``'s
+    is."""
     offs = np.cumsum([0] + [p.n_vertices for p in parts])[:-1]
 
-    def cat(attr: str) -> Any:
-        vals = [getattr(p, attr) for p in parts]
-        return None if any(v is None for v in vals) else np.concatenate(vals)
+    def cat(vals: list[Any]) -> Any:
+        if any(v is None for v in vals):
+            return None
+        return vals[0] if len(vals) == 1 else np.concatenate(vals)
 
+    def column(attr: str) -> Any:
+        return cat([getattr(p, attr) for p in parts])
+
+    sizes = tuple((p.n_vertices, p.n_triangles) for p in parts)
     return like.replace(
-        positions=cat("positions"),
-        triangles=np.concatenate([p.triangles + o for p, o in zip(parts, offs, strict=True)]),
-        normals=cat("normals"), uvs=cat("uvs"), tangents=cat("tangents"),
-        source_vertex=cat("source_vertex"),
-        parts=tuple((p.n_vertices, p.n_triangles) for p in parts))
+        positions=column("positions"),
+        triangles=cat([p.triangles + o if o else p.triangles
+                       for p, o in zip(parts, offs, strict=True)]),
+        normals=column("normals"), uvs=column("uvs"), tangents=column("tangents"),
+        source_vertex=column("source_vertex"),
+        parts=sizes if len(parts) > 1 or like.parts else ())

@@ -505,3 +505,19 @@ def test_write_mesh_refuses_an_unknown_format_and_writes_nothing(tmp_path, capsy
     assert all(f[1:] in str(info.value) for f in WRITE_FORMATS)  # it lists what can be written
     assert capsysbinary.readouterr().out == b""
     assert [p.name for p in tmp_path.iterdir()] == ["q.obj"]
+
+
+@pytest.mark.parametrize("text", [QUAD_OBJ, "o a\n" + QUAD_OBJ.replace("f 2/", "o b\nf 2/")])
+def test_join_parts_undoes_split_parts(tmp_path: Path, text: str) -> None:
+    """One path for one part and several: the arrays come back as they were and every other
+    field (parts, names, the read figures) is the whole mesh's, not the first part's."""
+    from nmbake.mesh import join_parts, split_parts
+
+    src = tmp_path / "m.obj"
+    src.write_text(text)
+    mesh = read_mesh(src).replace(read_bytes=123, read_seconds=0.5)
+    back = join_parts(split_parts(mesh), like=mesh)
+    for attr in ("positions", "triangles", "normals", "uvs"):
+        assert np.array_equal(getattr(back, attr), getattr(mesh, attr))
+    assert back.parts == mesh.parts and back.part_names == mesh.part_names
+    assert (back.read_bytes, back.read_seconds) == (123, 0.5)
