@@ -43,7 +43,7 @@ from nmbake._bake_rays import (
     spans_of,
 )
 from nmbake._bake_rays import build_scene as _build_scene  # noqa: F401  (nmbake.bench)
-from nmbake._bake_report import bake_report, missed_message
+from nmbake._bake_report import _remedy, bake_report, missed_message
 from nmbake._bake_samples import Segment, sample_points, sample_segments
 from nmbake.errors import InputError, OptionError, StepError
 from nmbake.mesh import Mesh, to_world
@@ -385,19 +385,29 @@ def _check_unpaired(n_lonely: int, n_covered: int, max_missed: float, pairing: d
         "low ones (crate_low with crate_high) or bake without --match name; no map written")
 
 
-def _check_singular(n_singular: int, n_missed: int, n_paired: int, max_missed: float,
-                    names: tuple[str | None, str | None]) -> None:
-    """Texels hit only where the low mesh's tangent frame is singular are flat, as misses
-    are: more than ``max_missed`` of the paired texels flat either way is a useless map."""
-    share = (n_singular + n_missed) / n_paired if n_paired else 0.0
-    if not n_singular or share <= max_missed:
+def _check_flat(n_covered: int, n_lonely: int, n_missed: int, n_singular: int,
+                max_missed: float, low: LowSamples, names: tuple[str | None, str | None]
+                ) -> None:
+    """Covered texels come out flat for three causes: their part has no partner, every ray
+    missed, or they were hit only where the low frame is singular. The checks before this
+    one fail the unpaired or the missed share alone past ``max_missed``; this one holds all
+    three together to it (40% unpaired and 40% of the rest missed leave 64% of the covered
+    texels unbaked, which each check alone let through), naming each cause's remedy."""
+    share = (n_lonely + n_missed + n_singular) / n_covered if n_covered else 0.0
+    if share <= max_missed:
         return
+    causes = [f"{n} {why}" for n, why in (
+        (n_lonely, "in parts without a partner of their name (name the high parts after the "
+                   "low ones, or bake without --match name)"),
+        (n_missed, f"missed ({_remedy(low)})"),
+        (n_singular, "where the low mesh's tangent frame is singular (zero tangents or "
+                     "normals, or tangents along the normal, as tools write them for "
+                     "degenerate UVs: recompute the tangents, `nmbake tangents LOW -o "
+                     "LOW.glb`, or fix those UVs)")) if n]
     raise StepError(
-        f"{names[0] or 'the low mesh'}: {100 * share:.0f}% of the {n_paired} covered texels "
-        f"would be flat (more than --max-missed {max_missed:g}): {n_singular} where the low "
-        f"mesh's tangent frame is singular (zero tangents or normals, or tangents along the "
-        f"normal, as tools write them for degenerate UVs) and {n_missed} missed; recompute "
-        "the tangents (`nmbake tangents LOW -o LOW.glb`) or fix those UVs; no map written")
+        f"{names[0] or 'the low mesh'}: {100 * share:.0f}% of the {n_covered} covered texels "
+        f"would take no normal from the high mesh (more than --max-missed {max_missed:g}): "
+        f"{'; '.join(causes)}; no map written")
 
 
 def bake_prepared(
@@ -441,7 +451,7 @@ def bake_prepared(
     if fraction > o.max_missed:
         raise StepError(missed_message(fraction, n_missed, n_paired, o.max_missed, low, high,
                                        names))
-    _check_singular(n_singular, n_missed, n_paired, o.max_missed, names)
+    _check_flat(n_covered, n_lonely, n_missed, n_singular, o.max_missed, low, names)
     t1 = time.perf_counter()
     if o.space == "object":
         _fill_unhit(acc, segs, low, missed | lonely, W)

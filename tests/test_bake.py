@@ -905,3 +905,25 @@ def test_displacement_counts_texels_in_singular_frames(sliver_low):
     assert good.report["texels_singular_frame"] == 0
     assert bad.report["texels_singular_frame"] == int(bad.covered[:16].sum()) > 0
     assert np.array_equal(good.covered, bad.covered)
+
+
+def test_causes_of_flat_texels_count_together_against_max_missed(crates):
+    # crateB has no partner and half of crateA's rays miss its high part: each share alone
+    # stays under --max-missed, together they leave most of the covered texels unbaked
+    low, _, plus, _ = crates
+    half = _parts([_quad(-0.5, 0.5, 0.01, plus, (0, 0), (1, 1))], ["crateA_high"])
+    opts = BakeOptions(width=64, height=32, padding=0, extrusion=0.1, match="name",
+                       max_missed=1.0)
+    res = bake_normals(low, half, options=opts).report
+    lonely = res["texels_unmatched"] / res["texels_covered"]
+    flat = (res["texels_unmatched"] + res["texels_missed"]) / res["texels_covered"]
+    assert res["texels_missed"] > 0 and max(lonely, res["missed_fraction"]) < flat
+    limit = (max(lonely, res["missed_fraction"]) + flat) / 2
+    with pytest.raises(StepError, match="no normal from the high mesh") as exc:
+        bake_normals(low, half, options=dataclasses.replace(opts, max_missed=limit))
+    message = str(exc.value)
+    assert f"{res['texels_unmatched']} in parts without a partner" in message
+    assert f"{res['texels_missed']} missed" in message and "no map written" in message
+    # under the combined share the map is written, as before
+    ok = bake_normals(low, half, options=dataclasses.replace(opts, max_missed=flat))
+    assert ok.report["texels_missed"] == res["texels_missed"]
