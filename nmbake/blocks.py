@@ -111,9 +111,8 @@ def pack_normals(unit_normals: npt.ArrayLike, *, fmt: str, convention: str = "op
     out = np.empty((*n.shape[:2], channels), dtype=np.uint8)
     stored = [c for c in where if c >= 0]
     for channel in range(channels):
-        if channel not in stored:
-            out[..., channel] = 0 if fmt == "bc3n" and channel == 3 else (
-                255 if channel == 3 else fill)
+        if channel not in stored:  # alpha opaque; bc3n's alpha holds x, so is never filled
+            out[..., channel] = 255 if channel == 3 else fill
     rows = strips(n.shape[0], n[0].size) if n.size else []
     t = np.empty((rows[0].stop if rows else 0, n.shape[1]), dtype=np.float32)
     codes = np.empty(t.shape, dtype=np.uint8)
