@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nmbake.derivatives import Kernel
+from nmbake.encoding import decode_normals
 
 
 def _edge_index(idx: npt.NDArray[np.intp], n: int, edges: str) -> npt.NDArray[np.intp]:
@@ -154,26 +155,16 @@ def _matrix_gradients(
     return gx, gy, 1.0
 
 
-def _decoded(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
-    """Stored texels as a reader decodes them, up to a positive scale: integer codes by
-    the conventions' ``c / M * 2 - 1``, floats less ``offset`` (0.5 for the 0..1 encoding)."""
-    c = codes[..., :3].astype(np.float32)
-    if np.issubdtype(codes.dtype, np.integer):
-        c *= np.float32(2.0 / np.iinfo(codes.dtype).max)
-        c -= np.float32(1.0)
-    elif offset:
-        c -= np.float32(offset)  # the scale (0.5) cancels in every angle
-    return c
-
-
-def _tilt(codes: npt.NDArray[Any], offset: float = 0.0) -> npt.NDArray[np.float32]:
-    """Angle (radians) of stored texels from +z, decoded by :func:`_decoded`."""
-    c = _decoded(codes, offset)
+def _tilt(codes: npt.NDArray[Any], *, signed: bool = False) -> npt.NDArray[np.float32]:
+    """Angle (radians) of stored texels from +z, decoded as a reader decodes them
+    (:func:`~nmbake.encoding.decode_normals`; ``signed``: floats stored -1..1, not 0..1)."""
+    bits = 8 * codes.dtype.itemsize if np.issubdtype(codes.dtype, np.integer) else 32
+    c = decode_normals(codes, bits=bits, signed=signed)
     return np.arctan2(np.hypot(c[..., 0], c[..., 1]), c[..., 2])
 
 
 def _max_tilt(codes: npt.NDArray[Any]) -> float:
-    """The largest tilt (radians) of stored texels (N, C), 0 for none.
+    """The largest tilt (radians) of stored integer texels (N, C), 0 for none.
 
     The tilt grows with ``(x^2 + y^2) / z^2`` while ``z > 0``, so one texel's arctangent is
     taken, not N; texels with ``z <= 0`` (90 degrees and more) are measured directly. Integer
@@ -183,11 +174,9 @@ def _max_tilt(codes: npt.NDArray[Any]) -> float:
     """
     if len(codes) == 0:
         return 0.0
-    if np.issubdtype(codes.dtype, np.integer):
-        top = float(np.iinfo(codes.dtype).max)
-        c = codes[:, :3].astype(np.float64) * 2.0 - top  # M x, M y, M z: integers
-    else:
-        c = _decoded(codes).astype(np.float64)
+    # Integer outputs only: a float map's largest tilt is the exact one (see _steep).
+    top = float(np.iinfo(codes.dtype).max)
+    c = codes[:, :3].astype(np.float64) * 2.0 - top  # M x, M y, M z: integers
     r2 = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1]
     z = c[:, 2]
     down = z <= 0
@@ -234,9 +223,7 @@ def written_tilt(pixels: npt.NDArray[Any], *, signed: bool = False) -> dict[str,
     >>> round(t["max_tilt_deg"], 2)  # x = 1, y = z = 1/255: just short of 90 degrees
     89.78
     """
-    p = np.asarray(pixels)
-    offset = 0.0 if signed or np.issubdtype(p.dtype, np.integer) else 0.5
-    t = _tilt(p, offset)
+    t = _tilt(np.asarray(pixels), signed=signed)
     return {"max_tilt_deg": math.degrees(float(t.max(initial=0.0))),
             "mean_tilt_deg": math.degrees(float(t[::4, ::4].mean()))}
 
@@ -390,7 +377,7 @@ class _Worker:
         """Tilt figures of the tile as written (decoded by the conventions' rule)."""
         # Mean tilt from every 4th row and column: a 1-in-16 sample gives the mean to well
         # under 0.1 degree on real maps.
-        sample = _tilt(out[::4, ::4], self.plan.offset)
+        sample = _tilt(out[::4, ::4], signed=self.plan.offset == 0)  # (floats: 0 for -1..1)
         if steep is None:
             max_tilt = top
         else:
