@@ -222,10 +222,17 @@ def _decoded(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[n
 def stored_xy(data: bytes, *, fmt: str, width: int, height: int) -> npt.NDArray[np.float32]:
     """A z-rebuilt format's level as stored: signed x and y, ``z = sqrt(max(0, 1 - x² - y²))``
     and not renormalised where ``x² + y² > 1`` (what a map check should see), by table."""
+    return _lookup(_stored_table(), *_decoded_xy(data, fmt=fmt, width=width, height=height))
+
+
+def _decoded_xy(data: bytes, *, fmt: str, width: int, height: int
+                ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    """The x and y codes of a z-rebuilt format's level, views of :func:`_decoded`'s texels
+    (rg8 as stored; the block formats in the decoder's BGRA order)."""
     raw = _decoded(data, fmt=fmt, width=width, height=height)
-    x, y = (raw[..., 0], raw[..., 1]) if fmt == "rg8" else (
-        raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1])
-    return _lookup(_stored_table(), x, y)
+    if fmt == "rg8":
+        return raw[..., 0], raw[..., 1]
+    return raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1]
 
 
 @functools.cache
@@ -242,9 +249,7 @@ def decode_level(data: bytes, *, fmt: str, width: int, height: int, convention: 
     """One level as a shader decodes it: its 8-bit RGB codes (green in ``convention``,
     :func:`shown_codes`) and its unit vectors (:func:`unpack_normals`), each when asked."""
     if FORMATS[fmt].z_rebuilt:  # straight from the decoder's x and y: no RGBA copy
-        raw = _decoded(data, fmt=fmt, width=width, height=height)
-        x, y = (raw[..., 0], raw[..., 1]) if fmt == "rg8" else (
-            raw[..., 3 if fmt == "bc3n" else 2], raw[..., 1])
+        x, y = _decoded_xy(data, fmt=fmt, width=width, height=height)
         return (_lookup(_pair_codes(convention), x, y) if codes else None,
                 _lookup(_pair_table(convention), x, y) if vectors else None)
     texels = decode_texels(data, fmt=fmt, width=width, height=height)
