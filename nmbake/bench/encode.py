@@ -33,15 +33,15 @@ ROCK_STRENGTH = 60.0  # tilts up to about 32 degrees on the rock sample
 def settings() -> list[tuple[str, str]]:
     """(format, setting) for every normal-map format and the encoder settings the core offers:
     BC7's presets (:data:`nmbake.blocks.BC7_PROFILE`); one fixed setting for the others."""
-    from nmbake.blocks import BC7_PROFILE, NORMAL_FORMATS
+    from nmbake.blocks import BC3_LEVEL, BC7_PROFILE, NORMAL_FORMATS
 
     rows = []
     for fmt in NORMAL_FORMATS:
         if fmt == "bc7":
             rows += [(fmt, p + (" (default)" if p == BC7_PROFILE else "")) for p in BC7_PROFILES]
-        else:
-            rows.append((fmt, {"bc5": "quicktex rgbcx", "bc3n": "quicktex level 5"}.get(
-                fmt, "uncompressed")))
+        else:  # the level named from the core's constant: the label follows a change of it
+            rows.append((fmt, {"bc5": "quicktex rgbcx", "bc3n": f"quicktex level {BC3_LEVEL}"}
+                         .get(fmt, "uncompressed")))
     return rows
 
 
