@@ -16,10 +16,12 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
     """The report of a bake with options ``o`` of ``low`` (:class:`~nmbake.bake.LowSamples`)
     onto ``high`` (:class:`~nmbake._bake_rays.HighSurface`), with its warning lines."""
     warnings = []
+    # what an unbaked texel holds: object space fills it with the low surface's own normal
+    unbaked = "flat" if o.space == "tangent" else "the low surface's own normal"
     if n_missed:
         warnings.append(f"{100 * fraction:.2g}% of the covered texels ({n_missed}) missed the "
-                        f"high mesh and are flat in the map; see them with --miss-mask, and "
-                        f"{_remedy(low)}")
+                        f"high mesh and are {unbaked} in the map; see them with --miss-mask, "
+                        f"and {_remedy(low)}")
     if n_singular:
         warnings.append(f"{n_singular} covered texels ({100 * n_singular / max(covered, 1):.2g}%) "
                         "were hit only where the low mesh's tangent frame is singular (zero "
@@ -30,7 +32,7 @@ def bake_report(o: Any, low: Any, high: Any, stats: dict[str, Any],
         warnings.append("--match name: parts without a partner: low "
                         f"{', '.join(pairing['unmatched_low_parts']) or '(none)'}; high "
                         f"{', '.join(pairing['unmatched_high_parts']) or '(none)'} (low parts "
-                        "without one are not baked: flat)")
+                        f"without one are not baked: {unbaked})")
     busy = stats["cast_thread_seconds"]
     return {
         "size": [o.width, o.height], "samples": o.samples,

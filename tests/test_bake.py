@@ -722,6 +722,9 @@ def test_object_space_misses_take_the_low_surface_normal(spheres):
         # the low sphere's own normal at a missed texel is radial: |z| high near the poles
         assert np.allclose(np.linalg.norm(got, axis=1), 1, atol=1e-6)
         assert (np.abs(got[:, 2]) > 0.85).all()
+        # and the warning says what those texels hold, as the map does: not flat
+        miss = [w for w in res.report["warnings"] if "missed the high mesh" in w]
+        assert miss and "the low surface's own normal" in miss[0] and "flat" not in miss[0]
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -221,7 +221,8 @@ def run_bake(asset: Asset, high_path: Path, low_path: Path | None, output: Path,
               "seconds": round(time.perf_counter() - t0, 4)}
     for line in rep["warnings"]:
         click.echo(f"nmbake: warning: {low_name}: {line}", err=True)
-    unmatched = (f", {rep['texels_unmatched']} unmatched (flat)" if rep["texels_unmatched"]
+    unbaked = "flat" if rep["space"] == "tangent" else "low normal"  # as object space fills
+    unmatched = (f", {rep['texels_unmatched']} unmatched ({unbaked})" if rep["texels_unmatched"]
                  else "")
     if rep["texels_singular_frame"]:
         unmatched += f", {rep['texels_singular_frame']} in singular frames (flat)"
