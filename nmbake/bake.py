@@ -42,7 +42,6 @@ from nmbake._bake_rays import (
     prepare_high,
     spans_of,
 )
-from nmbake._bake_rays import build_scene as _build_scene  # noqa: F401  (nmbake.bench)
 from nmbake._bake_report import _remedy, bake_report, missed_message
 from nmbake._bake_samples import Segment, sample_points, sample_segments
 from nmbake.errors import InputError, OptionError, StepError

@@ -95,13 +95,8 @@ def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> d
     one thread (the bake's batches, no workers, no shading): Embree's own throughput.
     """
     from nmbake import _bake_kernels as kern
-    from nmbake.bake import (
-        BakeOptions,
-        _build_scene,
-        averaged_normals,
-        bake_normals,
-        sample_points,
-    )
+    from nmbake._bake_rays import build_scene
+    from nmbake.bake import BakeOptions, averaged_normals, bake_normals, sample_points
 
     low, high = bake_spheres(rings=rings, subdivisions=subdivisions)
     t0 = time.perf_counter()
@@ -118,7 +113,7 @@ def bake_speed(*, size: int = 2048, subdivisions: int = 7, rings: int = 16) -> d
     kern.ray_inputs(table, low.triangles.astype(np.int64), tri, bary, kern.AVERAGED,
                  np.float32(rep["max_front"]), np.float32(rep["max_rear"]),
                  np.zeros((1, 3), np.float32), org, drs, tmax)
-    scene = _build_scene(high.positions, high.triangles)
+    scene = build_scene(high.positions, high.triangles)
     scene.run(org[:1], drs[:1], output=1)  # Embree builds its BVH on the first call
     step = BakeOptions.batch  # the bake's batches, so both measure the same calls
     passes = []
