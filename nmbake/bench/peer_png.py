@@ -1,9 +1,12 @@
 """Benchmark ``nmbake height2normal`` end to end against ``nvcompress -tonormal`` (issue 14).
 
-Usage: ``python -m nmbake.bench.peer_png [--size 2048] [--repeat 7] [--json out.json]``
+Usage: ``python -m nmbake.bench.peer_png [--size 2048] [--repeat 7] [--input H.png]
+[--json out.json]``
 
 One run, one machine, the same 8-bit PNG height map (``nmbake.analytic.wave_field``, as
-``nmbake bench``'s end-to-end row): interleaved ``--repeat`` times,
+``nmbake bench``'s end-to-end row, written by nmbake's own PNG writer: "up" filter; or
+``--input``, e.g. an artist's 16-bit map, whose adaptive filters read slower): interleaved
+``--repeat`` times,
 
 - ``nmbake height2normal H.png -o N.png --strength 8`` in a fresh process (process start to
   file written: start-up, read, compute, PNG write);
@@ -52,7 +55,7 @@ import OpenImageIO  # noqa: F401  the reader's library, loaded by the first read
 t_oiio = time.time()
 pixels, _ = read_image(src)
 t_read = time.time()
-normals, _ = height_to_normal(pixels[..., 0], options=NormalOptions(strength=8.0, bits=8))
+normals, _ = height_to_normal(pixels[..., 0], options=NormalOptions(strength=8.0))
 t_compute = time.time()
 write_image(out, normals, attributes={"nmbake:convention": "opengl"})
 t_write = time.time()
@@ -131,7 +134,7 @@ def stats(values: list[float]) -> dict[str, float]:
     return {"median": statistics.median(values), "min": min(values)}
 
 
-def run(size: int, repeat: int) -> dict[str, Any]:
+def run(size: int, repeat: int, source: Path | None = None) -> dict[str, Any]:
     nv = shutil.which("nvcompress")
     if nv is None:
         sys.exit("nvcompress not found: apt-get install -y libnvtt-bin")
@@ -139,7 +142,7 @@ def run(size: int, repeat: int) -> dict[str, Any]:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        src = make_height(d, size)
+        src = make_height(d, size) if source is None else source.resolve()
         cmds = {
             "nmbake": [*exe, "-q", "height2normal", str(src), "-o", str(d / "n.png"),
                        "--strength", "8"],
@@ -164,6 +167,7 @@ def run(size: int, repeat: int) -> dict[str, Any]:
         written = {"nmbake_png_bytes": (d / "n.png").stat().st_size,
                    "libpng_bytes": (d / "ref.png").stat().st_size}
     res: dict[str, Any] = {"size": size, "repeat": repeat, "load_before": load_before,
+                           "input": "wave_field" if source is None else str(source),
                            "load_after": os.getloadavg(), "cores": os.cpu_count(), **written,
                            "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE"))}
     res["seconds"] = {k: stats(v) for k, v in times.items()}
@@ -208,7 +212,8 @@ def markdown(res: dict[str, Any]) -> str:
              f"site and its .pth files: {res['site_pth']:.3f} s of every Python start here "
              "(python -c pass less python -S -c pass), in the interpreter phase and in both "
              "nmbake rows."]
-    rows += ["", f"Files: {res['nmbake_png_bytes'] / 1e6:.2f} MB (nmbake) against "
+    rows += ["", f"Input: {res.get('input', 'wave_field')}. "
+             f"Files: {res['nmbake_png_bytes'] / 1e6:.2f} MB (nmbake) against "
              f"{res['libpng_bytes'] / 1e6:.2f} MB (libpng, zlib 1, up). Load average before "
              f"{res['load_before'][0]:.2f}, after {res['load_after'][0]:.2f} on "
              f"{res['cores']} cores."]
@@ -219,9 +224,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=2048)
     parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--input", type=Path, default=None,
+                        help="height map to convert (default: waves of --size, made here)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    res = run(args.size, args.repeat)
+    res = run(args.size, args.repeat, args.input)
     print(markdown(res))
     if args.json is not None:
         args.json.write_text(json.dumps(res, indent=2))
