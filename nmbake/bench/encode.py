@@ -94,10 +94,28 @@ def encode_row(source: npt.NDArray[np.float32], fmt: str, setting: str, repeats:
         fast = TextureOptions(fmt=fmt, measure=False)
         secs = best_time(lambda: encode_texture(source, options=fast), repeats)
         rep = encode_texture(source, options=TextureOptions(fmt=fmt)).report
-    return {"format": fmt, "setting": setting, "seconds": secs, "levels": rep["levels"],
-            "bytes": rep["bytes"], "mean_deg": rep["error_deg"]["mean"],
-            "p99_deg": rep["error_deg"]["p99"],
+    return _row(fmt, setting, secs, rep["levels"], rep, bytes=rep["bytes"])
+
+
+def _row(fmt: str, setting: str, secs: float, levels: int, rep: dict[str, Any],
+         **extra: Any) -> dict[str, Any]:
+    """One table row from a texture's error report (:func:`nmbake.texture.compression_report`);
+    ``extra`` fields follow ``levels``."""
+    return {"format": fmt, "setting": setting, "seconds": secs, "levels": levels, **extra,
+            "mean_deg": rep["error_deg"]["mean"], "p99_deg": rep["error_deg"]["p99"],
             "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)}
+
+
+def _scored(source: npt.NDArray[np.float32], dds: Path) -> tuple[int, dict[str, Any]]:
+    """The levels of a DDS another command wrote, read with nmbake's reader, and their error
+    report against ``source`` and its renormalised chain."""
+    from nmbake.io.textures import read_texture
+    from nmbake.mips import mip_chain
+    from nmbake.texture import compression_report
+
+    levels = read_texture(dds)
+    chain = mip_chain(source, levels=len(levels), unit=True)
+    return len(levels), compression_report(source, chain, levels)
 
 
 def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, Any]:
@@ -106,9 +124,6 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
     from nmbake.bench import best_time
     from nmbake.encoding import encode_normals
     from nmbake.io.images import write_image
-    from nmbake.io.textures import read_texture
-    from nmbake.mips import mip_chain
-    from nmbake.texture import compression_report
 
     nv = shutil.which("nvcompress")
     if nv is None:
@@ -120,14 +135,10 @@ def nvcompress_row(source: npt.NDArray[np.float32], repeats: int) -> dict[str, A
         try:
             secs = best_time(lambda: subprocess.run(cmd, check=True, capture_output=True),
                              repeats)
-            levels = read_texture(dds)
+            count, rep = _scored(source, dds)
         except (subprocess.CalledProcessError, OSError) as exc:
             return {"absent": f"nvcompress (failed here: {exc})"}
-    rep = compression_report(source, mip_chain(source, levels=len(levels), unit=True), levels)
-    return {"format": "bc5", "setting": "nvcompress -bc5 -normal", "seconds": secs,
-            "levels": len(levels), "mean_deg": rep["error_deg"]["mean"],
-            "p99_deg": rep["error_deg"]["p99"],
-            "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)}
+    return _row("bc5", "nvcompress -bc5 -normal", secs, count, rep)
 
 
 def process_rows(source: npt.NDArray[np.float32], repeats: int) -> list[dict[str, Any]]:
@@ -138,9 +149,6 @@ def process_rows(source: npt.NDArray[np.float32], repeats: int) -> list[dict[str
     from nmbake.bench import best_time
     from nmbake.encoding import encode_normals
     from nmbake.io.images import write_image
-    from nmbake.io.textures import read_texture
-    from nmbake.mips import mip_chain
-    from nmbake.texture import compression_report
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -152,13 +160,7 @@ def process_rows(source: npt.NDArray[np.float32], repeats: int) -> list[dict[str
             cmd = [*base, *extra]
             secs = best_time(lambda c=cmd: subprocess.run(c, check=True, capture_output=True),
                              repeats)
-            levels = read_texture(dds)
-            rep = compression_report(source, mip_chain(source, levels=len(levels), unit=True),
-                                     levels)
-            rows.append({"format": "bc5", "setting": label, "seconds": secs,
-                         "levels": len(levels), "mean_deg": rep["error_deg"]["mean"],
-                         "p99_deg": rep["error_deg"]["p99"],
-                         "worst_mip_deg": max(rep["mip_mean_deg"][1:], default=0.0)})
+            rows.append(_row("bc5", label, secs, *_scored(source, dds)))
     return rows
 
 
