@@ -147,6 +147,11 @@ def input_bits_of(dtype: np.dtype[Any]) -> int:
     return 32
 
 
+def height_unit(dtype: np.dtype[Any]) -> float:
+    """The 0..1 height of one step of ``dtype``: 1/255, 1/65535, 1 for floats."""
+    return {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(np.dtype(dtype), 1.0)
+
+
 def choose_filter(*, input_bits: int, output_bits: int, edges: str) -> str:
     """The ``auto`` rule: the cheapest filter whose error the input and output can hold.
 
@@ -356,7 +361,7 @@ def plan_normals(options: NormalOptions, *, shape: tuple[int, int], dtype: np.dt
     edges = o.edges or (profile.edges if profile else "clamp")
     convention = resolved_convention(o)
     kernels, chosen = _kernels(o, profile, input_bits=input_bits, bits=bits, edges=edges)
-    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(np.dtype(dtype), 1.0)
+    unit = height_unit(dtype)
     strength = o.strength
     if o.height_range is not None and o.texture_size is not None:
         strength = o.height_range * W / o.texture_size
@@ -474,8 +479,7 @@ def height_gradients(
     gx = -n[..., 0] / n[..., 2]
     gy = n[..., 1] / n[..., 2]
     h = np.asarray(height)
-    unit = {np.dtype(np.uint8): 1 / 255, np.dtype(np.uint16): 1 / 65535}.get(h.dtype, 1.0)
-    h01 = h.astype(np.float32) * np.float32(unit)
+    h01 = h.astype(np.float32) * np.float32(height_unit(h.dtype))
     if options.invert:
         h01 = 1 - h01
     return gx.astype(np.float32), gy.astype(np.float32), h01, report
