@@ -22,9 +22,9 @@ from nmbake.io.gltf_files import (
     CHUNK_JSON,
     GLB_MAGIC,
     glb_chunks,
-    local_file,
     non_negative,
     read_buffer,
+    uri_file,
 )
 from nmbake.mesh import Mesh, make_mesh, smooth_normals
 
@@ -125,7 +125,7 @@ def _load_gltf(p: Path) -> _Gltf:
     for i, img in enumerate(doc.get("images", [])):
         uri = img.get("uri")
         if uri is not None and not (isinstance(uri, str) and uri.startswith("data:")):
-            local_file(p, uri, f"image {i}")  # checked, never read here
+            uri_file(p, uri, f"image {i}")  # checked, never read here
     bufs = [read_buffer(p, i, b, bin_chunk) for i, b in enumerate(doc.get("buffers", []))]
     for i, view in enumerate(doc.get("bufferViews", [])):
         b = non_negative(view.get("buffer"), f"bufferView {i} buffer", p)

@@ -15,8 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from nmbake.errors import InputError
-from nmbake.io.local_files import local_file as files_beside
-from nmbake.io.local_files import read_local
+from nmbake.io.local_files import local_file, read_local
 
 GLB_MAGIC = 0x46546C67
 CHUNK_JSON = 0x4E4F534A
@@ -58,14 +57,14 @@ def glb_chunks(p: Path, data: bytes) -> tuple[Any, bytes | memoryview]:
     return doc, bin_chunk
 
 
-def local_file(p: Path, uri: Any, what: str) -> Path:
+def uri_file(p: Path, uri: Any, what: str) -> Path:
     """The file a relative ``uri`` of asset ``p`` names (percent-escapes decoded), checked by
     :func:`nmbake.io.local_files.local_file` before anything is read."""
     from urllib.parse import unquote
 
     if not isinstance(uri, str) or not uri:
         raise InputError(f"{p}: {what} has a uri that is not a string; the file is corrupt")
-    return files_beside(p, uri, f"{p}: {what}", path=unquote(uri))
+    return local_file(p, uri, f"{p}: {what}", path=unquote(uri))
 
 
 def read_buffer(p: Path, index: int, buf: Any, bin_chunk: bytes | memoryview | None
@@ -94,7 +93,7 @@ def read_buffer(p: Path, index: int, buf: Any, bin_chunk: bytes | memoryview | N
             raise InputError(f"{p}: {what} holds {decoded} bytes in its data: URI but claims "
                              f"byteLength {size}; the file is corrupt")
         return base64.b64decode(payload, validate=True)
-    target = local_file(p, uri, what)
+    target = uri_file(p, uri, what)
     try:
         return read_local(target, f"{p}: {what}", size=size)
     except FileNotFoundError:
