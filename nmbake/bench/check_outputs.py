@@ -1,14 +1,15 @@
-"""Hashes of what height2normal, validate and preview write, to show a refactor changed nothing.
+"""Hashes of what the commands write, to show a refactor changed nothing.
 
 Runs a fixed set of commands (several filters, depths, formats, compatibility profiles and edge
 rules on ``samples/rock_height.png`` and on generated heights; ``validate --json``; ``preview``;
-chains) into a folder, then prints one ``sha256  name`` line per output file and per JSON report.
-Reports are hashed with every timing key (``seconds*``, ``mb_per_second``) and every path (the
-folder differs from run to run) removed; EXR and TIFF files by their pixels and metadata less the
-date and time of writing (``DateTime``, ``capDate``), which differ from run to run. With
-``--pixels`` every image (PNG and TGA too) is hashed so, which compares two runs across a change
-of an image writer's compressor (same pixels and metadata, other bytes); ``--hash-only FOLDER``
-hashes a folder an earlier run wrote, without running anything.
+chains; ``tangents``, ``unwrap`` and ``bake`` on the sample meshes) into a folder, then
+prints one ``sha256  name`` line per output file and per JSON report.
+Reports are hashed with every timing key (``seconds*``, ``*_seconds``, :data:`TIMINGS`) and
+every path (the folder differs from run to run) removed; EXR and TIFF files by their pixels and
+metadata less the date and time of writing (``DateTime``, ``capDate``), which differ from run to
+run. With ``--pixels`` every image (PNG and TGA too) is hashed so, which compares two runs
+across a change of an image writer's compressor (same pixels and metadata, other bytes);
+``--hash-only FOLDER`` hashes a folder an earlier run wrote, without running anything.
 
     python -m nmbake.bench.check_outputs /tmp/before > /tmp/before.sha256
     # ... change the code ...
@@ -36,7 +37,10 @@ from nmbake.io.images import write_image
 REPO = Path(__file__).resolve().parents[2]
 ROCK = REPO / "samples" / "rock_height.png"
 CRATE = REPO / "samples" / "crate_low.obj"
-TIMINGS = {"mb_per_second"}  # report keys that measure time, besides seconds*
+CRATE_HIGH = REPO / "samples" / "crate_high.ply"
+PEBBLE = REPO / "samples" / "pebble.obj"
+# Report keys that measure time, besides seconds* and *_seconds (bake's phases are seconds).
+TIMINGS = {"mb_per_second", "rays_per_second_per_core", "phases"}
 DATES = {"DateTime", "capDate"}  # metadata that holds the time of writing
 
 
@@ -115,14 +119,35 @@ def commands(i: dict[str, Path], o: Path) -> list[tuple[str, list[Any]]]:
         ("preview_albedo", ["preview", o / "g16.png", "--albedo", i["rgba8"], "-o",
                             o / "p_albedo.png", "--turntable", "2"]),
     ]
-    return runs
+    return runs + mesh_commands(o)
+
+
+def mesh_commands(o: Path) -> list[tuple[str, list[Any]]]:
+    """(report name, arguments) of the mesh commands: every tangent method and mesh format,
+    unwrap with and without existing UVs and chained into tangents, bake in both spaces."""
+    return [
+        ("tan_mikk", ["tangents", CRATE, "-o", o / "t_mikk.glb"]),
+        ("tan_lengyel", ["tangents", CRATE, "-o", o / "t_lengyel.npz", "--method", "lengyel"]),
+        ("tan_face", ["tangents", CRATE, "-o", o / "t_face.gltf", "--method", "face"]),
+        ("unwrap_pebble", ["unwrap", PEBBLE, "-o", o / "u_pebble.glb", "--resolution", "512"]),
+        ("unwrap_force", ["unwrap", CRATE, "--force", "-o", o / "u_crate.npz",
+                          "--resolution", "1024"]),
+        ("unwrap_tan", ["unwrap", PEBBLE, "--resolution", "512", "tangents", "-o",
+                        o / "ut_pebble.glb"]),
+        # One thread: the figures of a bake do not depend on it, the run's cost on 2 cores does.
+        ("bake_tangent", ["bake", "--high", CRATE_HIGH, "--low", CRATE, "-o", o / "b_crate.png",
+                          "--size", "128", "--threads", "1"]),
+        ("bake_object", ["bake", "--high", CRATE_HIGH, "--low", CRATE, "-o", o / "b_obj.exr",
+                         "--size", "96", "--space", "object", "--bits", "32", "--threads", "1"]),
+    ]
 
 
 def strip(value: Any, folders: tuple[str, ...]) -> Any:
     """A report without timings, and with the run's folders replaced by fixed names."""
     if isinstance(value, dict):
         return {k: strip(v, folders) for k, v in value.items()
-                if k not in TIMINGS and not k.startswith("seconds")}
+                if k not in TIMINGS and not k.startswith("seconds")
+                and not k.endswith("_seconds")}
     if isinstance(value, list):
         return [strip(v, folders) for v in value]
     if isinstance(value, str):
