@@ -88,6 +88,7 @@ def checked_unit(vectors: npt.NDArray[Any], *, fmt: str, bound: float, scale: bo
     length2 = np.empty(out.shape[:-1], dtype=np.float32)
     low, high = (1 - LENGTH_TOLERANCE - bound) ** 2, (1 + LENGTH_TOLERANCE + bound) ** 2
     inside = below = 0
+    finite = True
     rows = (strips(out.shape[0], out.size // max(1, out.shape[0]))
             if out.ndim == 3 else [slice(None)])
     for r in rows:
@@ -101,17 +102,29 @@ def checked_unit(vectors: npt.NDArray[Any], *, fmt: str, bound: float, scale: bo
         # Squared lengths against the squared band: no square roots.
         inside += int(np.count_nonzero((l2 >= low) & (l2 <= high)))
         below += int(np.count_nonzero(v[..., 2] < 0))
-    _raise_unless_normals(length2, inside, below, fmt=fmt)
+        if not codes:  # a NaN or inf texel refuses the map (it would encode as garbage)
+            finite = finite and _finite(v, l2)
+    _raise_unless_normals(length2, inside, below, fmt=fmt, finite=finite)
     if scale:
         for r in rows:
             scale_to_unit(out[r], length2[r])
     return out
 
 
+def _finite(v: npt.NDArray[np.float32], length2: npt.NDArray[np.float32]) -> bool:
+    """Whether every component of ``v`` is finite; a finite squared length proves it for its
+    texel, so only the texels whose squared length is not finite (or overflowed) are looked at."""
+    bad = ~np.isfinite(length2)
+    return not bad.any() or bool(np.isfinite(v[bad]).all())
+
+
 def _raise_unless_normals(length2: npt.NDArray[np.float32], inside: int, below: int, *,
-                          fmt: str) -> None:
+                          fmt: str, finite: bool = True) -> None:
     count = max(1, length2.size)
     off = 1 - inside / count
+    if not finite:
+        raise InputError("not a normal map: it holds NaN or infinite values; give a "
+                         "tangent-space normal map (e.g. from nmbake height2normal)")
     if off > NOT_UNIT_SHARE:
         raise InputError(
             f"not a normal map: {off:.0%} of texels do not decode to unit vectors (median "

@@ -488,3 +488,19 @@ def test_codes_checked_and_renormalised_as_decoded(bits, convention):
     assert got.dtype == np.float32 and np.array_equal(got, expected)
     with pytest.raises(InputError, match="not a normal map"):
         checked_unit(codes // 2, fmt="bc5", bound=quantisation_bound(bits), bits=bits)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_nan_or_infinite_texel_refuses_the_map(tmp_path, bad):
+    # One such texel is under the off-unit share, but it would encode as garbage: refused.
+    from nmbake.texture import check_normals, checked_unit
+
+    n = unit_map(300)
+    n[7, 9, 0] = bad
+    for check in (check_normals, checked_unit):
+        with pytest.raises(InputError, match="NaN or infinite"):
+            check(n.copy(), fmt="bc5", bound=0.0)
+    exr = write_image(tmp_path / "nan.exr", n)
+    res = invoke("encode", exr, "-o", tmp_path / "nan.dds")
+    assert res.exit_code == 3 and "NaN or infinite" in res.output, res.output
+    assert not (tmp_path / "nan.dds").exists()
