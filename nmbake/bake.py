@@ -18,12 +18,13 @@ texel order, and splats, checks and pads. The per-sample loops are compiled
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import threading
 import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -48,7 +49,7 @@ from nmbake.errors import InputError, OptionError, StepError
 from nmbake.mesh import Mesh, to_world
 
 __all__ = ["BakeOptions", "BakeResult", "HighSurface", "LowSamples", "bake_normals",
-           "bake_prepared", "map_buffer", "prepare_high", "prepare_low",
+           "bake_prepared", "map_buffer", "prepare_high", "prepare_low", "running_beside",
            "sample_points", "to_tangent_space"]
 
 PROJECTIONS = ("averaged", "hard")
@@ -337,20 +338,27 @@ def bake_normals(
     """
     _check(options)
     _check_low(low, options, None, names[0])  # the cheap refusals, before any thread starts
-    # The high mesh's BVH builds in a thread while the low mesh is sampled. A low-side error
-    # is raised at once: the thread is told to stop at its next step, and nobody waits for it.
-    cancel = threading.Event()
-    pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-bvh")
-    try:
-        surface = pool.submit(prepare_high, high, match=options.match, cancel=cancel)
+    # the high mesh's BVH builds in a thread while the low mesh is sampled
+    with running_beside(prepare_high, high, match=options.match) as surface:
         prep = prepare_low(low, options=options, cage=cage, name=names[0])
         high_surface = surface.result()
+    return bake_prepared(prep, high_surface, options=options, progress=progress, names=names)
+
+
+@contextlib.contextmanager
+def running_beside(work: Callable[..., Any], *args: Any, **kw: Any) -> Iterator[Future[Any]]:
+    """``work(*args, cancel=EVENT, **kw)`` in a thread while the ``with`` body runs (the high
+    side of a bake beside its low side). An error in the body is raised at once: the event
+    is set, so ``work`` stops before its next step, and nobody waits for the thread."""
+    cancel = threading.Event()
+    pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
+    try:
+        yield pool.submit(work, *args, cancel=cancel, **kw)
     except BaseException:
         cancel.set()
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
-    return bake_prepared(prep, high_surface, options=options, progress=progress, names=names)
 
 
 def _groups(low: LowSamples, high: HighSurface, o: BakeOptions,

@@ -150,16 +150,13 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
     compiled loops release the GIL). Returns the low mesh (its own space, with tangents),
     its name, the tangents note and seconds, the cage, the low samples and the map's buffer
     (or None), the high surface, its read report and how long the main thread waited."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    from nmbake.bake import map_buffer, prepare_low
+    from nmbake.bake import map_buffer, prepare_low, running_beside
     from nmbake.errors import InputError
     from nmbake.io.meshes import read_mesh
 
-    cancel = threading.Event()
-    pool = ThreadPoolExecutor(1, thread_name_prefix="nmbake-high")
-    high_job = pool.submit(_load_high, high_path, options.match, cancel)
-    try:
+    # A low-side error surfaces at once: the high thread is told to stop at its next step
+    # (read, BVH) and not waited for; the command's exit (os._exit) ends it.
+    with running_beside(_load_high, high_path, options.match) as high_job:
         low, low_name = input_mesh(asset, low_path, "bake")
         low_name = str(low_name or "the chain's mesh")
         if low.uvs is None:
@@ -173,13 +170,6 @@ def _inputs(asset: Asset, high_path: Path, low_path: Path | None, cage_path: Pat
         t_wait = time.perf_counter()
         surface, high_read = high_job.result()
         t_wait = time.perf_counter() - t_wait
-    except BaseException:
-        # A low-side error surfaces at once: the high thread is told to stop at its next step
-        # (read, BVH) and not waited for; the command's exit (os._exit) ends it.
-        cancel.set()
-        raise
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
     return low, low_name, note, t_tangents, cage, (prep, buf), surface, high_read, t_wait
 
 
