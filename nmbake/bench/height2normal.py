@@ -105,13 +105,12 @@ def h2n_accuracy(
 def h2n_end_to_end(*, size: int = 2048, repeats: int = 3) -> dict[str, Any]:
     """The whole command on an 8-bit PNG, against ``nvcompress -tonormal`` on the same file,
     and the CLI's own start-up (``nmbake --version``: Python, imports, click)."""
-    from nmbake.io.images import write_image
+    from nmbake.bench.peer_png import make_height  # the same map as the issue 14 benchmark
 
     exe = [sys.executable, "-m", "nmbake"]
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        h, _, _, _ = wave_field(size, min_wavelength=16, waves=12, seed=3)
-        src = write_image(d / "h.png", quantise(h, 8)[..., None])
+        src = make_height(d, size)
         startup = best_time(
             lambda: subprocess.run([*exe, "--version"], check=True, capture_output=True), 5)
         ours = best_time(lambda: subprocess.run(
