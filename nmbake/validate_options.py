@@ -171,14 +171,28 @@ class MapData:
         return bool(self.valid.all())
 
     @functools.cached_property
+    def index(self) -> npt.NDArray[np.intp]:
+        """Flat indices of the valid texels, ascending: the order of :attr:`v`."""
+        return np.flatnonzero(self.valid)
+
+    def _valid_rows(self, a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+        """``a[self.valid]`` of an (H, W, 3) array, the same array: every texel valid (no
+        mesh, nothing empty), a view; else taken by :attr:`index` where rows and columns
+        merge without a copy, about twice as fast as numpy's boolean 2-D mask on 3-D."""
+        if self.all_valid:
+            return a.reshape(-1, 3)
+        if a.strides[0] != a.shape[1] * a.strides[1]:
+            return a[self.valid]
+        return np.take(a.reshape(-1, 3), self.index, axis=0)
+
+    @functools.cached_property
     def v(self) -> npt.NDArray[np.float32]:
-        # Every texel valid (no mesh, nothing empty): a view, not a full-size copy.
-        return self.n.reshape(-1, 3) if self.all_valid else self.n[self.valid]
+        return self._valid_rows(self.n)
 
     @functools.cached_property
     def codes(self) -> npt.NDArray[Any]:
         """The stored RGB of the valid texels, (count, 3), in the order of :attr:`v`."""
-        return self.rgb.reshape(-1, 3) if self.all_valid else self.rgb[self.valid]
+        return self._valid_rows(self.rgb)
 
     @functools.cached_property
     def length(self) -> npt.NDArray[np.float32]:
@@ -212,7 +226,7 @@ class MapData:
         if self.all_valid:
             np.bitwise_or(flat, np.uint8(bit), out=flat, where=bad)
         else:
-            flat[np.flatnonzero(self.valid)[bad]] |= bit
+            flat[self.index[bad]] |= bit
 
 
 MapCheck = Callable[[MapData, ValidateOptions], Check]

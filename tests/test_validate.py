@@ -671,3 +671,27 @@ def test_texture_limits_change_the_verdict(tmp_path):
              "--max-mip-deg", "0", "--fail-mip-deg", "0.001"]  # BC5 is lossy: above these
     res = run(cli, ["validate", str(out), "--against", str(src), *tight])
     assert res.exit_code == 1 and "compression" in res.output and "mips" in res.output
+
+
+@pytest.mark.parametrize("layout", ["contiguous", "bgr view", "transposed"])
+def test_map_data_rows_are_the_boolean_selection_whatever_the_layout(layout):
+    # v and codes are taken by flat index where rows and columns merge, else by the mask:
+    # either way exactly px[valid], in the same order, and mark() hits those texels.
+    from nmbake.validate import _map_data, check_format
+
+    px = np.random.default_rng(4).integers(1, 255, (24, 40, 3)).astype(np.uint8)
+    px[:, :5] = 0
+    px[7, 9] = 0
+    px = {"contiguous": px, "bgr view": px[..., ::-1],
+          "transposed": px.transpose(1, 0, 2)}[layout]
+    o = ValidateOptions()
+    m = _map_data(px, check_format(px, False)[1], bits=8, is_float=False,
+                  convention="opengl", o=o, mesh=None)
+    assert not m.all_valid and m.count == int(m.valid.sum())
+    assert np.array_equal(m.codes, px[m.valid])
+    assert np.array_equal(m.v, decode_normals(px, bits=8)[m.valid])
+    bad = m.v[:, 2] < 0.5
+    m.mark(bad, FAIL_Z)
+    expect = np.zeros(px.shape[:2], bool)
+    expect[m.valid] = bad
+    assert np.array_equal(m.failures == FAIL_Z, expect)
