@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
-import signal
 from typing import Any
 
 from nmbake.batch.manifest import Job
+from nmbake.processes import signal_name
 
 
 @dataclasses.dataclass
@@ -85,7 +85,7 @@ class Summary:
         if self.worker_start_seconds is not None:
             d["worker_start_seconds"] = round(self.worker_start_seconds, 3)
         if self.interrupted_by is not None:
-            d["signal"] = signal.Signals(self.interrupted_by).name
+            d["signal"] = signal_name(self.interrupted_by)
         d["passed"] = self.exit_code == 0
         if details:
             d["results"] = [o.as_dict() for o in self.outcomes]

@@ -415,7 +415,9 @@ def main() -> None:
     except Stopped as stop:
         for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal ends it at once
             signal.signal(sig, signal.SIG_DFL)
-        name = signal.Signals(stop.signum).name
+        from nmbake.processes import signal_name
+
+        name = signal_name(stop.signum)
         with contextlib.suppress(OSError, ValueError):
             click.echo(f"nmbake: stopped by {name}; the unfinished output was not written",
                        err=True)
