@@ -195,7 +195,7 @@ def run_encode(asset: Asset, map_path: Path | None, output: Path, **kw: Any) -> 
         return _image_report(asset, nm, unit, output, conv, src, target, t0)
     rough = None
     if kw["roughness_path"] is not None:
-        levels = len(level_sizes(*n.shape[:2])) if kw["mips"] == "full" else 1
+        levels = len(level_sizes(*n.shape[:2]))  # --roughness-out refused --mips none above
         rough = _roughness(kw["roughness_path"], unit, levels, dest.texture.fmt)
     nm, written = write_map(dest, normals=unit, convention=conv, inputs=inputs, unit=True)
     report = {"step": "encode", "input": src, "output": output,
