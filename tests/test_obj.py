@@ -360,6 +360,34 @@ def test_a_position_with_many_uvs_reads_the_same_by_either_welder(tmp_path: Path
     assert mesh.triangles[:3].tolist() == [[0, 1, 2], [3, 2, 4], [5, 4, 6]]
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_both_welders_number_random_corners_alike(seed: int) -> None:
+    """_obj_weld's two look-ups (per-position lists, hash table) give the same vertices,
+    triangles and part counts on random polygons with uvs, normals, smoothing groups (flat
+    ones too) and parts that share positions: the table is the fallback for any file."""
+    from nmbake import _obj_weld as W
+
+    rng = np.random.default_rng(seed)
+    nf, npos = 600, 60
+    fsize = rng.integers(3, 7, nf).astype(np.int64)
+    # few uvs and normals per position, so that corners share vertices (-1: absent)
+    corners = np.stack([rng.integers(0, npos, fsize.sum()), rng.integers(-1, 2, fsize.sum()),
+                        rng.integers(-1, 1, fsize.sum())], axis=1).astype(np.int32)
+    group = rng.choice(np.array([-1, 0, 1], np.int32), nf, p=[0.1, 0.45, 0.45])
+    # part 1 takes faces 0-199 and 400-599, part 0 the rest: (first face, count, part), by part
+    segments = np.array([(200, 200, 0), (0, 200, 1), (400, 200, 1)], dtype=np.int64)
+    ntri = int(fsize.sum()) - 2 * nf
+    lists = W.weld(corners, fsize, segments, group, ntri, 2, npos, 0)
+    table = W.weld(corners, fsize, segments, group, ntri, 2, npos, 1 << 10)
+    assert 0 < lists[3] == table[3] < len(corners) * 3 // 4  # corners shared; lists held
+    n = lists[3]
+    for a, b in zip(lists[:3], table[:3], strict=True):
+        np.testing.assert_array_equal(a[:n], b[:n])
+    np.testing.assert_array_equal(lists[4], table[4])
+    np.testing.assert_array_equal(lists[5], table[5])
+    assert lists[5].sum(axis=0).tolist() == [n, ntri]
+
+
 # --------------------------------------------------------------------------------------------
 # fuzz: never anything but InputError (or a mesh)
 
