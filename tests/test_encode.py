@@ -504,3 +504,14 @@ def test_a_nan_or_infinite_texel_refuses_the_map(tmp_path, bad):
     res = invoke("encode", exr, "-o", tmp_path / "nan.dds")
     assert res.exit_code == 3 and "NaN or infinite" in res.output, res.output
     assert not (tmp_path / "nan.dds").exists()
+
+
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_write_texture_renormalises_a_scripts_vectors(tmp_path, scale):
+    # The script entry point takes any length: the file and its report are those of the unit map.
+    n = unit_map(64)
+    report = write_texture(tmp_path / "s.dds", n * np.float32(scale), options=TextureOptions())
+    level0 = read_texture(tmp_path / "s.dds")[0]
+    angles = angles_deg(level0, n, unit=True)
+    assert report["error_deg"]["mean"] == pytest.approx(float(angles.mean()), abs=1e-3)
+    assert report["error_deg"]["mean"] < 0.5

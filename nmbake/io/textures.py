@@ -74,10 +74,13 @@ def write_texture(path: str | Path, unit_normals: npt.ArrayLike, *, options: Tex
     Returns the encode report (:func:`nmbake.texture.encode_texture`) plus ``output`` and
     ``seconds_write``. Nothing is written when encoding fails.
     """
+    from nmbake.mips import normalise
     from nmbake.texture import encode_texture
 
     check_texture_output(path, zstd_level=zstd_level)
-    encoded = encode_texture(unit_normals, options=options)
+    # encode_texture stores level 0 as given and scores it as unit: a script's vectors are
+    # renormalised here (a copy), as they were before it trusted its callers.
+    encoded = encode_texture(normalise(unit_normals), options=options)
     report = encoded.report
     t0 = time.perf_counter()
     write_texture_file(path, encoded.texture, inputs=inputs, zstd_level=zstd_level)
