@@ -72,6 +72,19 @@ def _linear_to_srgb(c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
+def _srgb_undone_dev(v: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+    """``| |n| - 1 |`` of the vectors once the sRGB curve is undone on their codes, in float64
+    as the curve needs, strip by strip: whole, a 2048² map made about 470 MB of temporaries."""
+    from nmbake.mips import strips
+
+    out = np.empty(len(v), np.float64)
+    for rows in strips(len(v), 3):
+        back = _linear_to_srgb((v[rows] * 0.5 + 0.5).astype(np.float64)) * 2 - 1
+        sq = np.einsum("ij,ij->i", back, back)
+        out[rows] = np.abs(np.sqrt(sq, out=sq) - 1, out=sq)
+    return out
+
+
 def check_decode(m: MapData, o: ValidateOptions) -> Check:
     """Median ``| |n| - 1 |``: near 0 for any map written by a normal-map tool."""
     med = m.median_dev
@@ -80,9 +93,7 @@ def check_decode(m: MapData, o: ValidateOptions) -> Check:
     if med > o.max_decode and not (m.is_float and o.signed):
         # An sRGB-decoded map (stored codes run through the sRGB curve) comes back to unit
         # vectors when the curve is undone.
-        unit = m.v * 0.5 + 0.5
-        back = _linear_to_srgb(unit.astype(np.float64)) * 2 - 1
-        srgb = float(np.median(np.abs(np.sqrt(np.einsum("ij,ij->i", back, back)) - 1)))
+        srgb = median(_srgb_undone_dev(m.v))
         if srgb <= o.max_decode:
             msg = ("the codes went through the sRGB curve (a colour texture's decode): "
                    "re-export the map as linear data, never tagged sRGB")

@@ -695,3 +695,13 @@ def test_map_data_rows_are_the_boolean_selection_whatever_the_layout(layout):
     expect = np.zeros(px.shape[:2], bool)
     expect[m.valid] = bad
     assert np.array_equal(m.failures == FAIL_Z, expect)
+
+
+def test_srgb_undone_lengths_in_strips_are_the_whole_array_figures():
+    # Several strips' worth of vectors: strip by strip, every value is the whole-array one.
+    from nmbake.validate import _linear_to_srgb, _srgb_undone_dev
+
+    v = np.random.default_rng(6).uniform(-1, 1, (300_001, 3)).astype(np.float32)
+    back = _linear_to_srgb((v * 0.5 + 0.5).astype(np.float64)) * 2 - 1
+    whole = np.abs(np.sqrt(np.einsum("ij,ij->i", back, back)) - 1)
+    assert np.array_equal(_srgb_undone_dev(v), whole)
