@@ -236,6 +236,17 @@ def test_every_file_a_command_writes_is_an_output_not_an_input(tmp_path: Path) -
     assert outputs == [str(tmp_path / "n.dds"), str(tmp_path / "r.dds")]
 
 
+@pytest.mark.parametrize("words", [
+    "height2normal a.png -o -", "height2normal a.png -o png:-", "height2normal - -o n.png",
+    "height2normal a.png -o n.png validate --heatmap -"])
+def test_a_job_cannot_use_standard_streams(tmp_path: Path, words: str) -> None:
+    # A worker's stdout is the job's log: `-o -` was reported done (exit 0) with the map in
+    # the log and a state entry for an output named "-"; its stdin holds the job messages.
+    make_heights(tmp_path, ["a.png"])
+    with pytest.raises(OptionError, match="cannot use standard input or output"):
+        batch.plan([{"chain": words, "cwd": str(tmp_path)}], chain=CHAIN)
+
+
 def test_remove_temporaries_leaves_another_outputs_temporary(tmp_path: Path) -> None:
     from nmbake.batch.state import remove_temporaries
     from nmbake.io.files import atomic_output

@@ -47,8 +47,11 @@ class ClickChain:
 
         Path arguments are inputs, the paths a command writes (:func:`output_params`: ``-o``,
         ``--heatmap``, ``--miss-mask``, ``--roughness-out``) are outputs, and a path an earlier
-        step of the same chain writes is not an outside input.
+        step of the same chain writes is not an outside input. ``-`` (``FORMAT:-`` for an
+        output) is refused: :class:`OptionError`.
         """
+        from nmbake.io.files import is_stdio
+
         try:
             _, *subs = chain_contexts(words)
         except click.ClickException as exc:
@@ -61,6 +64,11 @@ class ClickChain:
                 value = sub.params.get(p.name) if p.name else None
                 if value is None or not isinstance(p.type, click.Path):
                     continue
+                if str(value) == "-" or (p.name in writes and is_stdio(value)):
+                    # A worker's standard output is the job's log and its input the job
+                    # messages: -o - was "done" with the map in the log, - read the messages.
+                    raise OptionError(f"{sub.info_name}: {value}: a batch job cannot use "
+                                      "standard input or output; give it file names")
                 path = os.path.normpath(os.path.join(cwd, os.fspath(value)))
                 if p.name in writes:
                     if path not in outputs:
