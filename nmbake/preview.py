@@ -4,9 +4,10 @@
 given in tangent space, opengl axes (x right, y up the image, z out of it); the default comes
 from the upper left (an object-space map is lit the same way, the light then in the map's
 object axes). :func:`turntable` circles the light and :func:`contact_sheet` lays the
-frames out. :func:`render_mesh` draws the mesh itself, orthographic, with a z-buffer from
-:mod:`nmbake.raster`, shaded with the map through the mesh's interpolated tangent frames
-(docs/conventions.md), so a map that disagrees with the frames shows its seams.
+frames out. :func:`render_mesh` draws the mesh itself (:func:`render_mesh_lights` under
+several lights), orthographic, with a z-buffer from :mod:`nmbake.raster`, shaded with the map
+through the mesh's interpolated tangent frames (docs/conventions.md), so a map that disagrees
+with the frames shows its seams.
 
 Pictures are float32 RGB in 0..1, linear (what the shader computes).
 """
@@ -209,6 +210,27 @@ def render_mesh(
     -------
     (size, size, 3) float32
     """
+    return render_mesh_lights(mesh, normals, [light], size=size, albedo=albedo,
+                              azimuth_deg=azimuth_deg, elevation_deg=elevation_deg, up=up,
+                              ambient=ambient, space=space)[0]
+
+
+def render_mesh_lights(
+    mesh: Any,
+    normals: npt.NDArray[np.float32],
+    lights: list[Any],
+    *,
+    size: int = 512,
+    albedo: npt.NDArray[np.float32] | float | None = None,
+    azimuth_deg: float = 30.0,
+    elevation_deg: float = 25.0,
+    up: str = "y",
+    ambient: float = 0.05,
+    space: str = "tangent",
+) -> list[npt.NDArray[np.float32]]:
+    """:func:`render_mesh` under each of ``lights``: the camera does not move, so the mesh is
+    rasterised, sampled and shaded once and only the lighting is done per light (a turntable
+    otherwise repeats the geometry, about 90 % of each picture's time)."""
     from nmbake.raster import interpolate_frames, rasterize, shade
 
     if mesh.uvs is None:
@@ -231,9 +253,8 @@ def render_mesh(
         from nmbake.mesh import smooth_normals
 
         mesh = mesh.replace(normals=smooth_normals(mesh.positions, mesh.triangles))
-    out = np.full((size * size, 3), BACKGROUND, np.float32)
     if r.n_covered == 0:
-        return out.reshape(size, size, 3)
+        return [np.full((size, size, 3), BACKGROUND, np.float32) for _ in lights]
     uv = r.interpolate(mesh.uvs, mesh.triangles)
     nmap = sample_nearest(np.asarray(normals, np.float32), uv)
     if space == "object":
@@ -245,16 +266,20 @@ def render_mesh(
         s = shade(nmap, t, b, nn)
     # Two-sided: a surface seen from behind is lit as seen from its front.
     s = np.where((nn @ to_viewer.astype(np.float32) < 0)[:, None], -s, s)
-    lv = _unit(light).astype(np.float64)
-    l_world = (lv[0] * right + lv[1] * cam_up + lv[2] * to_viewer).astype(np.float32)
-    lam = np.clip(s @ l_world, 0, 1)
     if albedo is None or np.ndim(albedo) == 0:
         col = np.full((len(uv), 3), DEFAULT_ALBEDO if albedo is None else float(albedo),
                       np.float32)
     else:
         col = sample_nearest(_albedo(albedo, np.shape(albedo)[:2]), uv)
-    out[r.index] = col * (np.float32(ambient) + np.float32(1 - ambient) * lam)[:, None]
-    return out.reshape(size, size, 3)
+    pictures = []
+    for light in lights:
+        lv = _unit(light).astype(np.float64)
+        l_world = (lv[0] * right + lv[1] * cam_up + lv[2] * to_viewer).astype(np.float32)
+        lam = np.clip(s @ l_world, 0, 1)
+        out = np.full((size * size, 3), BACKGROUND, np.float32)
+        out[r.index] = col * (np.float32(ambient) + np.float32(1 - ambient) * lam)[:, None]
+        pictures.append(out.reshape(size, size, 3))
+    return pictures
 
 
 def to_8bit(picture: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:

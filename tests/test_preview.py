@@ -20,6 +20,7 @@ from nmbake.preview import (
     contact_sheet,
     dot3,
     render_mesh,
+    render_mesh_lights,
     turntable,
     turntable_lights,
 )
@@ -236,3 +237,18 @@ def test_cli_preview_takes_the_space_from_the_chain_or_the_option(tmp_path):
     a, _ = read_image(tmp_path / "a.png")
     b, _ = read_image(tmp_path / "b.png")
     assert np.abs(a.astype(int) - b.astype(int)).mean() < 2  # chain and file agree
+
+
+@pytest.mark.parametrize("space", ["tangent", "object"])
+def test_mesh_lights_share_the_geometry_and_match_one_light_renders(mesh_and_map, space):
+    # Rasterised and shaded once, lit per light: each picture is that light's own render,
+    # and the lights differ (nothing of one light's lighting leaks into the next).
+    m, px = mesh_and_map
+    n = decode_normals(px, bits=8)
+    lights = turntable_lights(4)
+    kw = dict(size=80, albedo=0.6, up="z", azimuth_deg=20, space=space)
+    pictures = render_mesh_lights(m, n, lights, **kw)
+    assert len(pictures) == len(lights)
+    for lt, pic in zip(lights, pictures, strict=True):
+        assert np.array_equal(pic, render_mesh(m, n, light=lt, **kw))
+    assert not np.array_equal(pictures[0], pictures[2])

@@ -124,10 +124,9 @@ def run_preview(asset: Asset, map_path: Path | None, output: Path, *, albedo_pat
                           asset.mesh_path if chain_mesh else None) if p is not None]
     if mesh is not None:
         mesh = to_world(mesh)  # docs/design.md: preview works in world space
-        frames = [pv.render_mesh(mesh, n, size=size, light=lt, albedo=albedo,
-                                 azimuth_deg=view[0], elevation_deg=view[1], up=up,
-                                 space=space)
-                  for lt in lights]
+        frames = pv.render_mesh_lights(mesh, n, lights, size=size, albedo=albedo,
+                                       azimuth_deg=view[0], elevation_deg=view[1], up=up,
+                                       space=space)
     else:
         frames = [pv.dot3(n, light=lt, albedo=albedo) for lt in lights]
     picture = frames[0] if len(frames) == 1 else pv.contact_sheet(frames)
