@@ -27,6 +27,7 @@ from nmbake.validate_report import (
     info,
     verdict,
 )
+from nmbake.validate_stats import median, percentile
 
 
 @dataclasses.dataclass
@@ -161,7 +162,7 @@ def check_mesh_normals(m: MapData, g: MeshData, o: ValidateOptions) -> Check:
                  warn=o.max_mesh_disagree, fail=o.fail_mesh_disagree, strict=o.strict,
                  message="share of covered texels more than 90 degrees from the mesh's normal "
                          "(a tangent-space map, or the wrong mesh)",
-                 median_deg=_r(np.median(angle), 3), p95_deg=_r(np.percentile(angle, 95), 3))
+                 median_deg=_r(median(angle), 3), p95_deg=_r(percentile(angle, 95), 3))
 
 
 MESH_CHECKS: dict[str, tuple[MeshCheck, ...]] = {
