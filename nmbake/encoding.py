@@ -188,5 +188,6 @@ def first_nonfinite(pixels: npt.NDArray[Any]) -> tuple[int, tuple[int, int] | No
     count = int(bad.sum())
     if not count:
         return 0, None
-    r, c = np.argwhere(bad)[0]
+    # argmax stops at the first True; argwhere would list every bad texel (a whole map's).
+    r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
     return count, (int(r), int(c))

@@ -705,3 +705,19 @@ def test_srgb_undone_lengths_in_strips_are_the_whole_array_figures():
     back = _linear_to_srgb((v * 0.5 + 0.5).astype(np.float64)) * 2 - 1
     whole = np.abs(np.sqrt(np.einsum("ij,ij->i", back, back)) - 1)
     assert np.array_equal(_srgb_undone_dev(v), whole)
+
+
+@pytest.mark.parametrize("share", [0.0, 0.001, 0.5, 1.0])
+def test_first_nonfinite_is_the_first_bad_texel_in_row_order(share):
+    from nmbake.encoding import first_nonfinite
+
+    rng = np.random.default_rng(8)
+    px = rng.random((37, 53, 3), dtype=np.float32)
+    px[rng.random(px.shape) < share] = np.nan
+    px[rng.random(px.shape) < share / 4] = -np.inf
+    bad = ~np.isfinite(px).all(axis=2)
+    rows = np.argwhere(bad)
+    want = (int(bad.sum()), tuple(int(k) for k in rows[0]) if len(rows) else None)
+    assert first_nonfinite(px) == want
+    assert first_nonfinite(px[..., 0])[1] == (tuple(int(k) for k in np.argwhere(
+        ~np.isfinite(px[..., 0]))[0]) if not np.isfinite(px[..., 0]).all() else None)
