@@ -90,7 +90,8 @@ def _points(k: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArra
 def _sampler(mesh: Any, raster: Any, e: npt.NDArray[np.int64], t: npt.NDArray[np.float64]
              ) -> Any:
     """``sample(face, v0, v1, inset)``: the covered-texel slot just inside ``face`` from each
-    point of edge ``v0 -> v1`` (-1 outside the covered texels)."""
+    point of edge ``v0 -> v1`` (-1 outside the covered texels), and how far that texel's
+    centre is from the edge's line, in texels."""
     W, H = raster.width, raster.height
     tri, uv = mesh.triangles, mesh.uvs.astype(np.float64)
     scale = np.array([W, H], np.float64)
@@ -98,7 +99,7 @@ def _sampler(mesh: Any, raster: Any, e: npt.NDArray[np.int64], t: npt.NDArray[np
     slot[raster.index] = np.arange(raster.n_covered)
 
     def sample(f: npt.NDArray[np.int64], v0: npt.NDArray[np.int64], v1: npt.NDArray[np.int64],
-               inset: float) -> npt.NDArray[np.int64]:
+               inset: float) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
         p = uv[v0[e]] + (uv[v1[e]] - uv[v0[e]]) * t[:, None]
         d = (uv[tri[f[e]]].mean(axis=1) - p) * scale  # towards the face's centroid
         dl = np.linalg.norm(d, axis=1, keepdims=True)
