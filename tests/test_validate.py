@@ -721,3 +721,30 @@ def test_first_nonfinite_is_the_first_bad_texel_in_row_order(share):
     assert first_nonfinite(px) == want
     assert first_nonfinite(px[..., 0])[1] == (tuple(int(k) for k in np.argwhere(
         ~np.isfinite(px[..., 0]))[0]) if not np.isfinite(px[..., 0]).all() else None)
+
+
+def test_cli_validates_against_the_mesh_where_its_scene_places_it(tmp_path):
+    # An object-space map holds the normals as the scene shows them: a patch its node turns
+    # upside down (180 degrees about x) takes the turned normals, and the patch's own ones
+    # point away from it there.
+    from nmbake.cli.validate import run_validate
+    from nmbake.pipeline import Asset
+    from nmbake.raster import rasterize
+
+    mesh = two_chart_mesh()
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])
+    placed = mesh.replace(parts=((len(mesh.positions), len(mesh.triangles)),),
+                          instances=((0, flip, "flipped"),))
+    r = rasterize(mesh.uvs, mesh.triangles, 64, 64)
+    own = np.zeros((64 * 64, 3), np.float32)
+    own[:, 2] = 1
+    own[r.index] = r.interpolate(mesh.normals, mesh.triangles)
+    own /= np.linalg.norm(own, axis=1, keepdims=True)
+    rows = {}
+    for name, n in {"own": own, "world": own * np.float32([1, -1, -1])}.items():
+        mp = write_image(tmp_path / f"{name}.png", encode_normals(n.reshape(64, 64, 3)))
+        out = run_validate(Asset(mesh=placed), mp, None, convention=None, signed=False,
+                           heatmap_path=None, thresholds={}, space="object")
+        rows[name] = {c["name"]: c for c in out.reports[-1]["checks"]}["mesh_normals"]
+    assert rows["world"]["status"] == "pass" and rows["world"]["value"] == 0
+    assert rows["own"]["status"] == "fail" and rows["own"]["value"] > 0.9
