@@ -217,6 +217,22 @@ def _subgroups(labels: Any, in_group: Any, corner_good: Any, proj_s: Any, weight
         next_key += len(rows)
 
 
+def earliest_at_vertex(wcorner: npt.NDArray[np.intp], pool: npt.NDArray[np.intp],
+                       targets: npt.NDArray[np.intp], n_weld: int
+                       ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.bool_]]:
+    """For each corner of ``targets``, the earliest corner of ``pool`` at the same welded
+    vertex (``wcorner``: each corner's, of ``n_weld``), and whether there is one.
+
+    >>> earliest_at_vertex(np.array([0, 1, 0, 1]), np.array([2, 3]), np.array([0, 1]), 2)
+    (array([2, 3]), array([ True,  True]))
+    """
+    nc = len(wcorner)
+    first = np.full(n_weld, nc, dtype=np.intp)
+    np.minimum.at(first, wcorner[pool], pool)
+    src = first[wcorner[targets]]
+    return src, src < nc
+
+
 def mikktspace_frames(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any, n_weld: int,
                 tri: Any, terms: dict[str, Any], good: Any, degenerate_pos: Any
                 ) -> tuple[Any, Any, Any, int]:
@@ -250,13 +266,8 @@ def mikktspace_frames(pos: Any, nrm: Any, n_unit_v: Any, corner_v: Any, wid: Any
     # triangle at the same welded vertex (the reference's rule).
     deg_c = np.repeat(degenerate_pos, 3)
     if deg_c.any():
-        wcorner = wid[corner_v]
-        first = np.full(n_weld, nc, dtype=np.intp)
-        live_c = np.flatnonzero(~deg_c)
-        np.minimum.at(first, wcorner[live_c], live_c)
         dc = np.flatnonzero(deg_c)
-        src = first[wcorner[dc]]
-        has = src < nc
+        src, has = earliest_at_vertex(wid[corner_v], np.flatnonzero(~deg_c), dc, n_weld)
         dc, src = dc[has], src[has]
         t[dc], w[dc], valid[dc], keys[dc] = t[src], w[src], valid[src], keys[src]
     # UV charts: non-degenerate triangles connected through paired edges (end points with the

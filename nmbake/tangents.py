@@ -230,10 +230,9 @@ def compute_corner_frames(
     from_neigh = 0
     from_axes = 0
     if n_fallback:
-        t, w, keys, from_neigh, from_axes = _fallback(
-            frames[:, :3], frames[:, 3], keys, valid, n_unit_v, corner_v, wid[corner_v],
-            n_weld, terms["vos"], terms["area"], nf)
-        frames = _frames(t, w)
+        from_neigh, from_axes = _fallback(
+            frames, keys, valid, n_unit_v, corner_v, wid[corner_v], n_weld, terms["vos"],
+            terms["area"], nf)
     report = {
         "method": method,
         "triangles": nf,
@@ -323,25 +322,22 @@ def _frames(t: Any, w: Any) -> npt.NDArray[np.float32]:
     return frames
 
 
-def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: Any,
-              wcorner: Any, n_weld: int, vos: Any, area: Any, nf: int,
-              ) -> tuple[Any, Any, Any, int, int]:
-    """Replace the frames of corners where ``valid`` is False (see compute_corner_frames)."""
-    from nmbake._tangents_kernels import _FLT_MIN
-    from nmbake.mikktspace import _normalize64, _project
+def _fallback(frames: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: Any,
+              wcorner: Any, n_weld: int, vos: Any, area: Any, nf: int) -> tuple[int, int]:
+    """Replace, in ``frames`` (C, 4) and ``keys`` (C,), the frames of corners where ``valid``
+    is False (see compute_corner_frames); the counts from neighbours and from axes.
 
-    nc = len(t)
-    t = t.copy()
-    w = w.copy()
-    keys = keys.copy()
+    In place: both are the caller's own arrays, and a copy of each cost more than the rest
+    (15 of 33 ms on a 252k-triangle unwrapped sculpt with 90 fallback corners).
+    """
+    from nmbake._tangents_kernels import _FLT_MIN
+    from nmbake.mikktspace import _normalize64, _project, earliest_at_vertex
+
+    t, w = frames[:, :3], frames[:, 3]  # views
     bad = np.flatnonzero(~valid)
-    unique_key = int(keys.max(initial=0)) + 1 + np.arange(nc)  # keys no valid corner uses
+    base_key = int(keys.max(initial=0)) + 1  # base_key + corner: keys no valid corner uses
     # 1. the earliest valid corner at the same welded vertex
-    first = np.full(n_weld, nc, dtype=np.intp)
-    vc = np.flatnonzero(valid)
-    np.minimum.at(first, wcorner[vc], vc)
-    src = first[wcorner[bad]]
-    has = src < nc
+    src, has = earliest_at_vertex(wcorner, np.flatnonzero(valid), bad, n_weld)
     b1, s1 = bad[has], src[has]
     t[b1], w[b1], keys[b1] = t[s1], w[s1], keys[s1]
     # 2. the other corners of the same triangle
@@ -358,7 +354,7 @@ def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: An
         b2 = rest[ok]
         t[b2] = acc[ok]
         w[b2] = np.where(ww[ok] < 0, -1.0, 1.0)
-        keys[b2] = unique_key[b2]
+        keys[b2] = base_key + b2
         n_neigh += len(b2)
         rest = rest[~ok]
     # 3. the triangle's own +u direction; 4. the world axis least aligned with the normal
@@ -370,8 +366,8 @@ def _fallback(t: Any, w: Any, keys: Any, valid: Any, n_unit_v: Any, corner_v: An
         ax = _fallback_axis(n_r)
         t[rest] = np.where(ok[:, None], tu, ax)
         w[rest] = np.where(ok & (area[rest // 3] < 0), -1.0, 1.0)
-        keys[rest] = unique_key[rest]
-    return t, w, keys, n_neigh, n_axes
+        keys[rest] = base_key + rest
+    return n_neigh, n_axes
 
 
 def compute_tangents(
