@@ -406,6 +406,26 @@ def test_a_closed_standard_stream_is_one_line_exit_3(tmp_path, height_png, args,
     assert not (tmp_path / "n.png").exists()
 
 
+def test_standard_input_from_a_terminal_is_refused_at_once(tmp_path):
+    # - with standard input on a terminal waited for a file nobody types (gzip -d refuses too)
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("pty")
+    primary, secondary = os.openpty()
+    try:
+        done = subprocess.run([sys.executable, "-m", "nmbake", "tangents", "-", "-o",
+                               str(tmp_path / "x.glb")], stdin=secondary,
+                              capture_output=True, timeout=120)
+    finally:
+        os.close(primary)
+        os.close(secondary)
+    lines = done.stderr.decode().strip().splitlines()
+    assert done.returncode == 3 and len(lines) == 1 and "terminal" in lines[0], lines
+    assert not any(tmp_path.iterdir())
+
+
 def test_binary_output_to_a_terminal_is_refused_before_any_work(tmp_path):
     # -o - with standard output on a terminal: one line, exit 2, nothing read or written
     import os

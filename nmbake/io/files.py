@@ -218,6 +218,9 @@ def stdin_file(formats: Iterable[str], what: str) -> Iterator[Path]:
     ``what`` names the kind for a message (``"an image"``)."""
     if sys.stdin is None:  # started with it closed (<&-)
         raise InputError(f"-: standard input is closed; pipe {what} into it")
+    if sys.stdin.isatty():  # nobody types a binary file: the command would wait for nothing
+        raise InputError(f"-: standard input is a terminal; pipe {what} into it "
+                         "(... | nmbake ... -) or give a file")
     folder = Path(tempfile.mkdtemp(prefix="nmbake-stdin-"))
     try:
         spool = folder / "stdin"
