@@ -27,9 +27,10 @@ STABILITY = {"height2normal": "h2n_stability", "tangents": "tan_stability"}
 """The task's stability table in nmbake.bench.stability, for the tasks that have one."""
 
 # Per task: its module in nmbake.bench, its measure_TASK and markdown_TASK functions there,
-# its chart_TASK in nmbake.bench.charts and its stability table (or None).
+# its figure_TASK in nmbake.bench.charts (drawn, then charts.save) and its stability table (or
+# None).
 TASK_TABLE: tuple[tuple[str, str, str, str, str | None], ...] = tuple(
-    (task, f"measure_{task}", f"markdown_{task}", f"chart_{task}", STABILITY.get(task))
+    (task, f"measure_{task}", f"markdown_{task}", f"figure_{task}", STABILITY.get(task))
     for task in TASKS)
 
 

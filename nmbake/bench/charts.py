@@ -380,23 +380,3 @@ def figure_encode(res: dict[str, Any]) -> Any:
     return figure("encode: speed against accuracy",
                   f"seconds (mips and encoding, best of {res['repeats']})",
                   "mean angle at level 0 (degrees, z rebuilt)", series, notes)
-
-
-def chart_encode(res: dict[str, Any], path: Path) -> Path:
-    return save(figure_encode(res), path)
-
-
-def chart_height2normal(res: dict[str, Any], path: Path) -> Path:
-    return save(figure_height2normal(res), path)
-
-
-def chart_tangents(res: dict[str, Any], path: Path) -> Path:
-    return save(figure_tangents(res), path)
-
-
-def chart_bake(res: dict[str, Any], path: Path) -> Path:
-    return save(figure_bake(res), path)
-
-
-def chart_unwrap(res: dict[str, Any], path: Path) -> Path:
-    return save(figure_unwrap(res), path)

@@ -57,13 +57,14 @@ def bench_command(task: str, outdir: Path, size: int | None, quick: bool) -> Ste
         # phase names go to stdout only when no bar is shown.
         with progress("bench", sum(2 if t[4] else 1 for t in chosen)) as bar:
             note = (lambda _m: None) if bar else say
-            for name, measure, markdown, chart, stable in chosen:
+            for name, measure, markdown, figure, stable in chosen:
                 kw = {"size": size} if name == "height2normal" else {}
                 where = importlib.import_module(f"nmbake.bench.{name}")
                 res = getattr(where, measure)(quick=quick, progress=note, **kw)
                 results[name] = res
                 md.append(getattr(where, markdown)(res))
-                made = getattr(bench_charts, chart)(res, outdir / f"speed_accuracy_{name}.png")
+                made = bench_charts.save(getattr(bench_charts, figure)(res),
+                                         outdir / f"speed_accuracy_{name}.png")
                 charts.append(made)
                 md.append(f"![{name}: speed against accuracy]({made.name})\n")
                 if bar:
