@@ -3,7 +3,9 @@ xatlas process, batch's job workers)."""
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 
 
 def signal_name(signum: int) -> str:
@@ -29,3 +31,22 @@ def exit_description(returncode: int | None) -> str:
     if returncode < 0:
         return f"killed by {signal_name(-returncode)}"
     return f"exited with code {returncode}"
+
+
+def import_numpy_without_blas_threads() -> None:
+    """Import numpy with OpenBLAS on one thread, unless numpy is loaded or the user chose.
+
+    OpenBLAS starts a worker per core when numpy loads, and the idle worker spins for about
+    50 ms of a core: on 2 cores that was 30-40 ms of a 2048² ``height2normal``'s wall time
+    (measured), and no command does BLAS work worth a second thread (small 3x3 transforms).
+    Called as a command's module loads (``--version`` loads no numpy). The variable is read
+    once, as the library loads, so it is restored at once: the processes a command starts
+    (batch workers, which call this themselves) see the environment as given.
+    """
+    if "numpy" in sys.modules or {"OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"} & set(os.environ):
+        return  # loaded, or the user chose (OpenBLAS reads OMP_NUM_THREADS too)
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    try:
+        import numpy  # noqa: F401
+    finally:
+        del os.environ["OPENBLAS_NUM_THREADS"]

@@ -42,3 +42,14 @@ def test_a_users_blas_setting_is_kept():
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
                          text=True, check=True, timeout=120)
     assert out.stdout.strip() == "2"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_a_batch_worker_loads_numpy_as_a_command_does():
+    plain, _ = threads_after("import numpy")
+    if plain < 2:
+        pytest.skip("this numpy starts no BLAS worker threads here (one core, or no OpenBLAS)")
+    # the worker's entry point, started without its arguments: it prints its usage and exits
+    worker = "exec('try:\\n import nmbake.batch.__main__\\nexcept SystemExit:\\n pass')"
+    count, seen = threads_after(worker + "; import numpy")
+    assert count == 1 and not seen

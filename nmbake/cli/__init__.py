@@ -269,6 +269,8 @@ class ChainGroup(click.Group):
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands and cmd_name in COMMAND_MODULES:
+            from nmbake.processes import import_numpy_without_blas_threads
+
             import_numpy_without_blas_threads()  # before any command's module loads it
             importlib.import_module(COMMAND_MODULES[cmd_name])
         cmd = super().get_command(ctx, cmd_name)
@@ -382,27 +384,6 @@ def install_signal_handlers() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, background jobs: keep it
             signal.signal(sig, _stop)
-
-
-def import_numpy_without_blas_threads() -> None:
-    """Import numpy with OpenBLAS on one thread, unless numpy is loaded or the user chose.
-
-    OpenBLAS starts a worker per core when numpy loads, and the idle worker spins for about
-    50 ms of a core: on 2 cores that was 30-40 ms of a 2048² ``height2normal``'s wall time
-    (measured), and no command does BLAS work worth a second thread (small 3x3 transforms).
-    Called as a command's module loads (``--version`` loads no numpy). The variable is read
-    once, as the library loads, so it is restored at once: the processes a command starts
-    (batch workers) see the environment as given.
-    """
-    import os
-
-    if "numpy" in sys.modules or {"OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"} & set(os.environ):
-        return  # loaded, or the user chose (OpenBLAS reads OMP_NUM_THREADS too)
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    try:
-        import numpy  # noqa: F401
-    finally:
-        del os.environ["OPENBLAS_NUM_THREADS"]
 
 
 def main() -> None:
